@@ -67,7 +67,10 @@ book: $(EXECUTED) | $(STAMP)
 	@echo "The book: $(BOOK)/_build/html/index.html"
 
 # ---- tests, sweeps -------------------------------------------------------------------------
+# The browser test needs Debian's chromium: installed here when missing (root or passwordless
+# sudo), else a one-line error with the command to run, before the suite starts.
 test: $(STAMP)
+	@bash scripts/ensure_chromium.sh
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 SWEEPS := $(wildcard sweeps/*.yaml)

@@ -24,11 +24,13 @@ import time
 
 import numpy as np
 
-from enrs import config, engine, results, stats
+from enrs import engine
+from enrs.engine import stats
+from enrs.study import config, results
 
 
 def bench_config(name: str, runs: int | None, duration: float | None, workers: int) -> dict:
-    from enrs.scenario import build_scenario
+    from enrs.scenario.build import build_scenario
 
     cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
     t0 = time.perf_counter()
@@ -106,7 +108,7 @@ def main(argv=None) -> int:
               f"{r['scenario_s']:>7.1f} {r['prepare_s']:>7.1f} {r['run_s']:>7.1f} {r['per_run_s']:>6.2f}",
               flush=True)
     if not a.skip_appendix_c:
-        from enrs import inscompare
+        from enrs.study import inscompare
 
         runs_c = a.runs or 10  # Appendix C: a 10-run Monte Carlo of each model
         for n_states in (93, 41):

@@ -37,6 +37,6 @@ parts:
       - file: reproduction_notes
       - file: how_to_rerun
         sections:
-          # The notebook every point of a papermill sweep executes (enrs.sweep, sweeps/*.yaml).
+          # The notebook every point of a papermill sweep executes (enrs.study.sweep, sweeps/*.yaml).
           - file: executed/experiment
       - file: bibliography

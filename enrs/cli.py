@@ -66,7 +66,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-cache", action="store_true", help="neither load nor write data/results")
-    s = sub.add_parser("sweep", help="run papermill sweeps (enrs.sweep) and collect each")
+    s = sub.add_parser("sweep", help="run papermill sweeps (enrs.study.sweep) and collect each")
     s.add_argument("files", nargs="+", help="sweep YAML file(s)")
     s.add_argument("--address", help="Dask scheduler address (default: a local cluster)")
     s.add_argument("--workers", type=_positive_int, default=2, help="local worker processes (default 2)")
@@ -74,7 +74,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_list(out) -> int:
-    from enrs.config import config_summary, list_configs, load_config
+    from enrs.study.config import config_summary, list_configs, load_config
 
     rows = [config_summary(load_config(n)) for n in list_configs()]
     if not rows:
@@ -88,8 +88,9 @@ def _cmd_list(out) -> int:
 
 
 def _cmd_run(args, out) -> int:
-    from enrs import results, stats
-    from enrs.config import load_config
+    from enrs.engine import stats
+    from enrs.study import results
+    from enrs.study.config import load_config
 
     cfg = load_config(args.name)
     cfg = cfg.with_overrides(runs=args.runs, seed=args.seed, profile=args.profile, precision=args.precision,
@@ -100,7 +101,7 @@ def _cmd_run(args, out) -> int:
     progress = not (args.no_progress or args.json) and sys.stderr.isatty()
     if args.no_cache:
         from enrs import engine
-        from enrs.config import build_problem
+        from enrs.study.problem import build_problem
 
         mc = engine.run_monte_carlo(build_problem(cfg), cfg.runs, cfg.seed, workers=args.workers,
                                     progress=progress)
@@ -121,7 +122,7 @@ def _cmd_run(args, out) -> int:
 
 
 def _cmd_sweep(args, out) -> int:
-    from enrs import sweep
+    from enrs.study import sweep
 
     sweep.sweep_files(args.files, address=args.address, workers=args.workers, out=out)
     return 0

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from enrs.discretize import discretize, van_loan
+from enrs.engine.discretize import discretize, van_loan
 from enrs.models import aiding, dgps, gps, rrs
 from enrs.models.base import CompositeModel, ErrorModel
-from enrs.states import StateSet
+from enrs.models.states import StateSet
 
 MODELS = {"rrs": (rrs, 26, 6, 4), "gps": (gps, 30, 4, 7), "dgps": (dgps, 22, 4, 5)}
 

@@ -3,7 +3,8 @@
 Every page of the session's strict build (fixture ``built_book``) is served from 127.0.0.1 and
 opened once; requests to any other host are blocked and recorded. The tests then check that each
 page loaded without console errors, that MathJax typeset every equation, and that every image
-loaded. Chromium is Debian's /usr/bin/chromium (installed by .ci/run); no browser is downloaded.
+loaded. Chromium is Debian's /usr/bin/chromium
+(installed by `make test`: scripts/ensure_chromium.sh); no browser is downloaded.
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ async () => {
 def browser_reports(built_book, server) -> dict[str, PageReport]:
     """Open every built page once in headless Chromium and record what happened."""
     if not CHROMIUM.exists():
-        pytest.fail(f"{CHROMIUM} not found: install Debian's chromium (apt-get install -y chromium)")
+        pytest.fail(f"{CHROMIUM} not found: `make test` installs it (sudo apt-get install -y chromium)")
     from playwright.sync_api import sync_playwright
 
     pages = sorted(

@@ -1,13 +1,13 @@
-"""enrs.chapters: the helpers of the narrative chapters (filter map, R rule, demo, Jacobian checks)."""
+"""enrs.report.chapters: the helpers of the narrative chapters (filter map, R rule, demo, Jacobian checks)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from enrs import chapters
-from enrs.config import list_configs, load_config
 from enrs.models import dgps, gps
+from enrs.report import chapters
+from enrs.study.config import list_configs, load_config
 
 
 def test_filter_map_counts_are_the_sums_of_the_built_blocks():
@@ -74,7 +74,7 @@ class _Quadratic:
         B = rng.standard_normal((n, n))
         self.B = B + B.T
         self.name = "quad"
-        from enrs.states import State, StateSet
+        from enrs.models.states import State, StateSet
 
         self.filter_states = StateSet("Q", tuple(State(f"s{i}", "", "", "") for i in range(n)))
 

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from enrs import cli
-from enrs.config import list_configs
+from enrs.study.config import list_configs
 
 
 def _run(capsys, *argv):

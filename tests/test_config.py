@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 import yaml
 
-from enrs import config
-from enrs.config import CONFIG_DIR, list_configs, load_config, parse_config
+from enrs.study import config, problem
+from enrs.study.config import CONFIG_DIR, list_configs, load_config, parse_config
 
 #: The twelve filters as read from Chapters III-V (truth, filter, measurements, profile, runs).
 THESIS = {
@@ -127,11 +125,6 @@ def test_round_trip_and_cache_key():
         c.with_overrides(speed=2)
 
 
-_REAL = all(importlib.util.find_spec(m) is not None for m in
-            ("enrs.models.ln93", "enrs.models.dgps", "enrs.models.rrs", "enrs.measurements", "enrs.errormap"))
-
-
-@pytest.mark.skipif(not _REAL, reason="the INS/aiding models are not available yet")
 def test_blocks_are_built_with_tuning_and_clock_scale():
     from enrs.models.base import CompositeModel
 
@@ -139,10 +132,10 @@ def test_blocks_are_built_with_tuning_and_clock_scale():
         specs = cfg.truth if which == "truth" else cfg.filter
         blocks = []
         for spec in specs:
-            m, mod = config._make_block(spec)
+            m, mod = problem._make_block(spec)
             q = cfg.Q_filter if which == "filter" else ()
             qa = cfg.Q_filter_add if which == "filter" else ()
-            blocks.append(config._annotate(spec, m, mod, q, cfg.clock_variance_scale, qa))
+            blocks.append(problem._annotate(spec, m, mod, q, cfg.clock_variance_scale, qa))
         return CompositeModel(which, tuple(blocks))
 
     c = load_config("48-ENRS-P")

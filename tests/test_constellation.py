@@ -5,9 +5,9 @@ import itertools
 import numpy as np
 import pytest
 
-from enrs import constellation as gc
-from enrs import earth, profiles
-from enrs.scenario import build_scenario
+from enrs.scenario import constellation as gc
+from enrs.scenario import earth, profiles
+from enrs.scenario.build import build_scenario
 
 CON = gc.load_constellation()
 HOLLOMAN = earth.geodetic_to_ecef(np.radians(32.8525), np.radians(-106.10639), 4093.0)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from enrs.discretize import discretize, discretize_diagonal, van_loan
+from enrs.engine.discretize import discretize, discretize_diagonal, van_loan
 
 
 def test_van_loan_matches_closed_form_markov():

@@ -4,7 +4,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from enrs import earth
+from enrs.scenario import earth
 
 RNG = np.random.default_rng(1)
 LAT = np.radians(RNG.uniform(-89.9, 89.9, 200))

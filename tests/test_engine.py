@@ -6,15 +6,13 @@ not depend on the INS and aiding models.
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
-from enrs import engine, stats
-from enrs.engine import MeasurementSlot, Problem, TunedModel, prepare, run_monte_carlo
+from enrs import engine
+from enrs.engine import MeasurementSlot, Problem, TunedModel, prepare, run_monte_carlo, stats
 from enrs.models.base import CompositeModel, ConstantModel
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
 
 
 # ---------------------------------------------------------------------------
@@ -393,7 +391,7 @@ def test_time_varying_block_is_discretized_per_step_and_consistent():
     from scipy.linalg import expm
 
     for j in (0, 100, 450):
-        # F held over the step at its trapezoidal mean over the samples spanned (enrs.discretize).
+        # F held over the step at its trapezoidal mean over the samples spanned (enrs.engine.discretize).
         k = prep.k_grid[j]
         Fm = 0.25 * (blk.F(None, k) + 2 * blk.F(None, k + 1) + blk.F(None, k + 2))
         np.testing.assert_allclose(b.phi[j], expm(Fm * 2.0), rtol=1e-10, atol=1e-12)
@@ -418,21 +416,16 @@ def test_psd_sqrt_is_accurate_for_every_state_whatever_its_unit():
     np.testing.assert_allclose(stack[1] @ stack[1].T, 2 * M, rtol=1e-10, atol=0)
 
 
-_REAL = all(importlib.util.find_spec(m) is not None for m in
-            ("enrs.scenario", "enrs.models.ln93", "enrs.models.dgps", "enrs.measurements", "enrs.errormap"))
-
-
-@pytest.mark.skipif(not _REAL, reason="the scenario, INS and aiding models are not available yet")
 def test_real_full_order_filter_is_consistent_with_its_truth():
     """63-state truth (INS41 + DGPS22) and the same filter, DGPS pseudoranges, 15 min of the fighter."""
-    from enrs import config
+    from enrs.study import config, problem
 
     cfg = config.parse_config({
         "name": "full-63", "truth": ["INS41", "DGPS22"],
         "filter": [{"block": "INS41", "tuning": "truth"}, {"block": "DGPS22", "tuning": "truth"}],
         "measurements": ["dgps_pr"], "profile": "fighter", "duration": 900.0,
     })
-    prep = prepare(config.build_problem(cfg, check_psd=True))
+    prep = prepare(problem.build_problem(cfg, check_psd=True))
     n_runs = 20
     mc = run_monte_carlo(prep, runs=n_runs, seed=4)
     q_true = stats.sigma_true(mc.q_error[:, 6:]).mean(axis=0)

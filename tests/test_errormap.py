@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from enrs import earth, frames
-from enrs.errormap import (
+from enrs.models.errormap import (
     INS_STATES,
     OUTPUT_NAMES,
     USER_STATES,
@@ -15,7 +14,8 @@ from enrs.errormap import (
     local_maps,
     output_matrix,
 )
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
+from enrs.scenario import earth, frames
 
 LAT, LON, H, ALPHA = np.radians(32.85), np.radians(-106.1), 20000.0, 0.7
 V_T = np.array([620.0, -410.0, 15.0])
@@ -185,7 +185,7 @@ def test_missing_ins_state_is_a_clear_error():
 
 
 def test_maps_on_the_fighter_profile():
-    from enrs import profiles
+    from enrs.scenario import profiles
 
     traj = profiles.build_profile("fighter", dt=1.0)
     states = ins_set()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -195,9 +196,28 @@ def test_ci_script_is_strict_bash_and_runs_the_readme_command():
     text = script.read_text()
     assert text.startswith("#!/usr/bin/env bash")
     assert "set -euo pipefail" in text
-    assert "apt-get install" in text and "chromium" in text
     assert re.search(r"^\s*make test\b", text, flags=re.M)
+    assert not re.search(r"^[^#\n]*\bpytest\b", text, flags=re.M), ".ci/run runs `make test` only"
     proc = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     readme = (REPO / "README.md").read_text()
     assert "make book" in readme and "make test" in readme
+
+
+def test_make_test_gets_the_browser_or_says_how(tmp_path):
+    """scripts/ensure_chromium.sh: present -> nothing; a bad path -> one line naming it, at once."""
+    script = REPO / "scripts" / "ensure_chromium.sh"
+    fake = tmp_path / "chromium"
+    fake.write_text("#!/bin/sh\n")
+    fake.chmod(0o755)
+    ok = subprocess.run(["bash", str(script)], env={**os.environ, "ENRS_CHROMIUM": str(fake)},
+                        capture_output=True, text=True, timeout=30)
+    assert ok.returncode == 0 and ok.stdout == ok.stderr == ""
+    missing = tmp_path / "nowhere" / "chromium"
+    bad = subprocess.run(["bash", str(script)], env={**os.environ, "ENRS_CHROMIUM": str(missing)},
+                         capture_output=True, text=True, timeout=30)
+    assert bad.returncode != 0
+    assert bad.stderr.count("\n") == 1 and str(missing) in bad.stderr
+    makefile = (REPO / "Makefile").read_text()
+    recipe = makefile.split("\ntest:", 1)[1].split("\n\n", 1)[0]
+    assert recipe.index("ensure_chromium.sh") < recipe.index("pytest"), "the browser check comes first"

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from enrs import earth, frames
+from enrs.scenario import earth, frames
 
 RNG = np.random.default_rng(2)
 

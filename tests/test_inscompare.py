@@ -1,4 +1,4 @@
-"""Appendix C comparison (enrs.inscompare): 93 vs 41 states, MC vs exact covariance.
+"""Appendix C comparison (enrs.study.inscompare): 93 vs 41 states, MC vs exact covariance.
 
 Short spans (300 s of the fighter profile) and few runs keep this file under ~30 s.
 """
@@ -9,8 +9,8 @@ import matplotlib
 import numpy as np
 import pytest
 
-from enrs import earth
-from enrs import inscompare as ic
+from enrs.scenario import earth
+from enrs.study import inscompare as ic
 
 matplotlib.use("Agg")
 
@@ -20,7 +20,7 @@ RUNS = 20
 
 @pytest.fixture(scope="module")
 def traj():
-    from enrs.profiles import build_profile
+    from enrs.scenario.profiles import build_profile
 
     return build_profile("fighter")
 

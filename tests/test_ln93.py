@@ -11,10 +11,12 @@ import pytest
 from scipy.integrate import simpson
 from scipy.linalg import expm
 
-from enrs import earth, frames
-from enrs.discretize import _blas_threads, discretize_along, step_indices, van_loan
+from enrs.engine.covariance import covariance_history
+from enrs.engine.discretize import discretize_along, step_indices, van_loan
+from enrs.engine.threads import blas_threads
 from enrs.models import ln93 as L
 from enrs.models import ln93_core as core
+from enrs.scenario import earth, frames
 
 # ---------------------------------------------------------------------------
 # A synthetic fighter-like trajectory with the contract's field names
@@ -303,7 +305,7 @@ def test_parameter_file_validation(tmp_path, mutate, match):
 
 
 def test_unknown_state_in_model_rejected(params):
-    from enrs.states import State, StateSet
+    from enrs.models.states import State, StateSet
 
     bad = StateSet("bad", (State("not_a_state", "x", "-", "x"),))
     with pytest.raises(KeyError, match="not_a_state"):
@@ -316,7 +318,7 @@ def test_unknown_state_in_model_rejected(params):
 
 
 def test_discretize_along_matches_van_loan(traj, params):
-    with _blas_threads(1):  # small matrices: far faster on one thread of a shared machine
+    with blas_threads(1):  # small matrices: far faster on one thread of a shared machine
         _check_discretize_along(traj, params)
 
 
@@ -420,7 +422,7 @@ def test_41_state_covariance_bounded_by_93(params):
 def test_discretize_composite_equals_blocks(traj, params):
     """A block-diagonal composite (INS + a constant aiding block) discretizes block by block."""
     from enrs.models.base import CompositeModel, ConstantModel
-    from enrs.states import State, StateSet
+    from enrs.models.states import State, StateSet
 
     ins = L.LN93Model(L.INS20, params)
     clk = StateSet("clk", (State("clk_b", "b", "ft", "bias"), State("clk_d", "d", "ft/s", "drift")))
@@ -439,13 +441,13 @@ def test_discretize_composite_equals_blocks(traj, params):
 def test_93_vs_41_on_fighter_profile(params):
     """Same comparison on the scenario's 2 h fighter profile (covariance, 20 s steps); prints the numbers
     reported in docs/notes/ins.md (there at 10 s steps)."""
-    from enrs import profiles
+    from enrs.scenario import profiles
 
     tr = profiles.build_profile("fighter", dt=1.0)
     res = {}
     for S in (L.INS93, L.INS41):
         m = L.LN93Model(S, params)
-        t, P = L.covariance_history(m, tr, 20.0, every=30)
+        t, P = covariance_history(m, tr, 20.0, every=30)
         res[S.label] = P
         cep = L.horizontal_cep_ft(P, S) / earth.FT_PER_NMI
         print(f"\n{S.label}: horizontal CEP {cep[len(cep) // 2]:.3f} nmi at 1 h, {cep[-1]:.3f} nmi at 2 h")

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from enrs import earth, frames
 from enrs.models import ln93_core as lc
 from enrs.models.ln93_core import GENERAL_STATES as S
+from enrs.scenario import earth, frames
 
 VC = lc.load_vertical_channel()
 TH = S.indices(["dtheta_x", "dtheta_y", "dtheta_z"])

@@ -5,8 +5,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from enrs import earth, frames
-from enrs.measurements import (
+from enrs.models import dgps, gps, rrs
+from enrs.models.measurements import (
     DELTA_RANGE_MODELS,
     MEASUREMENTS,
     DGPSDeltaRange,
@@ -16,8 +16,8 @@ from enrs.measurements import (
     RRSRangeRate,
     build_measurement,
 )
-from enrs.models import dgps, gps, rrs
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
+from enrs.scenario import earth, frames
 
 INS_NAMES = ("dtheta_x", "dtheta_y", "dtheta_z", "phi_x", "phi_y", "phi_z", "dV_x", "dV_y", "dV_z", "dh",
              "dh_L", "dS3", "dS4")  # fmt: skip
@@ -320,9 +320,9 @@ def test_vectorized_over_runs_and_float32_estimates():
 
 
 def test_real_fighter_scenario():
-    from enrs import scenario
+    from enrs.scenario.build import build_scenario
 
-    scen = scenario.build_scenario("fighter", dt=1.0)
+    scen = build_scenario("fighter", dt=1.0)
     traj = scen.traj
     n = len(traj.t)
     rng = np.random.default_rng(5)
@@ -354,7 +354,7 @@ def test_delta_range_skips_a_channel_whose_sv_changed_within_the_interval():
     assert 2 not in diff.channels(55) and 2 in diff.channels(60) and 2 in diff.channels(49)
     assert 2 in inst.channels(55)
     try:
-        from enrs.scenario import build_scenario
+        from enrs.scenario.build import build_scenario
 
         real = build_scenario("fighter", dt=1.0)
     except Exception:  # pragma: no cover - depends on the scenario engineer's work

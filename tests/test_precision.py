@@ -7,7 +7,7 @@ combinations float32/float64 x clock variance scale 1/1e-4, shared by the tests.
 import numpy as np
 import pytest
 
-from enrs import precision
+from enrs.study import precision
 
 pytestmark = pytest.mark.xdist_group("precision")
 

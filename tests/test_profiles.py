@@ -4,7 +4,7 @@ contract fields, the three thesis profiles and table validation."""
 import numpy as np
 import pytest
 
-from enrs import earth, frames, profiles
+from enrs.scenario import earth, frames, profiles
 
 HOLLOMAN = (32.85250, -106.10639, 4093.0)
 

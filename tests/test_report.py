@@ -9,10 +9,11 @@ import pandas as pd  # noqa: E402
 import pytest  # noqa: E402
 import xarray as xr  # noqa: E402
 
-from enrs import report, stats  # noqa: E402
+from enrs import report  # noqa: E402
+from enrs.engine import stats  # noqa: E402
 
 
-# --- confidence interval (report uses enrs.stats.sigma_true_ci) -----------------------------------
+# --- confidence interval (report uses enrs.engine.stats.sigma_true_ci) -----------------------------------
 def test_comparison_interval_is_the_stats_interval_and_covers_at_its_level():
     rng = np.random.default_rng(7)
     runs, trials = 10, 4000
@@ -116,7 +117,7 @@ def test_wide_comparison_rows(tiny):
 # --- tuning tables (Tables 5.9-5.13) from the configuration files and the model data -------------
 def test_ins_tuning_table_is_the_config_values():
     t = report.ins_tuning_table()
-    from enrs.config import load_config
+    from enrs.study.config import load_config
 
     for name in ("48-ENRS", "22-DGPS-1", "46-CIRIS-2"):
         qa = dict(load_config(name).Q_filter_add)
@@ -142,7 +143,7 @@ def test_aiding_tuning_tables_match_models():
 
 def test_r_tuning_table_from_configs():
     t = report.r_tuning_table().set_index("filter")
-    from enrs.config import load_config
+    from enrs.study.config import load_config
 
     for name in t.index:
         ms = {m.name: m for m in load_config(name).measurements}

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from test_engine import small_problem
 
-from enrs import config, results, stats
-from enrs.engine import run_monte_carlo
+from enrs.engine import run_monte_carlo, stats
+from enrs.study import config, results
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from enrs.models.base import CompositeModel, ConstantModel
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
 
 
 def _set(label, names):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from enrs import stats
+from enrs.engine import stats
 
 
 def test_mean_error_and_sigma_true_are_the_sample_moments():

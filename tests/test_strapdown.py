@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from enrs import earth, frames
-from enrs import strapdown as sd
 from enrs.models import ln93_core as lc
+from enrs.models import strapdown as sd
 from enrs.models.ln93_core import GENERAL_STATES as S
+from enrs.scenario import earth, frames
 
 VC = lc.load_vertical_channel()
 PHI = S.indices(["phi_x", "phi_y", "phi_z"])
@@ -205,7 +205,7 @@ def test_each_printed_misprint_fails_the_linearization(jacobians, entry):
 # ---------------------------------------------------------------------------------------------
 # the scenario's fighter profile (another module): consistency and linear vs nonlinear
 def _profile():
-    from enrs.profiles import build_profile
+    from enrs.scenario.profiles import build_profile
 
     return build_profile("fighter", dt=0.1)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from enrs import sweep
+from enrs.study import sweep
 
 
 def _notebook(path):
@@ -119,8 +119,8 @@ def test_main_names_a_bad_file(tmp_path, capsys):
 def test_the_real_sweep_files_are_valid():
     from pathlib import Path
 
-    from enrs.config import load_config
-    from enrs.experiment import experiment_config
+    from enrs.study.config import load_config
+    from enrs.study.experiment import experiment_config
 
     root = Path(__file__).resolve().parents[1]
     for name in ("r_tuning", "runs_convergence"):
@@ -132,7 +132,7 @@ def test_the_real_sweep_files_are_valid():
 
 
 def test_pseudorange_override_changes_only_the_filter_R():
-    from enrs.experiment import experiment_config
+    from enrs.study.experiment import experiment_config
 
     base = experiment_config("69-NRS")
     cfg = experiment_config("69-NRS", runs=3, pr_variance_ft2=100)
@@ -156,8 +156,8 @@ def test_run_sets_are_nested_under_one_root_seed():
     # run i draws from SeedSequence(seed, spawn_key=(i, stream)): the first n runs of a larger set
     # are the n-run set, so runs_convergence's points are nested
     from enrs import engine
-    from enrs.config import build_problem
-    from enrs.experiment import experiment_config
+    from enrs.study.experiment import experiment_config
+    from enrs.study.problem import build_problem
 
     prob = engine.prepare(build_problem(experiment_config("22-DGPS-P", duration_s=60.0)))
     a = engine.run_monte_carlo(prob, runs=2, seed=1991)

@@ -4,8 +4,8 @@ import numpy as np
 import pymap3d
 import pytest
 
-from enrs import earth, transponders
-from enrs.scenario import build_scenario
+from enrs.scenario import earth, transponders
+from enrs.scenario.build import build_scenario
 
 TP = transponders.load_transponders()
 

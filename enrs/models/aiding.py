@@ -4,7 +4,7 @@ The thesis models every aiding error source as an uncoupled random constant (bia
 first-order Gauss-Markov state, except the receiver clock, whose bias integrates its drift
 (eqs. 3.19, 4.1). All values live in one data file, ``data/aiding_parameters.csv``, one row
 per state kind; rows marked ``per=channel`` repeat for each transponder or SV channel. From
-it this module builds the :class:`~enrs.states.StateSet` (Tables A.5, A.6, A.9 via
+it this module builds the :class:`~enrs.models.states.StateSet` (Tables A.5, A.6, A.9 via
 ``StateSet.table()``), the continuous ``F``, ``Q`` and ``P0`` (eqs. 3.3-3.10, 3.19-3.25,
 4.1-4.7) as a :class:`~enrs.models.base.ConstantModel`, reduced forms (subsets by name), and
 the thesis' filter tuning values (Tables 5.10-5.12).
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from enrs.models.base import ConstantModel
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
 
 __all__ = [
     "PARAMETERS_CSV",

@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from enrs.states import StateSet
+from enrs.models.states import StateSet
 
 __all__ = ["ErrorModel", "ConstantModel", "CompositeModel"]
 

@@ -44,8 +44,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from enrs import earth
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
+from enrs.scenario import earth
 
 __all__ = [
     "LN93_STATES",
@@ -69,7 +69,6 @@ __all__ = [
     "noise_table",
     "DEFAULT_PARAMETERS",
     "MARKOV_NAMES",
-    "covariance_history",
     "horizontal_cep_ft",
     "markdown_table",
 ]
@@ -886,43 +885,6 @@ def dynamics_table(table: str, terms: Sequence[Term] = F_TERMS):
 def noise_table(table: str):
     """Table B.9 or B.10 as a DataFrame generated from :data:`Q_TERMS`."""
     return dynamics_table(table, Q_TERMS)
-
-
-# ---------------------------------------------------------------------------
-# Free-inertial covariance analysis (calibration, order-reduction check)
-# ---------------------------------------------------------------------------
-
-
-def covariance_history(model, traj, dt_step: float = 10.0, every: int = 1):
-    """Free-inertial covariance P(t) of ``model`` along ``traj`` (no measurements).
-
-    Parameters
-    ----------
-    model : ErrorModel
-    traj : Trajectory
-    dt_step : float
-        Propagation step, s (exact discretization per step, F held at the step start).
-    every : int
-        Keep every ``every``-th step.
-
-    Returns
-    -------
-    t : ndarray (m,)
-        Times, s since the start (t[0] = 0 holds P0).
-    P : ndarray (m, n, n)
-    """
-    from enrs.discretize import discretize_along, step_indices
-
-    Phi, Qd = discretize_along(model, traj, dt_step)
-    ks = step_indices(traj, dt_step)
-    P = np.array(model.P0(), dtype=float)
-    out, times = [P], [0.0]
-    for j in range(len(Phi)):
-        P = Phi[j] @ P @ Phi[j].T + Qd[j]
-        if (j + 1) % every == 0:
-            out.append(P)
-            times.append(float(traj.t[ks[j]] - traj.t[0] + dt_step))
-    return np.array(times), np.array(out)
 
 
 def horizontal_cep_ft(P, states: StateSet) -> np.ndarray:

@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from enrs import earth
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
+from enrs.scenario import earth
 
 __all__ = [
     "GENERAL_STATES",

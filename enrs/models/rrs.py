@@ -5,7 +5,7 @@ States (Table A.5, eqs. 3.3-3.10): the interrogator range and range-rate biases
 (random constants, surveyed minus true) and its atmospheric propagation error, a
 first-order Markov process with tau = 300 s. The atmospheric state is dimensionless
 (a fraction of range; P0 = 100 PPM^2 = 1e-10, Q = 2 sigma^2 / tau with sigma^2 = 1e-10),
-so its range error is the state times the range (see ``enrs.measurements``).
+so its range error is the state times the range (see ``enrs.models.measurements``).
 
 Values live in ``data/aiding_parameters.csv`` (truth values by default, the thesis'
 Table 5.10 filter tuning on request).

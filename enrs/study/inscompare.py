@@ -35,7 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from enrs import earth, errormap, stats
+from enrs.engine import stats
+from enrs.models import errormap
+from enrs.scenario import earth
 
 __all__ = [
     "QUANTITIES",
@@ -62,7 +64,7 @@ __all__ = [
     "figure_panels",
 ]
 
-#: Output quantities (enrs.errormap, thesis units) and their units.
+#: Output quantities (enrs.models.errormap, thesis units) and their units.
 QUANTITIES: tuple[str, ...] = tuple(errormap.OUTPUT_NAMES)
 UNITS: tuple[str, ...] = tuple(errormap.OUTPUT_UNITS)
 
@@ -259,11 +261,11 @@ def free_model(n_states: int, alignment: str = "none", variant: str = "baseline"
 
 def _trajectory(traj):
     if traj is None:
-        from enrs.profiles import build_profile
+        from enrs.scenario.profiles import build_profile
 
         return build_profile("fighter")
     if isinstance(traj, str):
-        from enrs.profiles import build_profile
+        from enrs.scenario.profiles import build_profile
 
         return build_profile(traj)
     return traj
@@ -305,7 +307,7 @@ def free_problem(model, traj=None, duration: float | None = None, dt: float = 2.
     model : ErrorModel
         Usually from :func:`free_model`.
     traj : Trajectory or str, optional
-        Default the fighter profile (``enrs.profiles.build_profile("fighter")``).
+        Default the fighter profile (``enrs.scenario.profiles.build_profile("fighter")``).
     duration : float, optional
         Simulated span (s); None = the whole profile.
     dt, output_interval : float
@@ -349,7 +351,7 @@ def exact_sigma(model, traj=None, dt_step: float = 10.0, output_interval: float 
     """Sigma of the output quantities from the propagated covariance (no sampling).
 
     ``P_{k+1} = Phi_k P_k Phi_k^T + Qd_k`` with Phi, Qd from
-    :func:`enrs.discretize.discretize_along` (F held at its mean over each step), from
+    :func:`enrs.engine.discretize.discretize_along` (F held at its mean over each step), from
     ``P_0 = model.P0()``; the quantity sigma is ``sqrt(diag(M P M^T))`` with
     ``M = errormap.output_matrix``.
 
@@ -373,7 +375,7 @@ def exact_sigma(model, traj=None, dt_step: float = 10.0, output_interval: float 
     sigma_x : ndarray (m, n)
         Sigma of the model's states.
     """
-    from enrs.discretize import discretize_along, step_indices
+    from enrs.engine.discretize import discretize_along, step_indices
 
     traj = _trajectory(traj)
     if not (dt_step > 0):

@@ -12,7 +12,7 @@ listed values) and fixed parameters::
       pr_variance_ft2: [25, 50, 100, 200, 300]
 
 Each point is executed by papermill with its parameters plus ``result_path``, the netCDF file
-the notebook must write (atomically, with :func:`enrs.results.write_atomic` or equivalent).
+the notebook must write (atomically, with :func:`enrs.study.results.write_atomic` or equivalent).
 The executed copy is kept beside it: ``<output_dir>/<point_id>/executed.ipynb`` and
 ``result.nc``. A point whose result file exists is finished and is not run again, so an
 interrupted sweep resumes where it stopped. ``point_id`` is derived from the parameters and
@@ -23,7 +23,7 @@ Points run on a Dask cluster: the scheduler at ``address`` when given, else a
 ``LocalCluster`` of ``workers`` single-threaded processes.
 
 From the command line (``enrs sweep FILE... [--address A] [--workers N]``, or
-``python -m enrs.sweep`` with the same arguments) every file is run and then collected into
+``python -m enrs.study.sweep`` with the same arguments) every file is run and then collected into
 ``<output_dir>/collected.nc``, written atomically (:func:`sweep_files`, :func:`main`).
 """
 
@@ -76,7 +76,7 @@ class SweepSpec:
     fixed : tuple of (str, value)
     grid : tuple of (str, tuple of values)
     salt : str
-        Digest of the experiment notebook and :data:`enrs.config.MODEL_VERSION`, part of every
+        Digest of the experiment notebook and :data:`enrs.study.config.MODEL_VERSION`, part of every
         point's folder name: after a change of the models or the notebook, old points are not
         reused (they stay on disk, unused) and the sweep recomputes.
     """
@@ -146,7 +146,7 @@ def load_sweep(path: str | os.PathLike, root: str | os.PathLike | None = None) -
         raise ValueError(f"sweep {raw['name']!r}: parameter(s) {sorted(clash)} both fixed and in the grid")
     fixed_items = tuple((str(k), _scalar(v, f"fixed[{k!r}]")) for k, v in sorted(fixed.items()))
     out = root / raw.get("output_dir", f"data/sweeps/{raw['name']}")
-    from enrs.config import MODEL_VERSION
+    from enrs.study.version import MODEL_VERSION
 
     salt = hashlib.sha256(notebook.read_bytes() + MODEL_VERSION.encode()).hexdigest()[:12]
     return SweepSpec(str(raw["name"]), notebook, out, fixed_items, tuple(grid_items), salt)
@@ -420,7 +420,7 @@ def _netcdf_safe(ds):
 
 def write_collected(spec: SweepSpec) -> Path:
     """Collect ``spec``'s finished points and write them atomically to :func:`collected_path`."""
-    from enrs.results import write_atomic
+    from enrs.study.results import write_atomic
 
     return write_atomic(_netcdf_safe(collect(spec)), collected_path(spec))
 
@@ -465,7 +465,7 @@ def sweep_files(files, address: str | None = None, workers: int = 2, out=None) -
 
 
 def main(argv=None) -> int:
-    """``python -m enrs.sweep FILE... [--address A] [--workers N]``; returns the exit status."""
+    """``python -m enrs.study.sweep FILE... [--address A] [--workers N]``; returns the exit status."""
     ap = argparse.ArgumentParser(prog="enrs sweep", description="Run papermill sweeps and collect them.")
     ap.add_argument("files", nargs="+", help="sweep YAML file(s), e.g. sweeps/r_tuning.yaml")
     ap.add_argument("--address", help="Dask scheduler address (default: a local cluster)")

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from enrs import earth
+from enrs.scenario import earth
 
 __all__ = [
     "skew",

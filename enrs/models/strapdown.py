@@ -1,7 +1,7 @@
 """Nonlinear strapdown navigation used to verify the linear LN-93 error model (Table B.1).
 
 Mechanization (ECEF, exact; Titterton & Weston 2004, sec. 3.5.3), with WGS-84 normal
-gravity (gravitation plus centrifugal, :func:`enrs.earth.normal_gravity`, along the
+gravity (gravitation plus centrifugal, :func:`enrs.scenario.earth.normal_gravity`, along the
 ellipsoid normal)::
 
     r_dot = v + c_h u,     v_dot = C_be f_b + g(r) - 2 Omega x v + c_v u,
@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from enrs import earth, frames
+from enrs.scenario import earth, frames
 
 __all__ = [
     "NSTATE",

@@ -15,7 +15,7 @@ Schema (dims ``run``, ``time``, ``state``, ``quantity``)
   ``enrs_version``, ``model_version``, ``precision``, ``seconds``, ``n_updates``.
 
 Files live under ``data/results/<NAME>-<key>.nc``, where the key hashes the configuration
-(with its run count and seed) and :data:`enrs.config.MODEL_VERSION`; a finished
+(with its run count and seed) and :data:`enrs.study.config.MODEL_VERSION`; a finished
 configuration is loaded, not recomputed. Files are written to a temporary name in the same
 directory and moved into place with ``os.replace``, so a reader never sees half a file.
 """
@@ -29,12 +29,13 @@ from pathlib import Path
 import numpy as np
 
 import enrs
-from enrs.config import MODEL_VERSION, Config
+from enrs.study.config import Config
+from enrs.study.version import MODEL_VERSION
 
 __all__ = ["RESULTS_DIR", "to_dataset", "write_atomic", "result_path", "load_or_run", "load_result"]
 
 #: Where generated result files go (ignored by git, see data/results/.gitignore).
-RESULTS_DIR = Path(__file__).resolve().parents[1] / "data" / "results"
+RESULTS_DIR = Path(__file__).resolve().parents[2] / "data" / "results"
 
 
 def to_dataset(mc, cfg: Config | None = None):
@@ -127,7 +128,7 @@ def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory
     force : bool
         Recompute even if the file exists.
     problem : enrs.engine.Problem, optional
-        A pre-built problem for ``cfg`` (default: :func:`enrs.config.build_problem`).
+        A pre-built problem for ``cfg`` (default: :func:`enrs.study.config.build_problem`).
 
     Returns
     -------
@@ -136,7 +137,7 @@ def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory
         True when loaded from the file.
     """
     from enrs import engine
-    from enrs.config import build_problem
+    from enrs.study.problem import build_problem
 
     path = result_path(cfg, directory)
     if path.is_file() and not force:

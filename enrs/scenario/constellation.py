@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from enrs import earth
+from enrs.scenario import earth
 
 __all__ = [
     "CONSTELLATION_CSV",
@@ -59,7 +59,7 @@ __all__ = [
     "select",
 ]
 
-CONSTELLATION_CSV = Path(__file__).resolve().parents[1] / "data" / "gps_constellation.csv"
+CONSTELLATION_CSV = Path(__file__).resolve().parents[2] / "data" / "gps_constellation.csv"
 GM_GPS = 3.986005e14 * earth.FT_PER_M**3  #: ft^3/s^2 (GPS ICD-200 value)
 A_GPS = 26559.7e3 * earth.FT_PER_M  #: ft
 INCLINATION = np.radians(55.0)

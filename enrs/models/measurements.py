@@ -7,7 +7,7 @@ measures (the true geometry plus the sensor's errors). The true range cancels; w
 is a nonlinear function ``z = h_k(x)`` of the error states over the reference geometry at
 trajectory sample ``k``:
 
-* user: indicated = true + ``dr_U``, ``dv_U`` from the INS states (:mod:`enrs.errormap`);
+* user: indicated = true + ``dr_U``, ``dv_U`` from the INS states (:mod:`enrs.models.errormap`);
 * site/SV: nominal = true + ``dX_S`` (survey / ephemeris error states, ECEF);
 * RRS range (eqs. 3.11-3.18)::
 
@@ -66,8 +66,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from enrs.errormap import USER_STATES, user_error_maps
-from enrs.states import StateSet
+from enrs.models.errormap import USER_STATES, user_error_maps
+from enrs.models.states import StateSet
 
 __all__ = [
     "ScenarioGeometry",
@@ -101,7 +101,7 @@ class ScenarioGeometry:
     Parameters
     ----------
     scenario : object
-        An :class:`enrs.scenario.Scenario` or any object with: the trajectory as ``traj`` or
+        An :class:`enrs.scenario.build.Scenario` or any object with: the trajectory as ``traj`` or
         ``trajectory``; for SV measurements ``sv_state(k, channel) -> (r_ecef, v_ecef)`` and,
         optionally, ``sv_visible(k, channel)`` (else an SV counts as visible above the
         selection's elevation mask ``selection.mask_deg``, or always when there is none); for
@@ -147,7 +147,7 @@ class ScenarioGeometry:
         return np.asarray(self.traj.r_ecef[k], float), np.asarray(self.traj.v_ecef[k], float)
 
     def maps(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(Mp, Mv), each (3, 7) over :data:`enrs.errormap.USER_STATES`, cached per sample."""
+        """(Mp, Mv), each (3, 7) over :data:`enrs.models.errormap.USER_STATES`, cached per sample."""
         m = self._maps.get(k)
         if m is None:
             m = self._maps[k] = user_error_maps(self.traj, k)

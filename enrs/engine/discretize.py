@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
+from enrs.engine.threads import blas_threads as _blas_threads
+
 __all__ = ["van_loan", "discretize_diagonal", "discretize"]
 
 
@@ -211,54 +213,6 @@ def _step_means(model, traj, ks, stride):
     Fm = np.einsum("s,ksij->kij", w, F.reshape(len(ks), stride + 1, n, n))
     Qm = np.einsum("s,ksij->kij", w, np.broadcast_to(Q, F.shape).reshape(len(ks), stride + 1, n, n))
     return Fm, Qm
-
-
-def _openblas_controls():
-    """(get, set) function pairs of every OpenBLAS loaded in this process (Linux; else empty)."""
-    import ctypes
-
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ".so" in ln}
-    except OSError:
-        return []
-    out = []
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for suffix in ("", "64_"):
-            for prefix in ("scipy_openblas", "openblas"):
-                get = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
-                put = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
-                if get is not None and put is not None:
-                    out.append((get, put))
-    return out
-
-
-class _blas_threads:
-    """Context manager: limit the loaded OpenBLAS libraries to ``n`` threads (best effort).
-
-    The discretization runs thousands of exponentials of 20-50-state matrices; on a shared
-    two-core machine OpenBLAS threading made them about 50 times slower than one thread.
-    """
-
-    def __init__(self, n: int | None):
-        self.n = n
-        self.saved: list = []
-
-    def __enter__(self):
-        if self.n is not None:
-            for get, put in _openblas_controls():
-                self.saved.append((put, get()))
-                put(int(self.n))
-        return self
-
-    def __exit__(self, *exc):
-        for put, old in self.saved:
-            put(old)
-        return False
 
 
 def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: int = 512,

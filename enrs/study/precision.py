@@ -29,7 +29,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from enrs.config import Config, load_config, parse_config
+from enrs.study.config import Config, load_config, parse_config
 
 __all__ = [
     "CLOCK_BIAS_STATES",
@@ -69,7 +69,7 @@ def full_order_dgps_config(runs: int = 10, seed: int = 1991) -> Config:
         Q_filter_add={},
         runs=int(runs),
         seed=int(seed),
-        notes=["Built by enrs.precision.full_order_dgps_config for the sec. 5.1.1 experiment."],
+        notes=["Built by enrs.study.precision.full_order_dgps_config for the sec. 5.1.1 experiment."],
     )
     return parse_config(d, FULL_ORDER_DGPS)
 
@@ -121,7 +121,7 @@ def precision_study(
     ----------
     cfg : Config or str
         A configuration with a receiver clock (a name is loaded with
-        :func:`enrs.config.load_config`; :data:`FULL_ORDER_DGPS` builds
+        :func:`enrs.study.config.load_config`; :data:`FULL_ORDER_DGPS` builds
         :func:`full_order_dgps_config`).
     runs : int
         Monte Carlo runs (>= 2).
@@ -148,8 +148,9 @@ def precision_study(
     """
     import xarray as xr
 
-    from enrs import engine, stats
-    from enrs.config import build_problem
+    from enrs import engine
+    from enrs.engine import stats
+    from enrs.study.problem import build_problem
 
     if isinstance(cfg, str):
         cfg = full_order_dgps_config() if cfg == FULL_ORDER_DGPS else load_config(cfg)

@@ -30,7 +30,6 @@ the initial variances of the receiver-clock states of truth and filter (section 
 from __future__ import annotations
 
 import hashlib
-import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -39,9 +38,10 @@ from typing import Any
 
 import yaml
 
+from enrs.study.version import MODEL_VERSION
+
 __all__ = [
     "CONFIG_DIR",
-    "MODEL_VERSION",
     "MODEL_BLOCKS",
     "MEASUREMENTS",
     "PROFILES",
@@ -51,47 +51,11 @@ __all__ = [
     "list_configs",
     "load_config",
     "parse_config",
-    "build_problem",
     "config_summary",
 ]
 
 #: Directory of the thesis' configurations.
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
-
-#: Modules that cannot change a cached result: presentation, and analyses that do not go
-#: through the results cache (Appendix C, the precision study).
-_NOT_IN_CACHED_RESULTS = {
-    "report.py", "sweep.py", "cli.py", "experiment.py", "chapters.py", "inscompare.py", "precision.py",
-    "__init__.py",
-}
-
-
-def _model_version(root: Path | None = None) -> str:
-    """A digest of every source and data file that can change a result.
-
-    The digest covers the package's computing modules (scenario, models, discretization,
-    measurements, engine, statistics) and the model data files (parameters, profiles, the
-    constellation and the sites). It is part of the results cache key, so a result file made
-    by other code or other parameters is never reused: no hand-bumped version to forget.
-    """
-    import hashlib
-
-    root = Path(__file__).resolve().parents[1] if root is None else Path(root)
-    pkg = root / "enrs"
-    data = root / "data"
-    files = sorted(p for p in pkg.rglob("*.py") if p.name not in _NOT_IN_CACHED_RESULTS)
-    files += sorted(p for ext in ("*.csv", "*.yaml") for p in data.glob(ext))
-    files += sorted((data / "profiles").glob("*.yaml"))
-    h = hashlib.sha256()
-    for f in files:
-        h.update(str(f.relative_to(pkg.parent)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
-#: Digest of the result-computing code and data (see :func:`_model_version`); part of the
-#: results cache key (enrs.results), so stale result files are never reused.
-MODEL_VERSION = _model_version()
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 #: Model-block names -> (module, factory, keyword arguments). INS blocks are subsets of the
 #: LN-93 model (Tables A.1-A.4, A.7-A.8); aiding blocks the RRS/GPS/DGPS models (Tables A.5,
@@ -112,7 +76,7 @@ MODEL_BLOCKS: dict[str, tuple[str, str, dict]] = {
 _CHANNEL_KIND = {"RRS26": "transponder", "GPS30": "sv", "DGPS22": "sv", "GPS2": "sv", "DGPS2": "sv",
                  "RRS2": "transponder"}
 
-#: Configuration measurement names -> names in enrs.measurements.MEASUREMENTS.
+#: Configuration measurement names -> names in enrs.models.measurements.MEASUREMENTS.
 MEASUREMENTS: dict[str, str] = {
     "range": "rrs_range",  # eqs. 3.11-3.18, R = 4 ft^2 every 6 s
     "range_rate": "rrs_range_rate",  # eqs. 4.21-4.30, R = 0.09 ft^2/s^2 every 6 s
@@ -421,151 +385,6 @@ def load_config(name_or_path: str | Path, directory: Path | str | None = None) -
     if p.stem != cfg.name and p.parent == (Path(directory) if directory else CONFIG_DIR):
         raise ValueError(f"{p.name}: name {cfg.name!r} differs from the file name")
     return cfg
-
-
-# ---------------------------------------------------------------------------
-# Registry: configuration -> engine Problem (lazy imports)
-# ---------------------------------------------------------------------------
-def _make_block(spec: BlockSpec):
-    module, factory, kw = MODEL_BLOCKS[spec.block]
-    try:
-        mod = importlib.import_module(module)
-    except ImportError as exc:
-        raise ValueError(f"model block {spec.block}: module {module} is not available ({exc})") from None
-    fn = getattr(mod, factory, None)
-    if fn is None:
-        raise ValueError(f"model block {spec.block}: {module}.{factory} does not exist")
-    if "states" in kw:  # LN-93 subsets: the model has no tuning table (Table 5.9 is in Q_filter_add)
-        if spec.tuning != "truth":
-            raise ValueError(f"block {spec.block}: INS blocks take tuning 'truth' "
-                             "(Table 5.9 goes in Q_filter_add)")
-        return fn(getattr(mod, kw["states"])), mod
-    return fn(tuning=spec.tuning, **kw), mod
-
-
-def _annotate(spec: BlockSpec, model, mod, q_override: tuple, clock_scale: float, q_add: tuple = ()):
-    """Wrap a block so the engine finds its channels and clock states by duck typing."""
-    from enrs.engine import TunedModel
-
-    names = model.states
-    chan_fn = getattr(mod, "channel_state_names", None)
-    clock = ()
-    if clock_scale != 1.0:
-        clock = tuple(n for n in getattr(mod, "CLOCK_STATE_NAMES", ()) if n in names)
-    q = tuple((n, v) for n, v in q_override if n in names)
-    qa = tuple((n, v) for n, v in q_add if n in names)
-    return TunedModel(
-        model, Q_override=q, Q_add=qa, P0_scale=tuple((n, clock_scale) for n in clock),
-        channel_fn=(None if chan_fn is None else _ChannelNames(chan_fn, names.names)),
-        channel_kind=_CHANNEL_KIND.get(spec.block),
-    )
-
-
-@dataclass(frozen=True)
-class _ChannelNames:
-    """channel -> the block's states of that channel (only those the block has)."""
-
-    fn: Any
-    names: tuple
-
-    def __call__(self, channel: int) -> list[str]:
-        try:
-            full = self.fn(channel)
-        except (ValueError, TypeError):
-            return []
-        return [n for n in full if n in self.names]
-
-
-def _scenario(profile: str):
-    try:
-        from enrs import scenario as _sc
-    except ImportError as exc:
-        raise ValueError(f"profile {profile}: enrs.scenario is not available ({exc})") from None
-    for fn in ("build_scenario", "load_scenario", "scenario_for", "get_scenario"):
-        if hasattr(_sc, fn):
-            return getattr(_sc, fn)(profile)
-    if hasattr(_sc, "Scenario") and hasattr(_sc.Scenario, "build"):
-        return _sc.Scenario.build(profile)
-    raise ValueError("enrs.scenario has no scenario builder")
-
-
-def _sv_events(sc) -> tuple:
-    """The scenario's SV changes as engine events (time, channel, "sv")."""
-    evs = getattr(sc, "sv_events", None)
-    if evs is None:
-        evs = getattr(sc, "events", ()) or ()
-    out = []
-    for ev in evs:
-        t = getattr(ev, "t", getattr(ev, "time", None))
-        if t is None or getattr(ev, "old", "") is None:  # the initial assignment is no change
-            continue
-        out.append((float(t), int(ev.channel), "sv"))
-    return tuple(out)
-
-
-def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
-    """Resolve ``cfg`` into an :class:`enrs.engine.Problem` (imports the models lazily).
-
-    Parameters
-    ----------
-    cfg : Config
-    check_psd : bool
-        Record the smallest eigenvalue of the normalized P at the stored times.
-    scenario : Scenario, optional
-        Use this scenario instead of building the one of ``cfg.profile``.
-    """
-    from enrs.engine import MeasurementSlot, Problem
-    from enrs.models.base import CompositeModel
-
-    scale = float(cfg.clock_variance_scale)
-    qf = tuple(cfg.Q_filter)
-    truth_blocks = []
-    for spec in cfg.truth:
-        m, mod = _make_block(spec)
-        truth_blocks.append(_annotate(spec, m, mod, (), scale))
-    filt_blocks = []
-    for spec in cfg.filter:
-        m, mod = _make_block(spec)
-        filt_blocks.append(_annotate(spec, m, mod, qf, scale, tuple(cfg.Q_filter_add)))
-    truth = CompositeModel(f"{cfg.name} truth", tuple(truth_blocks))
-    filt = CompositeModel(f"{cfg.name} filter", tuple(filt_blocks))
-    for key, pairs in (("Q_filter", qf), ("Q_filter_add", cfg.Q_filter_add)):
-        missing = [n for n, _ in pairs if n not in filt.states]
-        if missing:
-            raise ValueError(f"config {cfg.name}: {key} names unknown filter state {missing[0]!r}")
-    if scale != 1.0 and not any(b.P0_scale for b in filt_blocks):
-        raise ValueError(f"config {cfg.name}: clock_variance_scale set but the filter has no clock states")
-    sc = scenario if scenario is not None else _scenario(cfg.profile)
-    traj = getattr(sc, "trajectory", None) or getattr(sc, "traj", None)
-    if traj is None:
-        raise ValueError(f"scenario of profile {cfg.profile} has no trajectory")
-    try:
-        meas_mod = importlib.import_module("enrs.measurements")
-    except ImportError as exc:
-        raise ValueError(f"enrs.measurements is not available ({exc})") from None
-    slots = []
-    for ms in cfg.measurements:
-        try:
-            meas = meas_mod.build_measurement(MEASUREMENTS[ms.name], sc, truth.states, filt.states,
-                                              **dict(ms.options))
-        except TypeError as exc:
-            raise ValueError(f"measurement {ms.name}: bad options {dict(ms.options)} ({exc})") from None
-        R_t = float(ms.R_truth) if ms.R_truth is not None else float(meas.R)
-        R_f = float(ms.R_filter) if ms.R_filter is not None else R_t
-        slots.append(MeasurementSlot(meas, R_t, R_f))
-    output_fn = output_names = None
-    try:
-        from enrs import errormap
-
-        output_fn, output_names = errormap.output_matrix, tuple(errormap.OUTPUT_NAMES)
-    except ImportError:
-        output_fn, output_names = None, ()
-    return Problem(
-        name=cfg.name, traj=traj, truth=truth, filt=filt, measurements=tuple(slots), dt=float(cfg.dt),
-        output_interval=float(cfg.output_interval), duration=cfg.duration, precision=cfg.precision,
-        events=_sv_events(sc), output_fn=output_fn, output_names=output_names or (),
-        check_psd=check_psd,
-    )
 
 
 def config_summary(cfg: Config) -> dict:

@@ -1,13 +1,13 @@
 """One sweep point: a configuration with overrides -> its Chapter V table row and 95% intervals.
 
 ``notebooks/experiment.ipynb`` is a thin wrapper around :func:`run_point` and
-:func:`write_point`; :mod:`enrs.sweep` executes it once per grid point.
+:func:`write_point`; :mod:`enrs.study.sweep` executes it once per grid point.
 
 The pseudorange noise variance the *filter* assumes (Table 5.13: 300 ft^2 for the 69-state
 NRS, 30 ft^2 for the 48-state ENRS and 22-state DGPS filters, while the truth keeps 9 ft^2)
-is not a key of :meth:`enrs.config.Config.with_overrides` (it sits inside the measurement
+is not a key of :meth:`enrs.study.config.Config.with_overrides` (it sits inside the measurement
 list), so :func:`experiment_config` rebuilds the configuration's plain-data form with the
-new ``R_filter`` and validates it again with :func:`enrs.config.parse_config`.
+new ``R_filter`` and validates it again with :func:`enrs.study.config.parse_config`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from enrs.config import Config, load_config, parse_config
+from enrs.study.config import Config, load_config, parse_config
 
 __all__ = ["PSEUDORANGE_MEASUREMENTS", "THESIS_PR_VARIANCE_FT2", "experiment_config", "run_point",
            "write_point"]
@@ -90,7 +90,7 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
         Worker processes of the Monte Carlo (results do not depend on it).
     level : float
         Confidence level of the chi-square interval of each temporal average of sigma_true
-        (:func:`enrs.stats.sigma_true_ci`, conservative for a temporal average).
+        (:func:`enrs.engine.stats.sigma_true_ci`, conservative for a temporal average).
 
     Returns
     -------
@@ -104,8 +104,10 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
     """
     import xarray as xr
 
-    from enrs import engine, stats
-    from enrs.config import MODEL_VERSION, build_problem
+    from enrs import engine
+    from enrs.engine import stats
+    from enrs.study.problem import build_problem
+    from enrs.study.version import MODEL_VERSION
 
     cfg = experiment_config(config, runs, seed, duration_s, pr_variance_ft2)
     t0 = time.perf_counter()
@@ -140,9 +142,9 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
 
 
 def write_point(ds, result_path: str | Path | None) -> Path | None:
-    """Write a point's Dataset atomically (:func:`enrs.results.write_atomic`); None writes nothing."""
+    """Write a point's Dataset atomically (:func:`enrs.study.results.write_atomic`); None writes nothing."""
     if result_path is None:
         return None
-    from enrs.results import write_atomic
+    from enrs.study.results import write_atomic
 
     return write_atomic(ds, result_path)

@@ -37,7 +37,7 @@ __all__ = [
     "table_row",
 ]
 
-#: Output quantity (enrs.errormap.OUTPUT_NAMES) -> key of the table row (units in the key).
+#: Output quantity (enrs.models.errormap.OUTPUT_NAMES) -> key of the table row (units in the key).
 TABLE_KEYS = {
     "latitude": "latitude_ft",
     "longitude": "longitude_ft",
@@ -137,7 +137,7 @@ def summarize(ds, t_start: float | None = None, printed: bool = False):
     Parameters
     ----------
     ds : xarray.Dataset
-        As written by :func:`enrs.results.to_dataset` (dims run, time, state, quantity).
+        As written by :func:`enrs.study.results.to_dataset` (dims run, time, state, quantity).
     t_start : float, optional
         Average only from this time on.
     printed : bool

@@ -22,7 +22,7 @@ Method
    interpolant, which gives the state at any time.
 3. The specific force follows from the navigation equation in ENU
    (Titterton & Weston eq. 3.71, with the same normal gravity as
-   :mod:`enrs.earth`):
+   :mod:`enrs.scenario.earth`):
    ``f_n = dv_n/dt + (2 w_ie_n + w_en_n) x v_n - g_n`` with ``dv_n/dt``
    differentiated analytically from the channels.
 4. Attitude is coordinated flight: zero sideslip and zero angle of attack (the
@@ -74,7 +74,7 @@ import yaml
 from scipy.integrate import OdeSolution, solve_ivp
 from scipy.optimize import brentq
 
-from enrs import earth, frames
+from enrs.scenario import earth, frames
 
 __all__ = [
     "Trajectory",
@@ -90,7 +90,7 @@ __all__ = [
     "smoothstep",
 ]
 
-PROFILE_DIR = Path(__file__).resolve().parents[1] / "data" / "profiles"
+PROFILE_DIR = Path(__file__).resolve().parents[2] / "data" / "profiles"
 PROFILE_NAMES = ("fighter", "straight", "racetrack")
 
 _G_CMD = earth.G0  # gravity used to turn bank/load-factor commands into turn rates (commands only)

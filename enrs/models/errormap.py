@@ -14,7 +14,7 @@ Definitions (LN-93 error model, Table A.1; frames in docs/architecture.md)
   true frame (``V_c^c = V^t + dV``); ``dh``: indicated minus true ellipsoidal height.
 
 To first order in the errors these give (exact WGS-84 radii ``R_N`` meridian, ``R_E``
-prime vertical, from :mod:`enrs.earth`):
+prime vertical, from :mod:`enrs.scenario.earth`):
 
 * ECEF position error of the indicated position,
   ``dr_e = C_n^e [(R_E+h) dtheta_N, -(R_N+h) dtheta_E, dh]``
@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from enrs import earth
-from enrs.frames import C_nt, skew
-from enrs.states import StateSet
+from enrs.models.states import StateSet
+from enrs.scenario import earth
+from enrs.scenario.frames import C_nt, skew
 
 __all__ = [
     "INS_STATES",

@@ -3,7 +3,7 @@
 Nothing here changes a result: the functions read the configurations, the model registries
 and the measurement objects, and assemble what the chapter notebooks show (the map of the
 twelve filters, the Table 5.13 starting-guess rule, a small order-reduction demonstration
-on the engine, Jacobian checks). The module is listed in ``enrs.config._PRESENTATION``.
+on the engine, Jacobian checks). It is outside the results digest (``enrs.study.version``).
 
 * :func:`block_states`, :func:`config_states`, :func:`filter_map` -- state counts of every
   configured truth and filter model, from the registries (no scenario, no Monte Carlo).
@@ -24,8 +24,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from enrs.config import MODEL_BLOCKS, Config, list_configs, load_config
-from enrs.states import State, StateSet
+from enrs.models.states import State, StateSet
+from enrs.study.config import MODEL_BLOCKS, Config, list_configs, load_config
 
 __all__ = [
     "THESIS_ORDER",
@@ -51,7 +51,7 @@ THESIS_ORDER = ("128-NRS", "97-NRS", "69-NRS", "89-ENRS", "48-ENRS-P", "22-DGPS-
                 "46-CIRIS-P", "46-CIRIS-1", "46-CIRIS-2", "48-ENRS")
 
 def block_states(block: str) -> StateSet:
-    """The state set of a model block of :data:`enrs.config.MODEL_BLOCKS` (``"INS41"``, ``"DGPS22"``).
+    """The state set of a model block of :data:`enrs.study.config.MODEL_BLOCKS` (``"INS41"``, ``"DGPS22"``).
 
     INS blocks are the LN-93 subsets (Tables A.1-A.4, A.7-A.8); aiding blocks are built with
     their truth tuning (the state set does not depend on the tuning).
@@ -258,8 +258,7 @@ def reduction_demo(runs: int = 40, seed: int = 1, span: float = 3600.0, sigma_m:
     dict: ``times`` (s) and, per filter label, a dict with ``sigma_true`` and ``sigma_filter``
     of ``p`` (ft) over time and their temporal averages after the first 10 minutes.
     """
-    from enrs import stats
-    from enrs.engine import MeasurementSlot, Problem, run_monte_carlo
+    from enrs.engine import MeasurementSlot, Problem, run_monte_carlo, stats
     from enrs.models.base import CompositeModel, ConstantModel
 
     if not (sigma_m > 0 and tau_m > 0 and q_p >= 0 and R > 0):

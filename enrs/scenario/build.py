@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from enrs.constellation import SelectionHistory, SVEvent, load_constellation, select
-from enrs.profiles import Trajectory, build_profile
-from enrs.transponders import Transponders, load_transponders
+from enrs.scenario.constellation import SelectionHistory, SVEvent, load_constellation, select
+from enrs.scenario.profiles import Trajectory, build_profile
+from enrs.scenario.transponders import Transponders, load_transponders
 
 __all__ = ["Scenario", "build_scenario"]
 

@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from enrs import earth
+from enrs.scenario import earth
 
 __all__ = ["TRANSPONDERS_CSV", "MASK_DEG", "MAX_RANGE_NMI", "Site", "Transponders", "load_transponders"]
 
-TRANSPONDERS_CSV = Path(__file__).resolve().parents[1] / "data" / "transponders.csv"
+TRANSPONDERS_CSV = Path(__file__).resolve().parents[2] / "data" / "transponders.csv"
 MASK_DEG = 0.0
 MAX_RANGE_NMI = 150.0
 

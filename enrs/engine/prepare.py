@@ -1,0 +1,229 @@
+"""Preparation, once per configuration: discretization, schedule, events, output matrices.
+
+:func:`prepare` turns a :class:`~enrs.engine.problem.Problem` into a :class:`Prepared`, shared
+by every run (and inherited by forked workers): Phi_k, Qd_k block by block along the profile
+(the filter's from its own F and tuned Qc), the measurement epochs, the SV-change resets and
+the output-quantity matrices.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from enrs.engine.discretize import discretize, discretize_along, step_indices
+from enrs.engine.problem import Problem, _check_psd, psd_sqrt
+from enrs.engine.threads import blas_threads
+
+
+@dataclass
+class _BlockDisc:
+    """Discretization of one diagonal block: Phi and Qd (or its square root)."""
+
+    sl: slice
+    phi: np.ndarray  # (nb, nb) if constant else (n_steps, nb, nb)
+    q: np.ndarray  # Qd (filter) or sqrt(Qd) (truth), same shapes
+    varying: bool
+    diag: bool  # Phi and Qd diagonal at every step: elementwise propagation
+
+    def at(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.varying:
+            return self.phi[j], self.q[j]
+        return self.phi, self.q
+
+
+def assemble_step(disc: Sequence[_BlockDisc], j: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The full (n, n) Phi and Qd (or sqrt(Qd) for the truth) of step ``j`` from the blocks.
+
+    The engine itself propagates block by block; this assembled form serves comparisons with
+    other filter implementations (tests, the filterpy benchmark).
+    """
+    Phi = np.zeros((n, n))
+    Q = np.zeros((n, n))
+    for b in disc:
+        phi, q = b.at(j)
+        Phi[b.sl, b.sl] = phi
+        Q[b.sl, b.sl] = q
+    return Phi, Q
+
+
+def _blocks(model) -> list[tuple[slice, Any]]:
+    if hasattr(model, "blocks") and hasattr(model, "block_slices"):
+        return list(zip(model.block_slices(), model.blocks, strict=True))
+    return [(slice(0, len(model.states)), model)]
+
+
+def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtype) -> list[_BlockDisc]:
+    """Phi and Qd (or sqrt Qd) of each diagonal block of ``model`` over the propagation grid.
+
+    Time-invariant blocks are discretized once; time-varying ones (the INS) for every step
+    by :func:`enrs.engine.discretize.discretize_along` (exact for F and Qc held over the step at
+    their mean over the trajectory samples it spans; cached per model, profile and step).
+    """
+    out = []
+    k0 = int(ks[0])
+    for sl, block in _blocks(model):
+        # A tuning override replaces a diagonal entry; refuse one that breaks PSD.
+        _check_psd(np.asarray(block.Qc(traj, k0), float), f"Qc of {block.states.label}")
+        if block.time_invariant:
+            F0 = np.asarray(block.F(traj, k0), float)
+            phi, qd = discretize(F0, np.asarray(block.Qc(traj, k0), float), dt)
+        else:
+            Phi_all, Qd_all = discretize_along(block, traj, dt)  # cached per model, profile, step
+            first = int(np.searchsorted(step_indices(traj, dt), k0))
+            if first + len(ks) > len(Phi_all):
+                raise ValueError(f"{block.states.label}: the trajectory is too short for {len(ks)} steps "
+                                 f"of {dt} s")
+            phi, qd = Phi_all[first:first + len(ks)], Qd_all[first:first + len(ks)]
+        q = psd_sqrt(qd) if sqrt_q else qd
+        nb = phi.shape[-1]
+        eye = np.eye(nb, dtype=bool)
+        diag = not (phi[..., ~eye].any() or q[..., ~eye].any())
+        out.append(_BlockDisc(sl, np.asarray(phi, dtype=dtype), np.asarray(q, dtype=dtype),
+                              not block.time_invariant, diag))
+    return out
+
+
+def _event_fields(ev) -> tuple[float, int, str | None]:
+    if isinstance(ev, (tuple, list)):
+        return float(ev[0]), int(ev[1]), (str(ev[2]) if len(ev) > 2 else None)
+    t = getattr(ev, "time", getattr(ev, "t", None))
+    if t is None or not hasattr(ev, "channel"):
+        raise ValueError(f"event {ev!r} has no time/channel")
+    return float(t), int(ev.channel), getattr(ev, "kind", None)
+
+
+def _channel_blocks(model, channel: int, kind: str | None) -> list[tuple[Any, list[str]]]:
+    """(block, state names) of every block that owns states of ``channel``.
+
+    Duck typing: a block with ``channel_state_names(channel)`` owns channel
+    states; if both the event and the block carry a kind (``event.kind``,
+    ``block.channel_kind``) they must match, so an SV change never touches a
+    transponder block.
+    """
+    found = []
+    for _, block in _blocks(model):
+        fn = getattr(block, "channel_state_names", None)
+        if fn is None:
+            continue
+        bkind = getattr(block, "channel_kind", None)
+        if kind is not None and bkind is not None and kind != bkind:
+            continue
+        names = list(fn(channel))
+        if names:
+            found.append((block, names))
+    return found
+
+
+@dataclass
+class _Epoch:
+    slot: int  # index into problem.measurements
+    epoch: int  # epoch number of that measurement
+    k: int  # trajectory sample
+    channels: tuple[int, ...]
+
+
+@dataclass
+class _Reset:
+    truth_idx: np.ndarray  # indices into truth states
+    truth_sqrtP0: np.ndarray
+    filt_idx: np.ndarray  # indices into filter states
+    filt_P0: np.ndarray
+    channel: int
+
+
+class Prepared:
+    """Everything shared by the runs of one problem (built once, read-only)."""
+
+    def __init__(self, problem: Problem):
+        p = problem
+        self.problem = p
+        traj = p.traj
+        t = np.asarray(traj.t, dtype=float)
+        t0 = float(t[0])
+        span = float(t[-1] - t0) if p.duration is None else float(p.duration)
+        if span <= 0 or span > float(t[-1] - t0) + 1e-9:
+            raise ValueError(f"duration {p.duration!r} s is outside the trajectory span {t[-1] - t0:.6g} s")
+        self.n_steps = int(math.floor(span / p.dt + 1e-9))
+        self.times = t0 + p.dt * np.arange(self.n_steps + 1)
+        self.k_grid = np.array([traj.index_at(tt) for tt in self.times], dtype=int)
+        self.fdtype = np.float32 if p.precision == "float32" else np.float64
+        # Discretization: truth keeps sqrt(Qd) for sampling; filter keeps Qd (its own F and tuned Qc).
+        ks = self.k_grid[:-1] if self.n_steps else self.k_grid[:1]
+        self.truth_disc = _discretize_model(p.truth, traj, ks, p.dt, True, np.float64)
+        self.filt_disc = _discretize_model(p.filt, traj, ks, p.dt, False, self.fdtype)
+        self.n_t = len(p.truth.states)
+        self.n_f = len(p.filt.states)
+        self.map = p.truth.states.map_to(p.filt.states)
+        P0t = np.asarray(p.truth.P0(), float)
+        P0f = np.asarray(p.filt.P0(), float)
+        _check_psd(P0t, "truth P0")
+        _check_psd(P0f, "filter P0")
+        self.sqrtP0_truth = psd_sqrt(P0t)
+        self.P0_filt = P0f.astype(self.fdtype)
+        # Output steps.
+        stride = int(round(p.output_interval / p.dt))
+        self.out_steps = np.arange(0, self.n_steps + 1, stride)
+        self.out_times = self.times[self.out_steps]
+        self.out_index = {int(j): i for i, j in enumerate(self.out_steps)}
+        # Measurement schedule (visibility is the same in every run).
+        self.schedule: dict[int, list[_Epoch]] = {}
+        self.n_epochs: list[int] = []
+        self.n_channels: list[int] = []
+        for m, slot in enumerate(p.measurements):
+            stride_m = int(round(float(slot.meas.interval_s) / p.dt))
+            e = 0
+            cmax = 0
+            for j in range(stride_m, self.n_steps + 1, stride_m):
+                k = int(self.k_grid[j])
+                chans = tuple(int(c) for c in slot.meas.channels(k))
+                if any(c < 0 for c in chans):
+                    raise ValueError(f"{slot.meas.name}: negative channel id in {chans}")
+                self.schedule.setdefault(j, []).append(_Epoch(m, e, k, chans))
+                cmax = max([cmax] + [c + 1 for c in chans])
+                e += 1
+            self.n_epochs.append(e)
+            self.n_channels.append(cmax)
+        # Events -> resets at the first grid step at or after the event time.
+        self.resets: dict[int, list[_Reset]] = {}
+        for ev in p.events:
+            te, ch, kind = _event_fields(ev)
+            j = int(math.ceil((te - t0) / p.dt - 1e-9))
+            if j < 1 or j > self.n_steps:
+                continue
+            tnames: list[str] = []
+            for _block, names in _channel_blocks(p.truth, ch, kind):
+                tnames.extend(names)
+            if not tnames:
+                continue
+            tidx = p.truth.states.indices(tnames)
+            fnames = [n for n in tnames if n in p.filt.states]
+            fidx = p.filt.states.indices(fnames) if fnames else np.zeros(0, int)
+            self.resets.setdefault(j, []).append(
+                _Reset(tidx, psd_sqrt(P0t[np.ix_(tidx, tidx)]), fidx,
+                       P0f[np.ix_(fidx, fidx)].astype(self.fdtype), ch)
+            )
+        # Output matrices at the stored times.
+        self.output_names = tuple(p.output_names)
+        if p.output_fn is not None:
+            ks = self.k_grid[self.out_steps]
+            self.M_f = np.stack([np.asarray(p.output_fn(traj, int(k), p.filt.states), float) for k in ks])
+            self.M_t = np.stack([np.asarray(p.output_fn(traj, int(k), p.truth.states), float) for k in ks])
+            if not self.output_names:
+                self.output_names = tuple(f"q{i}" for i in range(self.M_f.shape[1]))
+        else:
+            self.M_f = self.M_t = None
+
+    @property
+    def n_updates(self) -> int:
+        return sum(len(e.channels) for lst in self.schedule.values() for e in lst)
+
+
+def prepare(problem: Problem) -> Prepared:
+    """Discretize and schedule ``problem`` once (see :class:`Prepared`)."""
+    with blas_threads(1):
+        return Prepared(problem)

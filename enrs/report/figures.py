@@ -1,0 +1,284 @@
+"""Figures: the appendix panel style and the thesis' figure set of Appendices D-K.
+
+Each panel shows the mean error (D.1), the mean error +/- sigma_true (D.2) and
+0 +/- sigma_filter (:func:`plot_panel`); :func:`appendix_figures` builds a filter's set from
+the states its result has; :func:`consistency_table` summarizes sigma_filter / sigma_true.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+#: One consistent style for every appendix panel (the thesis' three traces).
+PANEL_STYLE = {
+    "mean": {"color": "black", "linestyle": "-", "linewidth": 1.0, "label": "mean error (D.1)"},
+    "true": {
+        "color": "tab:blue",
+        "linestyle": ":",
+        "linewidth": 1.2,
+        "label": r"mean $\pm\,\sigma_{true}$ (D.2)",
+    },
+    "filter": {"color": "tab:red", "linestyle": "--", "linewidth": 1.0, "label": r"$0 \pm \sigma_{filter}$"},
+}
+
+
+def plot_panel(ax, t_s, mean_error, sigma_true, sigma_filter, ylabel: str = "", minutes: bool = True,
+               settle_s: float = 300.0):
+    """Draw one appendix panel: mean error, mean +/- sigma_true, 0 +/- sigma_filter.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    t_s : array (time,)
+        Time in seconds.
+    mean_error, sigma_true, sigma_filter : array (time,)
+        Thesis eqs D.1, D.2 and the mean filter-computed standard deviation.
+    ylabel : str
+    minutes : bool
+        Plot time in minutes (the thesis' axes).
+    settle_s : float
+        The vertical scale is set by the traces after the first ``settle_s`` seconds, so that
+        the initial uncertainty (often 10-100 times the settled errors) does not flatten the
+        rest of the flight; the clipped start is still drawn. 0 scales to everything.
+    """
+    t = np.asarray(t_s) / (60.0 if minutes else 1.0)
+    m = np.asarray(mean_error)
+    st = np.asarray(sigma_true)
+    sf = np.asarray(sigma_filter)
+    ax.plot(t, m, **PANEL_STYLE["mean"])
+    style = dict(PANEL_STYLE["true"])
+    ax.plot(t, m + st, **style)
+    style.pop("label")
+    ax.plot(t, m - st, **style)
+    style = dict(PANEL_STYLE["filter"])
+    ax.plot(t, sf, **style)
+    style.pop("label")
+    ax.plot(t, -sf, **style)
+    later = np.asarray(t_s) - np.asarray(t_s)[0] >= settle_s
+    if settle_s > 0 and later.any():
+        env = np.nanmax(np.abs(np.concatenate([(m + st)[later], (m - st)[later], sf[later]])))
+        if np.isfinite(env) and env > 0:
+            ax.set_ylim(-1.25 * env, 1.25 * env)
+    ax.set_xlabel("time (min)" if minutes else "time (s)")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+# ---------------------------------------------------------------------------
+# Appendices D-K: the thesis' figure set, built from the states a result has
+# ---------------------------------------------------------------------------
+#: The thesis' figures of Appendices D-K after the profile figure, in its order: (title,
+#: panels). A panel is ``"q:<quantity>"`` (an output quantity of enrs.models.errormap) or a state
+#: name; a figure keeps the panels whose state the filter has and is dropped if none is left.
+#: The GPS and DGPS rows name both models' states: a filter has one or the other.
+APPENDIX_FIGURES = (
+    ("Latitude, longitude and altitude errors", ("q:latitude", "q:longitude", "q:altitude")),
+    ("East, north and vertical velocity errors", ("q:east_velocity", "q:north_velocity", "q:up_velocity")),
+    ("East tilt, north tilt and azimuth errors", ("q:east_tilt", "q:north_tilt", "q:azimuth")),
+    ("Lagged altitude, delta-S3 and baro-altimeter errors", ("dh_L", "dS3", "dh_B")),
+    ("RRS range bias, RRS velocity bias and T1 atmosphere errors", ("rrs_br", "rrs_bv", "rrs_T1_atm")),
+    ("T1 x, y and z position errors", ("rrs_T1_x", "rrs_T1_y", "rrs_T1_z")),
+    ("User clock bias, user clock drift (and SV1 code loop) errors",
+     ("gps_clk_b", "gps_clk_d", "gps_sv1_cl", "dgps_clk_b", "dgps_clk_d")),
+    ("SV1 troposphere, ionosphere (and SV clock) errors",
+     ("gps_sv1_trop", "gps_sv1_ion", "gps_sv1_clk", "dgps_sv1_trop", "dgps_sv1_ion")),
+    ("SV1 x, y and z position errors",
+     ("gps_sv1_x", "gps_sv1_y", "gps_sv1_z", "dgps_sv1_x", "dgps_sv1_y", "dgps_sv1_z")),
+)
+
+#: Panel titles and display units (value in package units times ``scale``).
+_PANEL_LABELS = {
+    "dh_L": ("Lagged altitude", "ft", 1.0),
+    "dS3": (r"$\delta S_3$", r"ft/s$^2$", 1.0),
+    "dh_B": ("Baro-altimeter", "ft", 1.0),
+    "rrs_br": ("RRS range bias", "ft", 1.0),
+    "rrs_bv": ("RRS velocity bias", "ft/s", 1.0),
+    "rrs_T1_atm": ("T1 atmosphere", "PPM", 1.0e6),  # dimensionless fraction of range -> PPM
+    "rrs_T1_x": ("T1 x position", "ft", 1.0),
+    "rrs_T1_y": ("T1 y position", "ft", 1.0),
+    "rrs_T1_z": ("T1 z position", "ft", 1.0),
+    "gps_clk_b": ("User clock bias", "ft", 1.0),
+    "gps_clk_d": ("User clock drift", "ft/s", 1.0),
+    "gps_sv1_cl": ("SV1 code loop", "ft", 1.0),
+    "gps_sv1_trop": ("SV1 troposphere", "ft", 1.0),
+    "gps_sv1_ion": ("SV1 ionosphere", "ft", 1.0),
+    "gps_sv1_clk": ("SV1 clock", "ft", 1.0),
+    "gps_sv1_x": ("SV1 x position", "ft", 1.0),
+    "gps_sv1_y": ("SV1 y position", "ft", 1.0),
+    "gps_sv1_z": ("SV1 z position", "ft", 1.0),
+    "dgps_clk_b": ("User clock bias", "ft", 1.0),
+    "dgps_clk_d": ("User clock drift", "ft/s", 1.0),
+    "dgps_sv1_trop": ("SV1 troposphere (residual)", "ft", 1.0),
+    "dgps_sv1_ion": ("SV1 ionosphere (residual)", "ft", 1.0),
+    "dgps_sv1_x": ("SV1 x position (residual)", "ft", 1.0),
+    "dgps_sv1_y": ("SV1 y position (residual)", "ft", 1.0),
+    "dgps_sv1_z": ("SV1 z position (residual)", "ft", 1.0),
+}
+_QUANTITY_PANELS = {
+    "latitude": ("Latitude", "ft"),
+    "longitude": ("Longitude", "ft"),
+    "altitude": ("Altitude", "ft"),
+    "east_velocity": ("East velocity", "ft/s"),
+    "north_velocity": ("North velocity", "ft/s"),
+    "up_velocity": ("Vertical velocity", "ft/s"),
+    "east_tilt": ("East tilt", "arcsec"),
+    "north_tilt": ("North tilt", "arcsec"),
+    "azimuth": ("Azimuth", "arcsec"),
+}
+
+
+def figure_plan(ds) -> list[tuple[str, tuple[str, ...]]]:
+    """The thesis' figures (after the profile) that apply to result ``ds``: (title, panels).
+
+    Panels are those of :data:`APPENDIX_FIGURES` whose state (``ds.state``) or output
+    quantity (``ds.quantity``) the result has, in the thesis' order.
+    """
+    states = {str(s) for s in ds["state"].values}
+    quants = {str(q) for q in ds["quantity"].values} if "quantity" in ds.coords else set()
+    plan = []
+    for title, panels in APPENDIX_FIGURES:
+        keep = tuple(p for p in panels if (p[2:] in quants if p.startswith("q:") else p in states))
+        if keep:
+            plan.append((title, keep))
+    return plan
+
+
+def panel_series(ds, panel: str) -> dict:
+    """The three traces of one panel: time, mean error, sigma_true, sigma_filter, labels.
+
+    Uses eq. D.1 (:func:`enrs.engine.stats.mean_error`), eq. D.2 (:func:`enrs.engine.stats.sigma_true`)
+    and the run-averaged filter sigma, in display units.
+    """
+    from enrs.engine.stats import mean_error, mean_sigma_filter, sigma_true
+
+    if panel.startswith("q:"):
+        name = panel[2:]
+        qs = [str(q) for q in ds["quantity"].values]
+        if name not in qs:
+            raise ValueError(f"the result has no output quantity {name!r}")
+        i = qs.index(name)
+        e = ds["q_error"].values[:, :, i]
+        sf = ds["q_sigma_filter"].values[:, :, i]
+        title, unit = _QUANTITY_PANELS.get(name, (name, ""))
+        scale = 1.0
+    else:
+        names = [str(s) for s in ds["state"].values]
+        if panel not in names:
+            raise ValueError(f"the result has no state {panel!r}")
+        i = names.index(panel)
+        e = ds["error"].values[:, :, i]
+        sf = ds["sigma_filter"].values[:, :, i]
+        title, unit, scale = _PANEL_LABELS.get(panel, (panel, "", 1.0))
+    return {
+        "t": ds["time"].values,
+        "mean": scale * mean_error(e),
+        "sigma_true": scale * sigma_true(e),
+        "sigma_filter": scale * mean_sigma_filter(sf),
+        "title": title,
+        "unit": unit,
+    }
+
+
+def _join(words: list[str]) -> str:
+    """"a", "a and b", "a, b and c"."""
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
+def _legend(fig, ax) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False, fontsize=9)
+
+
+def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2) -> list[tuple[str, object]]:
+    """The appendix figure set of one filter: one figure of three panels per thesis figure.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A result of :func:`enrs.study.results.load_or_run` (per-state ``error`` and
+        ``sigma_filter``, output quantities ``q_error`` and ``q_sigma_filter``).
+    cfg : enrs.study.config.Config, optional
+        Its configuration (the figure titles name the filter and profile).
+    letter : str
+        Appendix letter for the captions ("D"); empty for none.
+    first : int
+        Number of the first figure (the thesis' figure 1 of each appendix is the profile).
+
+    Returns
+    -------
+    list of (caption, matplotlib Figure)
+    """
+    import matplotlib.pyplot as plt
+
+    name = cfg.name if cfg is not None else str(ds.attrs.get("config_name", "filter"))
+    profile = f", {cfg.profile} profile" if cfg is not None else ""
+    runs = int(ds.sizes["run"])
+    out = []
+    for j, (_, panels) in enumerate(figure_plan(ds)):
+        series = [panel_series(ds, panel) for panel in panels]
+        title = _join([s["title"] for s in series]) + " errors"
+        fig, axes = plt.subplots(len(panels), 1, figsize=(7.0, 2.3 * len(panels) + 0.8), sharex=True,
+                                 squeeze=False, layout="constrained")
+        for ax, s in zip(axes[:, 0], series, strict=True):
+            plot_panel(ax, s["t"], s["mean"], s["sigma_true"], s["sigma_filter"], s["unit"])
+            ax.set_title(s["title"], fontsize=10, loc="left")
+            if ax is not axes[-1, 0]:
+                ax.set_xlabel("")
+        number = f"{letter}.{first + j}. " if letter else ""
+        caption = f"Figure {number}{name}{profile}: {title} ({runs} runs)"
+        fig.suptitle(caption, fontsize=10)
+        _legend(fig, axes[0, 0])
+        out.append((caption, fig))
+    return out
+
+
+def profile_figure(profile: str = "fighter", letter: str = "", number: int = 1):
+    """The thesis' figure 1 of an appendix: latitude, longitude and altitude of the profile.
+
+    Returns
+    -------
+    (caption, matplotlib Figure)
+    """
+    import matplotlib.pyplot as plt
+
+    from enrs.scenario.profiles import build_profile
+
+    traj = build_profile(profile, dt=2.0)  # the trajectory alone (no constellation), at the filter step
+    t = np.asarray(traj.t) / 60.0
+    fig, axes = plt.subplots(3, 1, figsize=(7.0, 6.5), sharex=True, layout="constrained")
+    for ax, y, label in zip(
+        axes,
+        (np.degrees(traj.lat), np.degrees(traj.lon), np.asarray(traj.h)),
+        ("Latitude (deg)", "Longitude (deg)", "Altitude (ft)"),
+        strict=True,
+    ):
+        ax.plot(t, y, color="black", linewidth=1.0)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time (min)")
+    number_s = f"{letter}.{number}. " if letter else ""
+    caption = f"Figure {number_s}2-hour {profile} flight profile: latitude, longitude and altitude"
+    fig.suptitle(caption, fontsize=10)
+    return caption, fig
+
+
+def consistency_table(ds, panels=None) -> pd.DataFrame:
+    """Per panel: temporal averages of sigma_true and sigma_filter and their ratio.
+
+    A ratio sigma_filter / sigma_true near or above 1 is a conservatively tuned filter, well
+    below 1 an optimistic one (section 2.4: the filter should not claim more accuracy than it
+    has). ``panels`` default: every panel of :func:`figure_plan`.
+    """
+    if panels is None:
+        panels = [p for _, ps in figure_plan(ds) for p in ps]
+    rows = []
+    for p in panels:
+        s = panel_series(ds, p)
+        st, sf = float(np.mean(s["sigma_true"])), float(np.mean(s["sigma_filter"]))
+        rows.append({"panel": s["title"], "unit": s["unit"], "sigma_true": st, "sigma_filter": sf,
+                     "filter_over_true": sf / st if st > 0 else np.nan,
+                     "max_abs_mean_over_sigma": float(np.max(np.abs(s["mean"]) / np.maximum(s["sigma_true"],
+                                                                                              1e-300)))})
+    return pd.DataFrame(rows).set_index("panel")
