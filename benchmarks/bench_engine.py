@@ -26,7 +26,7 @@ import numpy as np
 
 from enrs import engine
 from enrs.engine import stats
-from enrs.study import config, results
+from enrs.study import config, problem, results
 
 
 def bench_config(name: str, runs: int | None, duration: float | None, workers: int) -> dict:
@@ -36,7 +36,7 @@ def bench_config(name: str, runs: int | None, duration: float | None, workers: i
     t0 = time.perf_counter()
     sc = build_scenario(cfg.profile)
     t1 = time.perf_counter()
-    prob = config.build_problem(cfg, scenario=sc)
+    prob = problem.build_problem(cfg, scenario=sc)
     prep = engine.prepare(prob)
     t2 = time.perf_counter()
     mc = engine.run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, workers=workers)
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     out = {"configs": rows, "total_s": total, "workers": a.workers}
     if not a.skip_filterpy:
         cfg = config.load_config("48-ENRS").with_overrides(duration=a.duration)
-        prep = engine.prepare(config.build_problem(cfg))
+        prep = engine.prepare(problem.build_problem(cfg))
         batch = a.filterpy_runs or cfg.runs
         t = time.perf_counter()
         engine.run_monte_carlo(prep, runs=batch, seed=0)
