@@ -1,6 +1,13 @@
 """Batched filter arithmetic: propagation of x and P block by block, scalar Joseph updates, NEES.
 
-Every function works on a leading batch axis of runs (x (B, n), P (B, n, n)).
+Every function works on a leading batch axis of runs (x (B, n), P (B, n, n), C-contiguous) and
+computes each run's numbers exactly as it would for that run alone: products are stacks of
+per-run matrix products (``np.matmul`` loops over the stack and calls BLAS once per matrix, with
+strides that do not depend on B), never one 2-D product over the runs, whose BLAS rounding
+depends on the number of rows; gathers use ``np.take`` (``P[:, :, idx]`` lays its result out
+with the batch axis innermost, which changes the per-run strides and BLAS's code path with B);
+what a batch-wide choice would decide (the nonzero columns of H, the states in the NEES) falls
+back to one run at a time when the runs disagree.
 """
 
 from __future__ import annotations
@@ -84,14 +91,20 @@ def joseph_scalar_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndar
         Residual variance h^T P h + R (for diagnostics).
     """
     dtype = P.dtype
-    nz = np.flatnonzero(np.any(H != 0, axis=0))  # H rows are sparse: a few position/aiding states
-    Hn = H[:, nz, None]
-    u = np.matmul(P[:, :, nz], Hn)[..., 0]  # P h (P symmetric)
-    s = np.matmul(u[:, None, nz], Hn)[:, 0, 0] + dtype.type(R)
+    if work is None:
+        work = np.empty_like(P, order="C")
+    nonzero = H != 0
+    nz = np.flatnonzero(np.any(nonzero, axis=0))  # H rows are sparse: a few position/aiding states
+    if x.shape[0] > 1 and not nonzero[:, nz].all():
+        # The runs' H have different zero patterns (an exact zero in some runs): the product
+        # over the batch's columns would not be what a run alone computes over its own.
+        return np.concatenate([joseph_scalar_update(x[b:b + 1], P[b:b + 1], H[b:b + 1], r[b:b + 1], R,
+                                                    work[b:b + 1]) for b in range(x.shape[0])])
+    Hn = np.take(H, nz, axis=1)[:, :, None]
+    u = np.matmul(np.take(P, nz, axis=2), Hn)[..., 0]  # P h (P symmetric)
+    s = np.matmul(np.take(u, nz, axis=1)[:, None, :], Hn)[:, 0, 0] + dtype.type(R)
     k = u / s[:, None]
     x += k * r[:, None]
-    if work is None:
-        work = np.empty_like(P)
     left = np.stack([-k, k * s[:, None] - u], axis=2)  # (B, n, 2)
     right = np.stack([u, k], axis=1)  # (B, 2, n)
     np.matmul(left, right, out=work)
@@ -105,13 +118,21 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
 
     States the filter holds exactly (zero variance, e.g. P0 = 0 and no noise) are left out;
     normalizing by the standard deviations keeps the solve well conditioned across units.
+    A run whose correlation matrix is singular gets NaN (the others keep their value).
     """
-    keep = np.all(diag > 0, axis=0)
-    d = np.sqrt(diag[:, keep])
-    C = P[:, keep][:, :, keep] / d[:, :, None] / d[:, None, :]
-    en = e[:, keep] / d
+    B = e.shape[0]
+    positive = diag > 0
+    keep = np.flatnonzero(np.all(positive, axis=0))
+    if B > 1 and np.count_nonzero(positive) != B * keep.size:
+        # Runs disagree on which states have variance: each run over its own states, as alone.
+        return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
+    d = np.sqrt(np.take(diag, keep, axis=1))
+    C = np.take(np.take(P, keep, axis=1), keep, axis=2) / d[:, :, None] / d[:, None, :]
+    en = np.take(e, keep, axis=1) / d
     try:
-        sol = np.linalg.solve(C, en[:, :, None])[..., 0]
+        sol = np.linalg.solve(C, en[:, :, None])
     except np.linalg.LinAlgError:
-        return np.full(e.shape[0], np.nan)
-    return np.einsum("bi,bi->b", en, sol)
+        if B == 1:
+            return np.full(1, np.nan)
+        return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
+    return np.matmul(en[:, None, :], sol)[:, 0, 0]

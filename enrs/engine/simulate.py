@@ -40,8 +40,8 @@ class Recorder:
     def record(self, i: int, x_true: np.ndarray, x_hat: np.ndarray, P: np.ndarray) -> None:
         prep = self.prep
         xt = x_true[:, prep.map]
-        xh = x_hat.astype(np.float64)
-        Pd = P.astype(np.float64)
+        xh = x_hat.astype(np.float64, order="C")
+        Pd = P.astype(np.float64, order="C")
         e = xh - xt
         self.error[:, i] = e
         self.truth[:, i] = xt
@@ -101,8 +101,11 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
               for ne, nc in zip(prep.n_epochs, prep.n_channels, strict=True)]
     x_true = np.stack([prep.sqrtP0_truth @ g.standard_normal(n_t) for g in rng_x0])
     x_hat = np.zeros((B, n_f), dtype=fdt)
-    P = np.broadcast_to(prep.P0_filt, (B, n_f, n_f)).astype(fdt, copy=True)
-    work = np.empty_like(P)
+    # C order, run-major: astype of the broadcast P0 would put the run axis innermost, and the
+    # per-run strides (so BLAS's code path, so the rounding) would depend on B.
+    P = np.empty((B, n_f, n_f), dtype=fdt)
+    P[...] = prep.P0_filt
+    work = np.empty_like(P, order="C")
     rec = Recorder(prep, B)
     prev_truth: list[np.ndarray | None] = [None] * len(p.measurements)
     prev_filt: list[np.ndarray | None] = [None] * len(p.measurements)
@@ -135,7 +138,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
             for ep in epochs:
                 _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_filt,
                               prev_chans, stale, needs_prev, j, trace)
-            P = 0.5 * (P + np.swapaxes(P, 1, 2))
+            np.add(P, np.swapaxes(P, 1, 2), out=work)  # in place: P keeps its C layout
+            np.multiply(work, 0.5, out=P)
             for ep in epochs:
                 prev_truth[ep.slot] = x_true.copy()
                 prev_filt[ep.slot] = x_hat.copy()

@@ -259,6 +259,11 @@ def _as_runs(x, n: int, who: str) -> np.ndarray:
     return x
 
 
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of (runs, 3) with (runs, 3) or (3,), elementwise (per run, fixed order)."""
+    return a[:, 0] * b[..., 0] + a[:, 1] * b[..., 1] + a[:, 2] * b[..., 2]
+
+
 # ---------------------------------------------------------------------------
 # Measurements
 # ---------------------------------------------------------------------------
@@ -357,31 +362,45 @@ class _Measurement:
                     A[axis, where[col]] -= 1.0
             for col, kind in lay.terms[ch]:
                 c_vec[where[col]] += R0 if kind == "range" else 1.0
-            m = self._lin_cache[key] = (np.array(cols), d, w, R0, float(d @ w) / R0, A, B, c_vec)
+            # Stacked forms for per-run products: x[cols] -> (e, eps, c.x), (g_e, g_eps) -> H[cols].
+            L = np.ascontiguousarray(np.hstack([A.T, B.T, c_vec[:, None]]))
+            J = np.ascontiguousarray(np.vstack([A, B]))
+            m = self._lin_cache[key] = (np.array(cols), d, w, R0, float(d @ w) / R0, A, B, c_vec, L, J)
         return m
 
     def _evaluate(
         self, k: int, ch: int, x: np.ndarray, lay: _Layout, jacobian: bool, rate: bool | None = None
     ):
+        """h_k(x) (runs,) and, with ``jacobian``, H (runs, n) at the states ``x`` (runs, n).
+
+        Every product is per run (a stack of vector-matrix products, or elementwise over the
+        three ECEF axes), never a 2-D matrix product over the runs: BLAS rounds a 2-D product
+        differently with the number of rows, and a run's numbers must not depend on its batch.
+        """
         rate = self.rate if rate is None else rate
-        cols, d, w, R0, rdot0, A, B, c = self._linear_maps(k, ch, lay)
-        xs = x[:, cols]
-        e = xs @ A.T  # user position error minus site/SV position error, ECEF
+        cols, d, w, R0, rdot0, A, B, c, L, J = self._linear_maps(k, ch, lay)
+        # np.take, not x[:, cols]: fancy indexing lays the result out batch-innermost, so the
+        # per-run strides (and BLAS's code path) would depend on the number of runs.
+        lin = np.matmul(np.take(x, cols, axis=1)[:, None, :], L)[:, 0, :]
+        e = lin[:, 0:3]  # user position error minus site/SV position error, ECEF
+        xc = lin[:, 6]  # the scalar error terms (sign +)
         de = d + e
-        rho = np.sqrt(np.einsum("ij,ij->i", de, de))
+        rho = np.sqrt(_dot3(de, de))
         if rate:
-            we = w + xs @ B.T
-            S = np.einsum("ij,ij->i", de, we)
-            z = S / rho - rdot0 - xs @ c
+            we = w + lin[:, 3:6]
+            S = _dot3(de, we)
+            z = S / rho - rdot0 - xc
             if jacobian:
                 # d(S/R)/d(position) = (w + eps)/R - S (d + e)/R^3 (eqs. 4.19, 4.29 print R^(-3/2))
-                g_e = we / rho[:, None] - (S / rho**3)[:, None] * de
-                Hs = g_e @ A + (de / rho[:, None]) @ B - c
+                g = np.empty((x.shape[0], 1, 6))
+                g[:, 0, 0:3] = we / rho[:, None] - (S / rho**3)[:, None] * de
+                g[:, 0, 3:6] = de / rho[:, None]
+                Hs = np.matmul(g, J)[:, 0, :] - c
         else:
             # |d + e| - |d| written without cancellation: (2 d.e + e.e) / (|d + e| + |d|)
-            z = (2.0 * (e @ d) + np.einsum("ij,ij->i", e, e)) / (rho + R0) - xs @ c
+            z = (2.0 * _dot3(e, d) + _dot3(e, e)) / (rho + R0) - xc
             if jacobian:
-                Hs = (de / rho[:, None]) @ A - c
+                Hs = np.matmul((de / rho[:, None])[:, None, :], A)[:, 0, :] - c
         if not jacobian:
             return z, None
         H = np.zeros((x.shape[0], lay.n))
