@@ -6,11 +6,23 @@ not depend on the INS and aiding models.
 
 from __future__ import annotations
 
+import re
+import warnings
+
 import numpy as np
 import pytest
 
 from enrs import engine
-from enrs.engine import MeasurementSlot, Problem, TunedModel, prepare, run_monte_carlo, stats
+from enrs.engine import (
+    FilterHealthWarning,
+    MeasurementSlot,
+    Problem,
+    TunedModel,
+    filter_health,
+    prepare,
+    run_monte_carlo,
+    stats,
+)
 from enrs.models.base import CompositeModel, ConstantModel
 from enrs.models.states import State, StateSet
 
@@ -61,11 +73,14 @@ class LinearMeasurement:
     def channels(self, k):
         return tuple(self.rows)
 
+    # Per-run products (the Measurement contract): x @ h over the runs is a BLAS gemv whose
+    # rounding depends on the number of runs.
     def synthesize(self, k, ch, x, x_prev=None):
-        return x @ self.Ht[ch]
+        return np.matmul(x[:, None, :], self.Ht[ch][:, None])[:, 0, 0]
 
     def predict(self, k, ch, x, x_prev=None):
-        return x @ self.Hf[ch].astype(x.dtype), np.broadcast_to(self.Hf[ch], x.shape)
+        h = self.Hf[ch].astype(x.dtype)
+        return np.matmul(x[:, None, :], h[:, None])[:, 0, 0], np.broadcast_to(self.Hf[ch], x.shape)
 
 
 class RangeMeasurement:
@@ -243,9 +258,14 @@ def _ratio(mc, i):
 
 
 def test_float32_diverges_and_reduced_clock_variance_cures_it():
-    ref = _precision_case("float64", 1.0)
-    bad = _precision_case("float32", 1.0)
-    cured = _precision_case("float32", 1e-4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FilterHealthWarning)  # the healthy cases must not warn
+        ref = _precision_case("float64", 1.0)
+        cured = _precision_case("float32", 1e-4)
+    with pytest.warns(FilterHealthWarning, match=r"^clk: NEES far above its chi-square band.* t = \d+ s"):
+        bad = _precision_case("float32", 1.0)
+    assert bad.info["health"]["nees_out_of_band"] and bad.info["health"]["nees_high_share"] > 0.5
+    assert not ref.info["health"]["nees_out_of_band"] and not cured.info["health"]["nees_out_of_band"]
     bias, markov = 0, 2
     # The truth clock bias grows far beyond 1e6 ft over 2 h (section 5.1.1, Figure 5.1).
     assert np.median(np.abs(ref.truth[:, -1, bias])) > 1e8
@@ -258,6 +278,65 @@ def test_float32_diverges_and_reduced_clock_variance_cures_it():
     # Clock variances reduced four orders of magnitude: float32 is usable again.
     assert _ratio(cured, bias) < 2.5
     assert abs(_ratio(cured, markov) - 1) < 0.2
+
+
+def _health_arrays(nees, n, min_eig=None):
+    runs, times = nees.shape
+    return {"nees": nees, "sigma_filter": np.ones((runs, times, n)), "error": np.zeros((runs, times, n)),
+            "min_eig": np.full((runs, times), np.nan) if min_eig is None else min_eig}
+
+
+@pytest.mark.parametrize("n", [1, 4, 22, 97])
+@pytest.mark.parametrize("runs", [1, 10])
+def test_filter_health_never_trips_on_chi_square_nees_and_trips_orders_of_magnitude_away(n, runs):
+    """The NEES rule of filter_health on NEES drawn from its chi-square law, 720 stored times."""
+    rng = np.random.default_rng(n * 100 + runs)
+    t = 10.0 * np.arange(720)
+    nees = rng.chisquare(n, size=(runs, t.size))
+    summary, msgs = filter_health(_health_arrays(nees, n), t, name="cfg")
+    assert msgs == [] and not summary["nees_out_of_band"] and not summary["psd_checked"]
+    assert 0.4 < summary["nees_ratio_median"] < 1.1
+    # a filter diverging over the last quarter of the flight: errors 30 times its sigma
+    late = nees.copy()
+    late[:, 540:] *= 900.0
+    summary, msgs = filter_health(_health_arrays(late, n), t, name="cfg")
+    assert summary["nees_out_of_band"] and len(msgs) == 1
+    assert msgs[0].startswith("cfg: NEES far above its chi-square band")
+    assert 5400 <= float(re.search(r"from t = (\d+) s", msgs[0]).group(1)) < 6000, msgs[0]
+    # and one 100 times too pessimistic everywhere (errors a tenth of its sigma... squared: 1e-3)
+    _, msgs = filter_health(_health_arrays(nees * 1e-3, n), t, name="cfg")
+    assert len(msgs) == 1 and "far below" in msgs[0]
+
+
+def test_filter_health_tells_lost_definiteness_from_round_off_and_flags_nan():
+    t = 10.0 * np.arange(50)
+    nees = np.full((3, 50), 20.0)
+    me = np.full((3, 50), -3e-15)  # round-off of a singular PSD matrix, 20 states in double
+    summary, msgs = filter_health(_health_arrays(nees, 20, me), t, "float64", "cfg")
+    assert msgs == [] and summary["psd_checked"] and not summary["psd_lost"]
+    # in single precision the tolerance is 10 n eps32 = 2.4e-5: -1e-6 is still round-off
+    me[1, 7] = -1e-6
+    assert filter_health(_health_arrays(nees, 20, me), t, "float32", "cfg")[1] == []
+    me[2, 30] = -0.5
+    summary, msgs = filter_health(_health_arrays(nees, 20, me), t, "float32", "cfg")
+    assert summary["psd_lost"] and summary["min_eig"] == -0.5 and summary["min_eig_time"] == 300.0
+    assert msgs == ["cfg: filter covariance P lost positive definiteness: smallest eigenvalue of the "
+                    "normalized P -0.5 at t = 300 s (run 2); 1 of 150 run-times below -2.4e-05 "
+                    "(the round-off tolerance), the first at t = 300 s"]
+    arrays = _health_arrays(nees, 20)
+    arrays["sigma_filter"][0, 12:, 3] = np.nan
+    summary, msgs = filter_health(arrays, t, name="cfg")
+    assert summary["nonfinite_runs"] == 1 and msgs == [
+        "cfg: filter estimate or covariance became NaN or infinite at t = 120 s in 1 of 3 runs"]
+
+
+def test_consistent_filter_does_not_warn_and_reports_its_health():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FilterHealthWarning)
+        mc = run_monte_carlo(small_problem(span=1800.0), runs=10, seed=5)
+    h = mc.info["health"]
+    assert h["psd_checked"] and not h["psd_lost"] and h["min_eig"] > 0
+    assert 0.5 < h["nees_ratio_median"] < 1.5 and h["warnings"] == []
 
 
 def test_sv_change_event_redraws_truth_and_resets_filter():

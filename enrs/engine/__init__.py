@@ -28,7 +28,19 @@ Structure
     Seeds (run i uses ``SeedSequence(seed, spawn_key=(i,))``, i.e.
     ``SeedSequence(seed).spawn(N)[i]``), splits runs over worker processes,
     gathers a :class:`MonteCarloResult`. Every run's numbers depend only on the
-    seed and its index, never on the number of workers or the batching.
+    seed and its index: they are bitwise the same whatever the number of workers,
+    the split into blocks, the order of ``run_ids`` or with the run simulated alone
+    (``run_ids=[i]``). Each per-run quantity is computed per run: stacks of per-run
+    matrix products (``np.matmul`` calls BLAS once per matrix, with strides that do
+    not depend on the batch size) and elementwise operations, never a 2-D product
+    over the runs, whose BLAS rounding depends on the number of rows (see
+    :mod:`enrs.engine.kalman`). Measurement objects must do the same (the
+    Measurement contract, docs/architecture.md; :mod:`enrs.models.measurements`
+    does). The promise holds on one machine and software stack: another CPU (a
+    different BLAS kernel) or NumPy/OpenBLAS version may round differently.
+    At the end it checks the filter's health (:func:`filter_health`: definiteness
+    of P when ``check_psd``, the NEES band) and raises a :class:`FilterHealthWarning`
+    naming the configuration, the time and the number when a check fails.
 
 The filter (thesis eqs 2.14-2.22) is the *open-loop* error-state EKF of the
 thesis: it estimates the INS and aiding error states; nothing is fed back to the
@@ -56,7 +68,7 @@ Extension points (not implemented yet; each has one place to go)
 """
 
 from enrs.engine.kalman import joseph_scalar_update
-from enrs.engine.montecarlo import MonteCarloResult, run_monte_carlo
+from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health, run_monte_carlo
 from enrs.engine.prepare import Prepared, assemble_step, prepare
 from enrs.engine.problem import MeasurementSlot, Problem, TunedModel, psd_sqrt, scale_P0
 from enrs.engine.seeds import run_seed_sequence
@@ -68,6 +80,8 @@ __all__ = [
     "TunedModel",
     "Prepared",
     "MonteCarloResult",
+    "FilterHealthWarning",
+    "filter_health",
     "prepare",
     "assemble_step",
     "simulate_block",

@@ -1,4 +1,11 @@
-"""The Monte Carlo driver: N runs, seeded per run, over worker processes.
+"""The Monte Carlo driver: N runs, seeded per run, over worker processes; the filter's health.
+
+At the end of a Monte Carlo :func:`filter_health` checks what the user cannot see in a table
+of sigmas: whether P stayed positive semi-definite (when ``Problem.check_psd`` records its
+smallest normalized eigenvalue) and whether the NEES stayed in its chi-square band within
+orders of magnitude. The summary goes into ``MonteCarloResult.info["health"]``; a failed
+check also raises a :class:`FilterHealthWarning` naming the configuration, the time and the
+number.
 """
 
 from __future__ import annotations
@@ -6,6 +13,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time as _time
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -26,7 +34,8 @@ class MonteCarloResult:
     Arrays (run-major): ``error`` = x_hat - x_true (eq. D.1 sign), ``truth``,
     ``sigma_filter`` (run, time, state) over the filter states; ``q_error``,
     ``q_sigma_filter`` (run, time, quantity); ``nees`` (run, time);
-    ``min_eig`` (run, time, NaN unless ``check_psd``); ``asymmetry``.
+    ``min_eig`` (run, time, NaN unless ``check_psd``); ``asymmetry``. ``info["health"]`` is the
+    :func:`filter_health` summary (definiteness of P, NEES band).
     """
 
     problem_name: str
@@ -45,6 +54,130 @@ class MonteCarloResult:
         if item in arrays:
             return arrays[item]
         raise AttributeError(item)
+
+
+class FilterHealthWarning(RuntimeWarning):
+    """P lost definiteness or the NEES left its chi-square band by orders of magnitude."""
+
+
+#: NEES / n beyond this factor, or below its inverse, is "orders of magnitude" outside the band.
+NEES_FACTOR = 100.0
+#: The high side trips when the run median of NEES / n exceeds NEES_FACTOR at this share of times.
+NEES_HIGH_SHARE = 0.1
+#: A normalized eigenvalue below -PSD_ULPS * n * eps (eps of the filter's precision) is not round-off.
+PSD_ULPS = 10.0
+
+
+def filter_health(arrays: dict, times: np.ndarray, precision: str = "float64",
+                  name: str = "") -> tuple[dict, list[str]]:
+    """Definiteness of P and the NEES band over a Monte Carlo: a summary and warning messages.
+
+    Rules (each chosen so that a consistent filter never trips it, whatever the run count):
+
+    * NEES. With n(r, t) the states of positive filter variance (the NEES's degrees of freedom,
+      see :func:`enrs.engine.kalman._nees`) and m(t) the median over runs of NEES / n at stored
+      time t, the NEES is far above its band when m(t) > ``NEES_FACTOR`` (100) at
+      ``NEES_HIGH_SHARE`` (10 %) or more of the stored times, and far below it when the median
+      of m(t) over times is < 1 / ``NEES_FACTOR``. For a consistent filter NEES ~ chi2(n), so
+      NEES / n > 100 has probability below 1e-20 for every n >= 1, even in one run at one time;
+      the median of m(t) over times is about 1 (0.45 for n = 1 and a single run), far above
+      0.01. A share of times rather than one median over everything catches a filter that
+      diverges in the second half of the flight. The twelve thesis configurations in double
+      precision stay below m(t) = 3.1 over two hours.
+    * Definiteness (only when ``min_eig`` was recorded, ``Problem.check_psd``): P lost
+      definiteness when the smallest eigenvalue of the correlation-normalized P is below
+      ``-PSD_ULPS * n_f * eps`` (eps the machine epsilon of the filter's precision): a PSD
+      matrix whose entries carry relative round-off eps has normalized eigenvalues no lower than
+      about -n_f eps, so anything lower is lost definiteness, not round-off (the twelve
+      configurations in double precision stay above -5e-15).
+
+    Parameters
+    ----------
+    arrays : dict
+        ``nees`` (run, time), ``error`` and ``sigma_filter`` (run, time, state), ``min_eig``
+        (run, time; NaN when not recorded), as in :class:`MonteCarloResult`.
+    times : ndarray (time,)
+        Stored times, s.
+    precision : {"float64", "float32"}
+        The filter's arithmetic (sets the round-off tolerance of the eigenvalue check).
+    name : str
+        Configuration name for the messages.
+
+    Returns
+    -------
+    summary : dict
+        ``nees_ratio_median`` (median over times of m(t)), ``nees_ratio_max`` (max of m(t)) and
+        its time ``nees_ratio_max_time`` (s), ``nees_high_share`` (share of times with
+        m(t) > NEES_FACTOR), ``nees_out_of_band`` (bool); ``psd_checked`` (bool), ``min_eig``
+        (smallest recorded normalized eigenvalue, NaN unless checked), ``min_eig_time`` (s),
+        ``psd_tolerance`` (the positive tolerance), ``psd_lost`` (bool); ``nonfinite_runs``
+        (runs whose estimate or P became NaN or infinite, which also warns); ``warnings`` (the
+        messages).
+    messages : list of str
+        One line each; empty for a healthy filter.
+    """
+    times = np.asarray(times, dtype=float)
+    nees = np.asarray(arrays["nees"], dtype=float)
+    dof = np.count_nonzero(np.asarray(arrays["sigma_filter"]) > 0, axis=2)
+    who = f"{name}: " if name else ""
+    messages: list[str] = []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(dof > 0, nees / np.maximum(dof, 1), np.nan)
+    ok = np.any(np.isfinite(ratio), axis=0)
+    m = np.full(times.shape, np.nan)
+    med_nees = np.full(times.shape, np.nan)
+    if ok.any():
+        m[ok] = np.nanmedian(ratio[:, ok], axis=0)
+        med_nees[ok] = np.nanmedian(np.where(np.isfinite(ratio[:, ok]), nees[:, ok], np.nan), axis=0)
+    summary: dict[str, Any] = {"nees_ratio_median": np.nan, "nees_ratio_max": np.nan,
+                               "nees_ratio_max_time": np.nan, "nees_high_share": 0.0,
+                               "nees_out_of_band": False}
+    if ok.any():
+        high = m[ok] > NEES_FACTOR
+        i_max = int(np.flatnonzero(ok)[np.argmax(m[ok])])
+        summary.update(nees_ratio_median=float(np.median(m[ok])), nees_ratio_max=float(m[i_max]),
+                       nees_ratio_max_time=float(times[i_max]), nees_high_share=float(high.mean()))
+        n_at = int(np.median(dof[:, i_max]))
+        if high.mean() >= NEES_HIGH_SHARE:
+            first = float(times[ok][high][0])
+            messages.append(
+                f"{who}NEES far above its chi-square band: median over runs {med_nees[i_max]:.3g} at "
+                f"t = {times[i_max]:g} s for n = {n_at} states (band about n), above {NEES_FACTOR:g} n at "
+                f"{high.mean():.0%} of the stored times from t = {first:g} s: the errors are far larger "
+                "than the filter's P claims")
+        elif summary["nees_ratio_median"] < 1.0 / NEES_FACTOR:
+            messages.append(
+                f"{who}NEES far below its chi-square band: median over runs and times "
+                f"{summary['nees_ratio_median']:.3g} n over t = {times[ok][0]:g}-{times[ok][-1]:g} s "
+                f"(below n/{NEES_FACTOR:g}): the filter's P is far larger than its errors")
+        summary["nees_out_of_band"] = bool(messages)
+    bad_runs = ~(np.isfinite(arrays["sigma_filter"]).all(axis=2) & np.isfinite(arrays["error"]).all(axis=2))
+    summary["nonfinite_runs"] = int(bad_runs.any(axis=1).sum())
+    if bad_runs.any():
+        first = float(times[np.flatnonzero(bad_runs.any(axis=0))[0]])
+        messages.append(f"{who}filter estimate or covariance became NaN or infinite at t = {first:g} s in "
+                        f"{summary['nonfinite_runs']} of {bad_runs.shape[0]} runs")
+    me = np.asarray(arrays["min_eig"], dtype=float)
+    n_f = np.asarray(arrays["sigma_filter"]).shape[2]
+    tol = PSD_ULPS * n_f * float(np.finfo(np.float32 if precision == "float32" else np.float64).eps)
+    checked = bool(np.isfinite(me).any())
+    summary.update(psd_checked=checked, min_eig=np.nan, min_eig_time=np.nan, psd_tolerance=tol,
+                   psd_lost=False)
+    if checked:
+        r, i = np.unravel_index(int(np.nanargmin(me)), me.shape)
+        worst = float(me[r, i])
+        summary.update(min_eig=worst, min_eig_time=float(times[i]), psd_lost=worst < -tol)
+        if worst < -tol:
+            with np.errstate(invalid="ignore"):
+                bad = me < -tol
+            first = float(times[np.flatnonzero(bad.any(axis=0))[0]])
+            messages.append(
+                f"{who}filter covariance P lost positive definiteness: smallest eigenvalue of the "
+                f"normalized P {worst:.3g} at t = {times[i]:g} s (run {r}); {int(bad.sum())} of "
+                f"{bad.size} run-times below -{tol:.2g} (the round-off tolerance), the first at "
+                f"t = {first:g} s")
+    summary["warnings"] = list(messages)
+    return summary, messages
 
 
 _SHARED: dict[str, Any] = {}
@@ -82,6 +215,12 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
         "covariance" (covariance analysis) is a reserved extension point.
     run_ids : sequence of int, optional
         Simulate these run indices only (reproduce one run alone).
+
+    Warns
+    -----
+    FilterHealthWarning
+        When P lost definiteness (``check_psd``) or the NEES left its chi-square band by orders
+        of magnitude (rules in :func:`filter_health`); the summary is in ``info["health"]``.
     """
     if mode != "monte_carlo":
         raise NotImplementedError(f"mode {mode!r} is not implemented (reserved: 'covariance')")
@@ -133,11 +272,14 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
         bar.close()
     arrays = {k: np.concatenate([b[k] for b in blocks], axis=0) for k in blocks[0]}
     p = prep.problem
+    health, messages = filter_health(arrays, prep.out_times, p.precision, p.name)
+    for msg in messages:
+        warnings.warn(msg, FilterHealthWarning, stacklevel=3)  # points at the caller of run_monte_carlo
     return MonteCarloResult(
         problem_name=p.name, seed=int(seed), runs=len(ids), times=prep.out_times.copy(),
         state_names=tuple(p.filt.states.names), output_names=tuple(prep.output_names), arrays=arrays,
         seconds=_time.perf_counter() - t_start, n_updates=prep.n_updates,
         info={"prepare_seconds": t_prep, "workers": workers, "run_ids": ids, "precision": p.precision,
               "dt": p.dt, "n_truth": prep.n_t, "n_filter": prep.n_f,
-              "pid": os.getpid()},
+              "pid": os.getpid(), "health": health},
     )

@@ -168,7 +168,9 @@ class Problem:
     output_names : tuple of str
     check_psd : bool
         Record the smallest eigenvalue of the correlation-normalized P at every
-        stored time (costs an eigvalsh per run and time).
+        stored time (``min_eig``; costs an eigvalsh per run and time). A value below
+        the round-off tolerance of :func:`enrs.engine.montecarlo.filter_health` makes
+        the Monte Carlo warn (:class:`~enrs.engine.montecarlo.FilterHealthWarning`).
     """
 
     name: str

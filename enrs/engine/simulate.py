@@ -52,7 +52,11 @@ class Recorder:
         if prep.problem.check_psd:
             d = np.sqrt(np.where(diag > 0, diag, 1.0))
             C = Pd / d[:, :, None] / d[:, None, :]
-            self.min_eig[:, i] = np.linalg.eigvalsh(C)[:, 0]
+            finite = np.isfinite(C).all(axis=(1, 2))  # eigvalsh raises on NaN: a diverged run gets NaN
+            if finite.all():
+                self.min_eig[:, i] = np.linalg.eigvalsh(C)[:, 0]
+            elif finite.any():
+                self.min_eig[finite, i] = np.linalg.eigvalsh(C[finite])[:, 0]
         if prep.M_f is not None:
             Mf, Mt = prep.M_f[i], prep.M_t[i]
             # Stacked per-run products: a run's numbers never depend on the batch it is in.

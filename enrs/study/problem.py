@@ -94,7 +94,9 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     ----------
     cfg : Config
     check_psd : bool
-        Record the smallest eigenvalue of the normalized P at the stored times.
+        Record the smallest eigenvalue of the normalized P at the stored times (the
+        ``min_eig`` array, NaN otherwise); the Monte Carlo then also warns when P loses
+        definiteness (:func:`enrs.engine.montecarlo.filter_health`).
     scenario : Scenario, optional
         Use this scenario instead of building the one of ``cfg.profile``.
     """
