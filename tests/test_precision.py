@@ -14,7 +14,13 @@ pytestmark = pytest.mark.xdist_group("precision")
 
 @pytest.fixture(scope="module")
 def study():
-    return precision.precision_study(precision.FULL_ORDER_DGPS, runs=3, duration=1800.0, seed=7)
+    from enrs.engine import FilterHealthWarning
+
+    # Of the four combinations only float32 with the full clock variance diverges, and says so.
+    with pytest.warns(FilterHealthWarning, match="^63-DGPS: NEES far above its chi-square band") as record:
+        ds = precision.precision_study(precision.FULL_ORDER_DGPS, runs=3, duration=1800.0, seed=7)
+    assert len(record) == 1
+    return ds
 
 
 def _late(ds, var, prec, scale):
@@ -100,3 +106,57 @@ def test_bad_arguments_are_named(kw, match):
 def test_config_without_clock_is_refused():
     with pytest.raises(ValueError, match="46-CIRIS-P"):
         precision.precision_study("46-CIRIS-P", runs=2, duration=60.0)
+
+
+# ---------------------------------------------------------------------------
+# The engine tells a diverging filter (issue 11, item 5)
+# ---------------------------------------------------------------------------
+def _nrs97(precision_name: str, check_psd: bool):
+    """97-NRS (full order) with the full clock variances (scale 1), the first 10 minutes."""
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    cfg = load_config("97-NRS").with_overrides(duration=600.0, precision=precision_name,
+                                               clock_variance_scale=1.0)
+    return cfg, build_problem(cfg, check_psd=check_psd)
+
+
+def test_float32_97_nrs_with_full_clock_variance_warns_of_divergence():
+    import dataclasses
+
+    from enrs.engine import FilterHealthWarning, prepare, run_monte_carlo
+
+    _, prob = _nrs97("float32", check_psd=True)
+    prep = prepare(prob)
+    with pytest.warns(FilterHealthWarning) as record:
+        mc = run_monte_carlo(prep, runs=3, seed=1991)
+    msgs = sorted(str(w.message) for w in record)
+    assert len(msgs) == 2 and all(m.startswith("97-NRS: ") for m in msgs)
+    assert "NEES far above its chi-square band" in msgs[0] and "lost positive definiteness" in msgs[1]
+    h = mc.info["health"]
+    # P's normalized smallest eigenvalue goes to about -1.4e3 at the first pseudorange updates
+    assert h["psd_lost"] and h["min_eig"] < -100.0 and h["min_eig_time"] <= 60.0
+    assert f"{h['min_eig']:.3g} at t = {h['min_eig_time']:g} s" in msgs[1]
+    assert h["nees_out_of_band"] and h["nees_ratio_max"] > 100 and h["nees_high_share"] >= 0.1
+    # without the eigenvalue check the NEES still tells; min_eig is then not computed at all
+    with pytest.warns(FilterHealthWarning, match="NEES far above") as record:
+        mc = run_monte_carlo(prepare(dataclasses.replace(prob, check_psd=False)), runs=3, seed=1991)
+    assert len(record) == 1 and np.isnan(mc.min_eig).all() and not mc.info["health"]["psd_checked"]
+
+
+def test_float64_97_nrs_does_not_warn_and_carries_min_eig_into_the_results():
+    import warnings
+
+    from enrs.engine import FilterHealthWarning, run_monte_carlo
+    from enrs.study.results import to_dataset
+
+    cfg, prob = _nrs97("float64", check_psd=True)
+    assert prob.check_psd
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FilterHealthWarning)
+        mc = run_monte_carlo(prob, runs=10, seed=1991)
+    h = mc.info["health"]
+    assert h["warnings"] == [] and not h["psd_lost"] and 0.5 < h["nees_ratio_median"] < 2.0
+    ds = to_dataset(mc, cfg)
+    assert np.isfinite(ds["min_eig"].values).all() and np.array_equal(ds["min_eig"].values, mc.min_eig)
+    assert ds["min_eig"].values.min() > -h["psd_tolerance"]

@@ -83,7 +83,7 @@ def filter_health(arrays: dict, times: np.ndarray, precision: str = "float64",
       the median of m(t) over times is about 1 (0.45 for n = 1 and a single run), far above
       0.01. A share of times rather than one median over everything catches a filter that
       diverges in the second half of the flight. The twelve thesis configurations in double
-      precision stay below m(t) = 3.1 over two hours.
+      precision stay below m(t) = 3.1 over two hours (4 runs each).
     * Definiteness (only when ``min_eig`` was recorded, ``Problem.check_psd``): P lost
       definiteness when the smallest eigenvalue of the correlation-normalized P is below
       ``-PSD_ULPS * n_f * eps`` (eps the machine epsilon of the filter's precision): a PSD

@@ -61,8 +61,8 @@ class Recorder:
             Mf, Mt = prep.M_f[i], prep.M_t[i]
             # Stacked per-run products: a run's numbers never depend on the batch it is in.
             self.q_error[:, i] = (np.matmul(Mf, xh[:, :, None]) - np.matmul(Mt, x_true[:, :, None]))[..., 0]
-            MP = np.matmul(Mf, Pd)
-            self.q_sigma[:, i] = np.sqrt(np.clip(np.einsum("bqn,qn->bq", MP, Mf), 0.0, None))
+            MPM = np.matmul(np.matmul(Mf, Pd), Mf.T)  # (B, q, q), per run
+            self.q_sigma[:, i] = np.sqrt(np.clip(np.diagonal(MPM, axis1=1, axis2=2), 0.0, None))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
