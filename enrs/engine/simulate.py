@@ -40,8 +40,8 @@ class Recorder:
     def record(self, i: int, x_true: np.ndarray, x_hat: np.ndarray, P: np.ndarray) -> None:
         prep = self.prep
         xt = x_true[:, prep.map]
-        xh = x_hat.astype(np.float64)
-        Pd = P.astype(np.float64)
+        xh = x_hat.astype(np.float64, order="C")
+        Pd = P.astype(np.float64, order="C")
         e = xh - xt
         self.error[:, i] = e
         self.truth[:, i] = xt
@@ -52,13 +52,17 @@ class Recorder:
         if prep.problem.check_psd:
             d = np.sqrt(np.where(diag > 0, diag, 1.0))
             C = Pd / d[:, :, None] / d[:, None, :]
-            self.min_eig[:, i] = np.linalg.eigvalsh(C)[:, 0]
+            finite = np.isfinite(C).all(axis=(1, 2))  # eigvalsh raises on NaN: a diverged run gets NaN
+            if finite.all():
+                self.min_eig[:, i] = np.linalg.eigvalsh(C)[:, 0]
+            elif finite.any():
+                self.min_eig[finite, i] = np.linalg.eigvalsh(C[finite])[:, 0]
         if prep.M_f is not None:
             Mf, Mt = prep.M_f[i], prep.M_t[i]
             # Stacked per-run products: a run's numbers never depend on the batch it is in.
             self.q_error[:, i] = (np.matmul(Mf, xh[:, :, None]) - np.matmul(Mt, x_true[:, :, None]))[..., 0]
-            MP = np.matmul(Mf, Pd)
-            self.q_sigma[:, i] = np.sqrt(np.clip(np.einsum("bqn,qn->bq", MP, Mf), 0.0, None))
+            MPM = np.matmul(np.matmul(Mf, Pd), Mf.T)  # (B, q, q), per run
+            self.q_sigma[:, i] = np.sqrt(np.clip(np.diagonal(MPM, axis1=1, axis2=2), 0.0, None))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -101,8 +105,11 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
               for ne, nc in zip(prep.n_epochs, prep.n_channels, strict=True)]
     x_true = np.stack([prep.sqrtP0_truth @ g.standard_normal(n_t) for g in rng_x0])
     x_hat = np.zeros((B, n_f), dtype=fdt)
-    P = np.broadcast_to(prep.P0_filt, (B, n_f, n_f)).astype(fdt, copy=True)
-    work = np.empty_like(P)
+    # C order, run-major: astype of the broadcast P0 would put the run axis innermost, and the
+    # per-run strides (so BLAS's code path, so the rounding) would depend on B.
+    P = np.empty((B, n_f, n_f), dtype=fdt)
+    P[...] = prep.P0_filt
+    work = np.empty_like(P, order="C")
     rec = Recorder(prep, B)
     prev_truth: list[np.ndarray | None] = [None] * len(p.measurements)
     prev_filt: list[np.ndarray | None] = [None] * len(p.measurements)
@@ -135,7 +142,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
             for ep in epochs:
                 _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_filt,
                               prev_chans, stale, needs_prev, j, trace)
-            P = 0.5 * (P + np.swapaxes(P, 1, 2))
+            np.add(P, np.swapaxes(P, 1, 2), out=work)  # in place: P keeps its C layout
+            np.multiply(work, 0.5, out=P)
             for ep in epochs:
                 prev_truth[ep.slot] = x_true.copy()
                 prev_filt[ep.slot] = x_hat.copy()
