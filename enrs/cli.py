@@ -4,14 +4,27 @@
 of the nine output quantities); with ``--json`` one JSON object with keys ``config``,
 ``runs``, ``seed``, ``seconds``, ``table``. Bad input prints one line on stderr and exits
 with status 2 (usage) or 1 (a failure while running); no traceback.
+
+* A result that cannot be written to ``data/results`` is not lost: the table (or JSON) is printed
+  first, then one error line, exit status 1.
+* A cached result file that does not verify is recomputed; its warning is one line
+  (``enrs: warning: ...``), as is every warning while a command runs.
+* ``enrs list`` lists every configuration that loads and reports each broken file in one line
+  (exit status 1 when one is broken).
+* Ctrl-C prints ``enrs: interrupted`` (status 130): the forked Monte Carlo workers leave quietly,
+  without tracebacks (the SIGINT handler installed by :func:`main` is inherited through fork).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
+import threading
 import time
+import warnings
 
 __all__ = ["main"]
 
@@ -59,13 +72,17 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("name", help="configuration name (see `enrs list`) or a YAML path")
     r.add_argument("--runs", type=_positive_int, help="Monte Carlo runs (default: the configuration's)")
     r.add_argument("--seed", type=_nonneg_int, help="root seed (default: the configuration's)")
-    r.add_argument("--profile", help="flight profile (fighter, straight, racetrack)")
+    r.add_argument("--profile", help="flight profile: any data/profiles/NAME.yaml (the thesis: fighter, "
+                   "straight, racetrack)")
     r.add_argument("--precision", choices=("float32", "float64"), help="filter arithmetic")
-    r.add_argument("--duration", type=_positive_float, help="simulate only the first DURATION seconds")
+    r.add_argument("--duration", type=_positive_float,
+                   help="simulate only the first DURATION seconds (a multiple of the output interval, 10 s)")
     r.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default 1)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-cache", action="store_true", help="neither load nor write data/results")
+    r.add_argument("--check-psd", action="store_true",
+                   help="record min_eig, the smallest eigenvalue of the normalized P (eigvalsh per output)")
     s = sub.add_parser("sweep", help="run papermill sweeps (enrs.study.sweep) and collect each")
     s.add_argument("files", nargs="+", help="sweep YAML file(s)")
     s.add_argument("--address", help="Dask scheduler address (default: a local cluster)")
@@ -74,17 +91,20 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_list(out) -> int:
-    from enrs.study.config import config_summary, list_configs, load_config
+    from enrs.study.config import config_summary, load_configs
 
-    rows = [config_summary(load_config(n)) for n in list_configs()]
+    cfgs, errors = load_configs()
+    for e in errors:  # one broken file does not hide the others
+        print(f"enrs: skipped {e}", file=sys.stderr)
+    rows = [config_summary(c) for c in cfgs]
     if not rows:
         print("no configurations found", file=out)
-        return 0
+        return 1 if errors else 0
     w = max(len(r["name"]) for r in rows)
     for r in rows:
         print(f"{r['name']:<{w}}  runs={r['runs']:<3} profile={r['profile']:<9} truth={r['truth']:<20} "
               f"filter={r['filter']:<20} measurements={r['measurements']}", file=out)
-    return 0
+    return 1 if errors else 0
 
 
 def _cmd_run(args, out) -> int:
@@ -99,15 +119,21 @@ def _cmd_run(args, out) -> int:
         raise ValueError(f"--runs must be >= 2 to estimate sigma_true (eq. D.2), got {cfg.runs}")
     t0 = time.perf_counter()
     progress = not (args.no_progress or args.json) and sys.stderr.isatty()
+    not_saved = None
     if args.no_cache:
         from enrs import engine
         from enrs.study.problem import build_problem
 
-        mc = engine.run_monte_carlo(build_problem(cfg), cfg.runs, cfg.seed, workers=args.workers,
-                                    progress=progress)
+        prob = build_problem(cfg, check_psd=args.check_psd)
+        results.check_memory(prob, cfg.runs, args.workers)  # refuse before allocating
+        mc = engine.run_monte_carlo(prob, cfg.runs, cfg.seed, workers=args.workers, progress=progress)
         ds = results.to_dataset(mc, cfg)
     else:
-        ds, _ = results.load_or_run(cfg, workers=args.workers, progress=progress)
+        try:
+            ds, _ = results.load_or_run(cfg, workers=args.workers, progress=progress,
+                                        check_psd=args.check_psd, on_write_error="raise")
+        except results.ResultNotSavedError as exc:  # the Monte Carlo finished: show it, then fail
+            ds, not_saved = exc.dataset, exc
     seconds = time.perf_counter() - t0
     row = stats.table_row(ds)
     if args.json:
@@ -118,6 +144,10 @@ def _cmd_run(args, out) -> int:
               "(temporal average of sigma_true)", file=out)
         for k, v in row.items():
             print(f"  {k:<18} {v:12.4g} {_UNITS.get(k, '')}", file=out)
+    if not_saved is not None:
+        out.flush()
+        print(f"enrs: {not_saved}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -126,6 +156,23 @@ def _cmd_sweep(args, out) -> int:
 
     sweep.sweep_files(args.files, address=args.address, workers=args.workers, out=out)
     return 0
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    text = str(message).strip()
+    print(f"enrs: warning: {text.splitlines()[0] if text else category.__name__}", file=sys.stderr)
+
+
+def _sigint_handler(parent: int):
+    """Ctrl-C: KeyboardInterrupt in the parent; a forked Monte Carlo worker (inheriting this
+    handler) exits quietly with 130 instead of printing its own traceback."""
+
+    def handler(signum, frame):
+        if os.getpid() != parent:
+            raise SystemExit(128 + signum)
+        raise KeyboardInterrupt
+
+    return handler
 
 
 def main(argv=None) -> int:
@@ -139,13 +186,27 @@ def main(argv=None) -> int:
     if args.command is None:
         print("enrs: give a command: list, run or sweep (enrs --help)", file=sys.stderr)
         return 2
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, _sigint_handler(os.getpid())) if main_thread else None
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            return _dispatch(args, out)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _dispatch(args, out) -> int:
+    from enrs.study.sweep import SweepError
+
     try:
         if args.command == "list":
             return _cmd_list(out)
         if args.command == "run":
             return _cmd_run(args, out)
         return _cmd_sweep(args, out)
-    except (ValueError, KeyError, FileNotFoundError, NotImplementedError) as exc:
+    except (ValueError, KeyError, FileNotFoundError, NotImplementedError, SweepError) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"enrs: {msg.strip(chr(39)) if isinstance(exc, KeyError) else msg}", file=sys.stderr)
         return 2 if isinstance(exc, (ValueError, KeyError)) else 1

@@ -83,6 +83,7 @@ __all__ = [
     "SEGMENT_KEYS",
     "PROFILE_DIR",
     "PROFILE_NAMES",
+    "profile_names",
     "load_profile_spec",
     "parse_profile_spec",
     "generate",
@@ -91,6 +92,7 @@ __all__ = [
 ]
 
 PROFILE_DIR = Path(__file__).resolve().parents[2] / "data" / "profiles"
+#: The thesis' three profiles; any other table in PROFILE_DIR loads too (:func:`profile_names`).
 PROFILE_NAMES = ("fighter", "straight", "racetrack")
 
 _G_CMD = earth.G0  # gravity used to turn bank/load-factor commands into turn rates (commands only)
@@ -277,6 +279,21 @@ def _num(where: str, key: str, value, positive: bool = False, nonneg: bool = Fal
     return x
 
 
+def _latitude(where: str, key: str, value) -> float:
+    # the wander-azimuth frame is singular at a pole (tan(lat)); a latitude past it is a typo
+    x = _num(where, key, value)
+    if not -90.0 < x < 90.0:
+        raise ValueError(f"{where}: {key} must be a latitude in (-90, 90) deg, got {value!r}")
+    return x
+
+
+def _longitude(where: str, key: str, value) -> float:
+    x = _num(where, key, value)
+    if not -360.0 <= x <= 360.0:
+        raise ValueError(f"{where}: {key} must be a longitude in [-360, 360] deg, got {value!r}")
+    return x
+
+
 def _parse_segment(i: int, row) -> Segment:
     if not isinstance(row, dict):
         raise ValueError(f"segment {i}: expected a mapping, got {row!r}")
@@ -307,7 +324,7 @@ def _parse_segment(i: int, row) -> Segment:
             v = row[key]
             if not isinstance(v, list | tuple) or len(v) != 2:
                 raise ValueError(f"{where}: {key} must be [lat_deg, lon_deg], got {v!r}")
-            kw[key] = (_num(where, key, v[0]), _num(where, key, v[1]))
+            kw[key] = (_latitude(where, f"{key}[0]", v[0]), _longitude(where, f"{key}[1]", v[1]))
     if "direction" in row:
         if row["direction"] not in ("left", "right"):
             raise ValueError(f"{where}: direction must be 'left' or 'right', got {row['direction']!r}")
@@ -372,8 +389,8 @@ def parse_profile_spec(doc: dict, name: str = "") -> ProfileSpec:
     return ProfileSpec(
         name=name,
         description=str(doc.get("description", "")).strip(),
-        lat_deg=_num(where, "lat_deg", start["lat_deg"]),
-        lon_deg=_num(where, "lon_deg", start["lon_deg"]),
+        lat_deg=_latitude(where, "lat_deg", start["lat_deg"]),
+        lon_deg=_longitude(where, "lon_deg", start["lon_deg"]),
         h_ft=_num(where, "h_ft", start["h_ft"]),
         heading_deg=_num(where, "heading_deg", start["heading_deg"]),
         speed_kt=_num(where, "speed_kt", start["speed_kt"], nonneg=True),
@@ -382,15 +399,37 @@ def parse_profile_spec(doc: dict, name: str = "") -> ProfileSpec:
     )
 
 
+def profile_names() -> list[str]:
+    """Names of the profiles in :data:`PROFILE_DIR` (every ``<name>.yaml``), sorted."""
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+
+
 def load_profile_spec(name_or_path: str | Path) -> ProfileSpec:
-    """Read and validate ``data/profiles/<name>.yaml`` (or a path to a YAML file)."""
+    """Read and validate ``data/profiles/<name>.yaml`` (or a path to a YAML file).
+
+    Raises
+    ------
+    ValueError
+        One line: an unknown name (with the known ones), or the file and the line of a YAML
+        syntax error, or the bad key or value of the table.
+    """
     p = Path(name_or_path)
     if p.suffix not in (".yaml", ".yml"):
-        if str(name_or_path) not in PROFILE_NAMES and not (PROFILE_DIR / f"{name_or_path}.yaml").exists():
-            raise ValueError(f"unknown profile {name_or_path!r} (known: {', '.join(PROFILE_NAMES)})")
-        p = PROFILE_DIR / f"{name_or_path}.yaml"
-    with open(p) as fh:
-        doc = yaml.safe_load(fh)
+        name = str(name_or_path)
+        plain = "/" not in name and "\\" not in name and not name.startswith(".")
+        if not plain or not (PROFILE_DIR / f"{name}.yaml").is_file():
+            raise ValueError(f"unknown profile {name!r} (known: {', '.join(profile_names()) or 'none'})")
+        p = PROFILE_DIR / f"{name}.yaml"
+    try:
+        with open(p, encoding="utf-8") as fh:
+            doc = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        first = str(exc).splitlines()[0] if str(exc) else "YAML error"
+        raise ValueError(f"profile file {str(p)!r}: malformed YAML{at} ({first})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"profile file {str(p)!r} cannot be read ({exc})") from None
     return parse_profile_spec(doc, name=p.stem)
 
 

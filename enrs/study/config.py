@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,7 +49,11 @@ __all__ = [
     "BlockSpec",
     "MeasurementSpec",
     "Config",
+    "available_profiles",
+    "plain_name",
+    "canonical_numbers",
     "list_configs",
+    "load_configs",
     "load_config",
     "parse_config",
     "config_summary",
@@ -85,8 +90,13 @@ MEASUREMENTS: dict[str, str] = {
     "delta_range": "dgps_delta_range",  # eqs. 4.10-4.20, R = 0.16 ft^2/s^2 every 10 s
 }
 
-#: Flight profiles (data/profiles/<name>.yaml).
+#: The thesis' flight profiles; any other ``data/profiles/<name>.yaml`` is accepted too
+#: (:func:`available_profiles`).
 PROFILES = ("fighter", "straight", "racetrack")
+
+#: A plain file name: the configuration's name becomes ``data/results/<name>-<key>.nc``, so it must not
+#: carry a path separator, start with a dot or be empty.
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,99}")
 
 PRECISIONS = ("float64", "float32")
 TUNINGS = ("truth", "filter")
@@ -94,6 +104,40 @@ TUNINGS = ("truth", "filter")
 
 def _fail(where: str, msg: str) -> None:
     raise ValueError(f"{where}: {msg}")
+
+
+def available_profiles() -> list[str]:
+    """Names of the flight profiles in ``data/profiles`` (every ``<name>.yaml`` there), sorted."""
+    from enrs.scenario.profiles import profile_names  # reads PROFILE_DIR at call time
+
+    return profile_names()
+
+
+def plain_name(name, what: str = "config name") -> str:
+    """``name`` if it is a plain file name (letters, digits, ``. _ + -``; no separator, no leading dot).
+
+    Raises
+    ------
+    ValueError
+        One line naming the bad value.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"{what} must be a non-empty string, got {name!r}")
+    if not _PLAIN_NAME.fullmatch(name):
+        raise ValueError(f"{what} {name!r} is not a plain file name (letters, digits and . _ + -, "
+                         "not starting with a dot, no path separators, at most 100 characters)")
+    return name
+
+
+def canonical_numbers(value):
+    """Numbers in one spelling for the cache key: 60, 60.0 and 6e1 hash alike (bools stay bools)."""
+    if isinstance(value, Mapping):
+        return {str(k): canonical_numbers(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [canonical_numbers(v) for v in value]
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+        return int(value)
+    return value
 
 
 @dataclass(frozen=True)
@@ -131,6 +175,8 @@ class MeasurementSpec:
             if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
                                       and math.isfinite(v) and v > 0):
                 raise ValueError(f"measurement {self.name}: {key} must be a positive number, got {v!r}")
+            if v is not None:
+                object.__setattr__(self, key, float(v))
 
 
 @dataclass(frozen=True)
@@ -156,15 +202,15 @@ class Config:
     notes: tuple = field(default=(), compare=True)
 
     def __post_init__(self) -> None:
+        plain_name(self.name)
         w = f"config {self.name!r}"
-        if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"config name must be a non-empty string, got {self.name!r}")
         if not self.truth:
             _fail(w, "truth model has no blocks")
         if not self.filter:
             _fail(w, "filter model has no blocks")
-        if self.profile not in PROFILES:
-            _fail(w, f"unknown profile {self.profile!r} (known: {', '.join(PROFILES)})")
+        known = available_profiles()
+        if not isinstance(self.profile, str) or self.profile not in known:
+            _fail(w, f"unknown profile {self.profile!r} (known: {', '.join(known)})")
         if not _is_int(self.runs) or self.runs < 1:
             _fail(w, f"runs must be a positive integer, got {self.runs!r}")
         if not _is_int(self.seed) or self.seed < 0:
@@ -175,21 +221,46 @@ class Config:
             v = getattr(self, key)
             if not _is_num(v) or not v > 0:
                 _fail(w, f"{key} must be a positive number, got {v!r}")
+            object.__setattr__(self, key, float(v))  # one type whatever the spelling (60 or 60.0)
         r = self.output_interval / self.dt
         if abs(r - round(r)) > 1e-9 * r:
             _fail(w, f"output_interval {self.output_interval!r} is not a multiple of dt {self.dt!r}")
-        if self.duration is not None and (not _is_num(self.duration) or not self.duration > 0):
-            _fail(w, f"duration must be a positive number or null, got {self.duration!r}")
+        if self.duration is not None:
+            self._check_duration(w)
         for key in ("Q_filter", "Q_filter_add"):
             for n, v in getattr(self, key):
                 if not isinstance(n, str):
                     _fail(w, f"{key} key {n!r} is not a state name")
                 if not _is_num(v) or not (v >= 0 and math.isfinite(v)):
                     _fail(w, f"{key}[{n}] = {v!r} is not >= 0 (a diagonal Q must stay PSD)")
+            object.__setattr__(self, key, tuple((n, float(v)) for n, v in getattr(self, key)))
         for label, specs in (("truth", self.truth), ("filter", self.filter)):
             names = [b.block for b in specs]
             if len(set(names)) != len(names):
                 _fail(w, f"{label} model repeats a block: {names}")
+        names = [m.name for m in self.measurements]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:  # a second copy would update twice with the same noise draw's statistics
+            _fail(w, f"measurement {twice[0]!r} is listed {names.count(twice[0])} times (list it once)")
+
+    def _check_duration(self, w: str) -> None:
+        """A duration must hold at least one step and end on an output time (else it is cut short)."""
+        d = self.duration
+        if not _is_num(d) or not d > 0:
+            _fail(w, f"duration must be a positive number or null, got {d!r}")
+        d = float(d)
+        object.__setattr__(self, "duration", d)
+        if d < self.dt:
+            _fail(w, f"duration {d:g} s is shorter than the step dt = {self.dt:g} s (zero steps)")
+        n = d / self.output_interval
+        if abs(n - round(n)) > 1e-9 * max(n, 1.0):
+            oi = self.output_interval
+            lo = math.floor(n) * oi
+            if lo == 0:
+                _fail(w, f"duration {d:g} s is shorter than the output interval {oi:g} s "
+                         f"(nothing after t = 0 would be recorded); use {oi:g}")
+            _fail(w, f"duration {d:g} s is not a multiple of the output interval {oi:g} s "
+                     f"(the record would stop at {lo:g} s); use {lo:g} or {lo + oi:g}")
 
     # --- derived ----------------------------------------------------------
     def to_dict(self) -> dict:
@@ -223,11 +294,15 @@ class Config:
         return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=110)
 
     def key(self, model_version: str = MODEL_VERSION) -> str:
-        """Hash of everything that changes the numbers (description, source and notes excluded)."""
+        """Hash of everything that changes the numbers (description, source and notes excluded).
+
+        Numbers are hashed in one spelling (``duration: 60`` in a file, ``--duration 60`` and 60.0
+        give the same key).
+        """
         d = self.to_dict()
         for k in ("description", "source", "notes"):
             d.pop(k)
-        text = yaml.safe_dump(d, sort_keys=True) + "\nMODEL_VERSION=" + model_version
+        text = yaml.safe_dump(canonical_numbers(d), sort_keys=True) + "\nMODEL_VERSION=" + model_version
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def with_overrides(self, **kw) -> Config:
@@ -366,10 +441,17 @@ def list_configs(directory: Path | str | None = None) -> list[str]:
 
 
 def load_config(name_or_path: str | Path, directory: Path | str | None = None) -> Config:
-    """Load and validate ``configs/<name>.yaml`` (or a path to a YAML file)."""
+    """Load and validate ``configs/<name>.yaml`` (or a path to a YAML file).
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and the bad key or value (a YAML syntax error included).
+    """
     p = Path(name_or_path)
     if p.suffix not in (".yaml", ".yml"):
         d = Path(directory) if directory is not None else CONFIG_DIR
+        plain_name(str(name_or_path), "configuration name")  # never a path out of configs/
         p = d / f"{name_or_path}.yaml"
         if not p.is_file():
             known = ", ".join(list_configs(d)) or "none"
@@ -380,11 +462,36 @@ def load_config(name_or_path: str | Path, directory: Path | str | None = None) -
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else "YAML error"
-        raise ValueError(f"{p.name}: malformed YAML ({first})") from None
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ValueError(f"{p.name}: malformed YAML{at} ({first})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{p.name}: cannot be read ({exc})") from None
     cfg = parse_config(data, p.name)
     if p.stem != cfg.name and p.parent == (Path(directory) if directory else CONFIG_DIR):
         raise ValueError(f"{p.name}: name {cfg.name!r} differs from the file name")
     return cfg
+
+
+def load_configs(directory: Path | str | None = None) -> tuple[list[Config], list[str]]:
+    """Every configuration of ``configs/`` that loads, and a one-line error for each that does not.
+
+    One broken file does not hide the others (``enrs list`` prints the good ones and reports the bad).
+
+    Returns
+    -------
+    configs : list of Config
+        In name order.
+    errors : list of str
+        One line per file that failed to load (its :class:`ValueError` message).
+    """
+    good, bad = [], []
+    for name in list_configs(directory):
+        try:
+            good.append(load_config(name, directory))
+        except ValueError as exc:
+            bad.append(str(exc).splitlines()[0] if str(exc) else f"{name}.yaml: invalid")
+    return good, bad
 
 
 def config_summary(cfg: Config) -> dict:

@@ -12,18 +12,41 @@ Schema (dims ``run``, ``time``, ``state``, ``quantity``)
 * ``nees`` (run, time), ``asymmetry`` (run, time), ``min_eig`` (run, time; NaN unless
   computed): filter consistency and the health of P.
 * attributes: ``config`` (YAML text), ``config_name``, ``config_key``, ``seed``, ``runs``,
-  ``enrs_version``, ``model_version``, ``precision``, ``seconds``, ``n_updates``.
+  ``enrs_version``, ``model_version``, ``precision``, ``seconds``, ``n_updates``,
+  ``check_psd`` (1 when ``min_eig`` was computed).
 
+The store
+---------
 Files live under ``data/results/<NAME>-<key>.nc``, where the key hashes the configuration
 (with its run count and seed) and :data:`enrs.study.config.MODEL_VERSION`; a finished
 configuration is loaded, not recomputed. Files are written to a temporary name in the same
 directory and moved into place with ``os.replace``, so a reader never sees half a file.
+
+* **Verified on load.** A cached file must open and carry the expected ``config_key``, the
+  run count and the variables of the schema; a truncated, empty or foreign file is recomputed
+  (and replaced) with a one-line :class:`ResultsWarning`, never served and never an ``OSError``.
+* **A write error loses nothing.** When the results directory is not writable, the finished
+  Monte Carlo is still returned, with a one-line :class:`ResultsWarning` (``on_write_error="warn"``,
+  the default for library callers), or :class:`ResultNotSavedError` carrying the Dataset is
+  raised (``"raise"``, what ``enrs run`` uses: it prints the table, then fails in one line).
+* **Stale temporaries are cleaned.** A temporary's name carries the host and the pid of its
+  writer (``.<stem>~<host>~<pid>~<random><suffix>.tmp``). :func:`clean_stale_temporaries`
+  removes one whose writer is not running on this host, and any temporary older than
+  :data:`STALE_AGE_S` (no write takes that long; this also covers other hosts and names without
+  a pid). ``load_or_run`` cleans its directory before computing; sweeps clean their point folders.
+* **Memory is estimated first.** :func:`check_memory` refuses a run count whose recorded arrays
+  and per-run state would not fit in the available memory, naming both numbers, before anything
+  is allocated.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import socket
 import tempfile
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +55,32 @@ import enrs
 from enrs.study.config import Config
 from enrs.study.version import MODEL_VERSION
 
-__all__ = ["RESULTS_DIR", "to_dataset", "write_atomic", "result_path", "load_or_run", "load_result"]
+__all__ = ["RESULTS_DIR", "STALE_AGE_S", "ResultsWarning", "ResultNotSavedError", "to_dataset",
+           "write_atomic", "result_path", "load_or_run", "load_result", "verify_result",
+           "clean_stale_temporaries", "temporary_prefix", "memory_estimate", "available_memory",
+           "check_memory"]
 
 #: Where generated result files go (ignored by git, see data/results/.gitignore).
 RESULTS_DIR = Path(__file__).resolve().parents[2] / "data" / "results"
+
+#: A temporary older than this (s) is stale whoever wrote it (the longest thesis run takes minutes).
+STALE_AGE_S = 6 * 3600.0
+
+#: Variables every result file holds (a file without them is not a result of this schema).
+_SCHEMA_VARS = ("error", "truth", "sigma_filter", "q_error", "q_sigma_filter", "nees", "asymmetry", "min_eig")
+
+
+class ResultsWarning(UserWarning):
+    """A cached result file was replaced, or a computed result could not be written."""
+
+
+class ResultNotSavedError(OSError):
+    """The Monte Carlo finished but its file could not be written; ``dataset`` holds the result."""
+
+    def __init__(self, message: str, dataset=None, path=None):
+        super().__init__(message)
+        self.dataset = dataset
+        self.path = path
 
 
 def to_dataset(mc, cfg: Config | None = None):
@@ -73,6 +118,8 @@ def to_dataset(mc, cfg: Config | None = None):
         "dt": float(mc.info.get("dt", np.nan)),
         "n_truth": int(mc.info.get("n_truth", -1)),
         "n_filter": int(mc.info.get("n_filter", -1)),
+        # netCDF has no boolean attribute: 1 when min_eig was computed
+        "check_psd": int(bool(np.isfinite(np.asarray(a["min_eig"])).any())),
     }
     if cfg is not None:
         attrs["config"] = cfg.to_yaml()
@@ -80,11 +127,90 @@ def to_dataset(mc, cfg: Config | None = None):
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:40] or "host"
+
+
+def temporary_prefix(stem: str) -> str:
+    """``.<stem>~<host>~<pid>~``: prefix of this process' temporaries (:func:`clean_stale_temporaries`)."""
+    return f".{stem}~{_host()}~{os.getpid()}~"
+
+
+_TEMP_RE = re.compile(r"~(?P<host>[A-Za-z0-9-]+)~(?P<pid>\d+)~[^~/]*$")
+
+
+def _pid_running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def _is_stale(path: Path, now: float, max_age_s: float) -> bool:
+    try:
+        age = now - path.stat().st_mtime
+    except OSError:
+        return False
+    if age > max_age_s:
+        return True
+    m = _TEMP_RE.search(path.name)
+    if m is None or m["host"] != _host():
+        return False  # another host's writer, or no pid in the name: only the age rule applies
+    return int(m["pid"]) != os.getpid() and not _pid_running(int(m["pid"]))
+
+
+def clean_stale_temporaries(directory, patterns=("*.tmp",), max_age_s: float = STALE_AGE_S) -> list[Path]:
+    """Remove the temporaries left in ``directory`` by writers that were killed.
+
+    A file matching ``patterns`` is stale when its name carries this host and the pid of a process
+    that no longer runs (names made by :func:`temporary_prefix`), or when it is older than
+    ``max_age_s`` whatever its name. A live writer's file is never touched (its pid runs).
+
+    Parameters
+    ----------
+    directory : path-like
+        Searched non-recursively; a missing or unreadable directory is no error.
+    patterns : sequence of str
+        Glob patterns of temporaries.
+    max_age_s : float
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    d = Path(directory)
+    removed: list[Path] = []
+    now = time.time()
+    try:
+        candidates = {p for pat in patterns for p in d.glob(pat) if p.is_file()}
+    except OSError:
+        return removed
+    for p in sorted(candidates):
+        if _is_stale(p, now, max_age_s):
+            try:
+                p.unlink()
+                removed.append(p)
+            except OSError:  # a read-only directory: nothing to clean here, not an error
+                pass
+    return removed
+
+
 def write_atomic(ds, path: str | os.PathLike) -> Path:
-    """Write ``ds`` to netCDF at ``path`` atomically (temporary file + ``os.replace``)."""
+    """Write ``ds`` to netCDF at ``path`` atomically (temporary file + ``os.replace``).
+
+    The temporary (``.<stem>~<host>~<pid>~<random><suffix>.tmp`` beside ``path``) is removed on any
+    error; one left by a killed process is removed later by :func:`clean_stale_temporaries`.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=".nc.tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=temporary_prefix(path.stem), suffix=f"{path.suffix}.tmp",
+                               dir=path.parent)
     os.close(fd)
     try:
         ds.to_netcdf(tmp)
@@ -112,15 +238,120 @@ def load_result(path: str | os.PathLike):
         return ds.load()
 
 
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+
+
+def verify_result(path: str | os.PathLike, cfg: Config):
+    """Load the cached file ``path`` of ``cfg`` if it is one: (Dataset, None) or (None, reason).
+
+    The file must open as netCDF, carry ``cfg.key()`` in its ``config_key`` attribute, hold
+    ``cfg.runs`` runs and every variable of the schema. ``reason`` is a short phrase for a warning.
+    """
+    try:
+        ds = load_result(path)
+    except Exception as exc:  # noqa: BLE001 - truncated, empty or not netCDF: whatever the backend raises
+        return None, f"cannot be read ({_first_line(exc)})"
+    key = ds.attrs.get("config_key")
+    if key != cfg.key():
+        return None, f"carries key {key!r}, not {cfg.key()!r}"
+    missing = [v for v in _SCHEMA_VARS if v not in ds.variables]
+    if missing:
+        return None, f"lacks variable {missing[0]!r}"
+    if ds.sizes.get("run") != cfg.runs:
+        return None, f"holds {ds.sizes.get('run')} runs, not {cfg.runs}"
+    return ds, None
+
+
+# --- memory ------------------------------------------------------------------------
+def _fmt_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1024 or unit == "PB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024.0
+    return f"{n:.1f} PB"  # pragma: no cover
+
+
+def memory_estimate(problem, runs: int, workers: int = 1) -> int:
+    """Bytes a Monte Carlo of ``problem`` over ``runs`` runs needs at least (a lower bound).
+
+    Counts the recorded arrays (three (run, time, state) and two (run, time, quantity) float64
+    arrays and three (run, time)), their concatenation in the parent when ``workers > 1``, and the
+    per-run working state of the engine: the filter's P with its work copies (about eight n_f^2
+    arrays), the chunk of process noise (256 steps of the truth states) and the measurement noise.
+    """
+    traj_t = np.asarray(problem.traj.t, float)
+    span = float(traj_t[-1] - traj_t[0]) if problem.duration is None else float(problem.duration)
+    n_out = int(span // float(problem.output_interval)) + 1
+    n_steps = int(span // float(problem.dt))
+    n_t, n_f = len(problem.truth.states), len(problem.filt.states)
+    nq = len(problem.output_names)
+    recorded = n_out * (3 * n_f + 2 * nq + 3) * 8
+    noise = 256 * n_t * 8
+    for slot in problem.measurements:
+        noise += (int(n_steps * float(problem.dt) // float(slot.meas.interval_s)) + 1) * 8 * 8
+    state = 8 * n_f * n_f * 8 + 4 * n_t * 8
+    per_run = recorded * (2 if workers > 1 else 1) + noise + state
+    return int(per_run) * int(runs)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (MemAvailable, capped by a cgroup limit), None if unknown."""
+    avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except OSError:
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    try:  # cgroup v2: a container's limit is lower than the host's free memory
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
+        if limit != "max":
+            room = max(int(limit) - used, 0)
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def check_memory(problem, runs: int, workers: int = 1, available: int | None = None) -> int:
+    """Refuse ``runs`` runs of ``problem`` that would not fit in memory; returns the estimate (bytes).
+
+    Raises
+    ------
+    ValueError
+        One line with the estimate, the available memory and the largest run count that fits.
+    """
+    need = memory_estimate(problem, runs, workers)
+    avail = available_memory() if available is None else int(available)
+    if avail is not None and need > avail:
+        per_run = max(memory_estimate(problem, 1, workers), 1)
+        fit = avail // per_run
+        raise ValueError(f"{runs} runs of {problem.name} need about {_fmt_bytes(need)} of memory "
+                         f"({_fmt_bytes(per_run)} per run), {_fmt_bytes(avail)} is available: "
+                         f"use at most {fit} runs")
+    return need
+
+
+# --- the store -------------------------------------------------------------------------
 def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory=None, force: bool = False,
-                problem=None):
-    """The result Dataset of ``cfg``: loaded if its file exists, else computed and written.
+                problem=None, check_psd: bool = False, on_write_error: str = "warn"):
+    """The result Dataset of ``cfg``: loaded if its file exists and verifies, else computed and written.
 
     Parameters
     ----------
     cfg : Config
     workers : int
-        Worker processes of the Monte Carlo (results do not depend on it).
+        Worker processes of the Monte Carlo.
     progress : bool
         tqdm progress bar.
     directory : path, optional
@@ -128,22 +359,49 @@ def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory
     force : bool
         Recompute even if the file exists.
     problem : enrs.engine.Problem, optional
-        A pre-built problem for ``cfg`` (default: :func:`enrs.study.config.build_problem`).
+        A pre-built problem for ``cfg`` (default: :func:`enrs.study.problem.build_problem`).
+    check_psd : bool
+        Compute ``min_eig`` (the smallest eigenvalue of the normalized P); a cached file made
+        without it is recomputed (and replaced: the numbers are the same, plus ``min_eig``).
+    on_write_error : {"warn", "raise"}
+        When the file cannot be written: ``"warn"`` returns the computed result with a one-line
+        :class:`ResultsWarning`; ``"raise"`` raises :class:`ResultNotSavedError` whose ``dataset``
+        is the result (so a caller can show it before failing).
 
     Returns
     -------
     ds : xarray.Dataset
     cached : bool
         True when loaded from the file.
+
+    Warns
+    -----
+    ResultsWarning
+        A cached file that does not verify (:func:`verify_result`) is recomputed and replaced.
     """
     from enrs import engine
     from enrs.study.problem import build_problem
 
+    if on_write_error not in ("warn", "raise"):
+        raise ValueError(f"on_write_error must be 'warn' or 'raise', got {on_write_error!r}")
     path = result_path(cfg, directory)
+    clean_stale_temporaries(path.parent)
     if path.is_file() and not force:
-        return load_result(path), True
-    prob = problem if problem is not None else build_problem(cfg)
+        ds, reason = verify_result(path, cfg)
+        if ds is not None and check_psd and not ds.attrs.get("check_psd", 0):
+            ds, reason = None, "has no min_eig (made without check_psd)"
+        if ds is not None:
+            return ds, True
+        warnings.warn(f"results file {path.name} {reason}; recomputing it", ResultsWarning, stacklevel=2)
+    prob = problem if problem is not None else build_problem(cfg, check_psd=check_psd)
+    check_memory(prob, cfg.runs, workers)
     mc = engine.run_monte_carlo(prob, runs=cfg.runs, seed=cfg.seed, workers=workers, progress=progress)
     ds = to_dataset(mc, cfg)
-    write_atomic(ds, path)
+    try:
+        write_atomic(ds, path)
+    except OSError as exc:
+        msg = f"result not saved: cannot write {path} ({_first_line(exc)})"
+        if on_write_error == "raise":
+            raise ResultNotSavedError(msg, ds, path) from None
+        warnings.warn(msg, ResultsWarning, stacklevel=2)
     return ds, False

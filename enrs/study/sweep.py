@@ -22,6 +22,17 @@ which points run or on the number of workers, and a point made by older code is 
 Points run on a Dask cluster: the scheduler at ``address`` when given, else a
 ``LocalCluster`` of ``workers`` single-threaded processes.
 
+Validation: every ``grid`` and ``fixed`` key must be a parameter of the notebook (an assignment
+in its ``parameters`` cell; ``result_path`` is set by the sweep), and a grid list must not repeat
+a value (2 and 2.0 are the same value), so no two points compute the same thing.
+
+Quiet by design: a failing point is reported in one line at the end (its executed notebook is
+kept as ``<point>/failed.ipynb``); the local cluster's worker logs are silenced below CRITICAL
+and the kernel's "running over TCP without encryption" warning (ipykernel, one per point) is
+dropped from the kernel's standard error, everything else it writes is kept. A scratch notebook
+or temporary left by a killed worker is removed when the sweep next runs
+(:func:`enrs.study.results.clean_stale_temporaries`).
+
 From the command line (``enrs sweep FILE... [--address A] [--workers N]``, or
 ``python -m enrs.study.sweep`` with the same arguments) every file is run and then collected into
 ``<output_dir>/collected.nc``, written atomically (:func:`sweep_files`, :func:`main`).
@@ -30,13 +41,17 @@ From the command line (``enrs sweep FILE... [--address A] [--workers N]``, or
 from __future__ import annotations
 
 import argparse
+import ast
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
+import re
 import sys
 import tempfile
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -57,8 +72,14 @@ __all__ = [
     "collected_path",
     "write_collected",
     "sweep_files",
+    "notebook_parameters",
+    "SweepError",
     "main",
 ]
+
+
+class SweepError(RuntimeError):
+    """Points of a sweep failed (one-line message; finished points are kept)."""
 
 _KEYS = {"name", "notebook", "output_dir", "fixed", "grid"}
 
@@ -95,6 +116,57 @@ def _scalar(value: Any, where: str) -> Any:
     raise ValueError(f"sweep {where}: value {value!r} is not a scalar (int, float, str, bool)")
 
 
+def notebook_parameters(notebook: str | os.PathLike) -> set[str]:
+    """Names assigned in the notebook's ``parameters`` cell (the ones papermill can set).
+
+    Raises
+    ------
+    ValueError
+        The notebook cannot be read or has no cell tagged ``parameters``.
+    """
+    import nbformat
+
+    try:
+        nb = nbformat.read(str(notebook), as_version=4)
+    except Exception as exc:  # noqa: BLE001 - any unreadable notebook is one line
+        raise ValueError(f"notebook {str(notebook)!r} cannot be read ({type(exc).__name__})") from None
+    for cell in nb.cells:
+        if cell.cell_type == "code" and "parameters" in cell.get("metadata", {}).get("tags", []):
+            try:
+                body = ast.parse(cell.source).body
+            except SyntaxError:  # IPython syntax in the cell: the plain "name = ..." lines still count
+                return set(re.findall(r"^([A-Za-z_]\w*)\s*(?::[^=]*)?=", cell.source, flags=re.M))
+            names = set()
+            for node in body:
+                targets = node.targets if isinstance(node, ast.Assign) else (
+                    [node.target] if isinstance(node, ast.AnnAssign) else [])
+                names.update(t.id for t in targets if isinstance(t, ast.Name))
+            return names
+    raise ValueError(f"notebook {str(notebook)!r} has no cell tagged 'parameters'")
+
+
+def _check_values(name: str, key: str, values: tuple) -> None:
+    seen = []
+    for v in values:
+        # 2 and 2.0 are one point; True and 1 are not
+        k = (isinstance(v, bool), v)
+        if k in seen:
+            raise ValueError(f"sweep {name!r}: grid[{key!r}] repeats the value {v!r} (each point once)")
+        seen.append(k)
+
+
+def _check_keys(name: str, notebook: Path, keys) -> None:
+    params = notebook_parameters(notebook)
+    if "result_path" not in params:
+        raise ValueError(f"sweep {name!r}: notebook {notebook.name} has no parameter 'result_path'")
+    for k in keys:
+        if k == "result_path":
+            raise ValueError(f"sweep {name!r}: 'result_path' is set by the sweep, not by the grid or fixed")
+        if k not in params:
+            known = ", ".join(sorted(params - {"result_path"}))
+            raise ValueError(f"sweep {name!r}: {k!r} is not a parameter of {notebook.name} (it has {known})")
+
+
 def load_sweep(path: str | os.PathLike, root: str | os.PathLike | None = None) -> SweepSpec:
     """Read and validate a sweep file.
 
@@ -126,6 +198,9 @@ def load_sweep(path: str | os.PathLike, root: str | os.PathLike | None = None) -
     missing = {"name", "notebook", "grid"} - set(raw)
     if missing:
         raise ValueError(f"sweep file {str(path)!r}: missing key(s) {sorted(missing)}")
+    from enrs.study.config import plain_name
+
+    plain_name(str(raw["name"]) if raw["name"] is not None else "", f"sweep file {str(path)!r}: name")
     root = Path(root) if root is not None else path.resolve().parent.parent
     notebook = (root / raw["notebook"]).resolve()
     if not notebook.is_file():
@@ -137,7 +212,9 @@ def load_sweep(path: str | os.PathLike, root: str | os.PathLike | None = None) -
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
             raise ValueError(f"sweep {raw['name']!r}: grid[{key!r}] must be a non-empty list, got {values!r}")
-        grid_items.append((str(key), tuple(_scalar(v, f"grid[{key!r}]") for v in values)))
+        vals = tuple(_scalar(v, f"grid[{key!r}]") for v in values)
+        _check_values(str(raw["name"]), str(key), vals)
+        grid_items.append((str(key), vals))
     fixed = raw.get("fixed") or {}
     if not isinstance(fixed, dict):
         raise ValueError(f"sweep {raw['name']!r}: fixed must be a mapping, got {fixed!r}")
@@ -145,6 +222,7 @@ def load_sweep(path: str | os.PathLike, root: str | os.PathLike | None = None) -
     if clash:
         raise ValueError(f"sweep {raw['name']!r}: parameter(s) {sorted(clash)} both fixed and in the grid")
     fixed_items = tuple((str(k), _scalar(v, f"fixed[{k!r}]")) for k, v in sorted(fixed.items()))
+    _check_keys(str(raw["name"]), notebook, [k for k, _ in grid_items] + [k for k, _ in fixed_items])
     out = root / raw.get("output_dir", f"data/sweeps/{raw['name']}")
     from enrs.study.version import MODEL_VERSION
 
@@ -153,8 +231,13 @@ def load_sweep(path: str | os.PathLike, root: str | os.PathLike | None = None) -
 
 
 def point_id(params: dict, salt: str = "") -> str:
-    """A short, order-independent identifier of a parameter point (and of ``salt``)."""
-    text = json.dumps(params, sort_keys=True, separators=(",", ":")) + salt
+    """A short, order-independent identifier of a parameter point (and of ``salt``).
+
+    Numbers are taken in one spelling (25 and 25.0 are the same point).
+    """
+    from enrs.study.config import canonical_numbers
+
+    text = json.dumps(canonical_numbers(params), sort_keys=True, separators=(",", ":")) + salt
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -174,26 +257,67 @@ def points(spec: SweepSpec) -> list[dict]:
     return out
 
 
+#: The line ipykernel logs at every kernel start when it listens on TCP (papermill's default).
+_KERNEL_TCP_WARNING = b"Kernel is running over TCP without encryption"
+
+
+class _DropStderrLines:
+    """Pass file descriptor 2 (inherited by the kernel papermill starts) through a filter thread.
+
+    Lines containing ``needle`` are dropped; everything else reaches the original standard error.
+    """
+
+    def __init__(self, needle: bytes):
+        self.needle = needle
+
+    def __enter__(self):
+        sys.stderr.flush()
+        self._saved = os.dup(2)
+        r, w = os.pipe()
+        os.dup2(w, 2)
+        os.close(w)
+        self._thread = threading.Thread(target=self._pump, args=(r,), daemon=True)
+        self._thread.start()
+        return self
+
+    def _pump(self, r: int) -> None:
+        with os.fdopen(r, "rb") as f:
+            for line in f:
+                if self.needle not in line:
+                    os.write(self._saved, line)
+
+    def __exit__(self, *exc):
+        sys.stderr.flush()
+        os.dup2(self._saved, 2)  # closes our write end; the pump ends when the kernel's copy closes too
+        self._thread.join(timeout=10.0)
+        if not self._thread.is_alive():
+            os.close(self._saved)
+
+
 def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str:
     """Execute one point (in a worker); returns the result path. Atomic per file."""
     import papermill as pm
+
+    from enrs.study.results import temporary_prefix
 
     folder_p = Path(folder)
     folder_p.mkdir(parents=True, exist_ok=True)
     result = folder_p / "result.nc"
     if result.exists():
         return str(result)
-    fd, tmp = tempfile.mkstemp(suffix=".ipynb", dir=folder_p)
+    # the scratch name carries host and pid, so one left by a killed worker is recognised as stale
+    fd, tmp = tempfile.mkstemp(prefix=temporary_prefix("scratch"), suffix=".ipynb", dir=folder_p)
     os.close(fd)
     try:
-        pm.execute_notebook(
-            notebook,
-            tmp,
-            parameters={**params, "result_path": str(result)},
-            kernel_name=kernel,
-            progress_bar=False,
-            cwd=str(Path(notebook).parent),
-        )
+        with _DropStderrLines(_KERNEL_TCP_WARNING):
+            pm.execute_notebook(
+                notebook,
+                tmp,
+                parameters={**params, "result_path": str(result)},
+                kernel_name=kernel,
+                progress_bar=False,
+                cwd=str(Path(notebook).parent),
+            )
         os.replace(tmp, folder_p / "executed.ipynb")
     finally:
         if os.path.exists(tmp):
@@ -272,13 +396,22 @@ def run_sweeps(
         with _StderrTo(log):
             failed = _run_on_cluster(todo, address, workers, kernel, Client, LocalCluster, wait)
         if failed:
-            name, pid, exc = failed[0]
-            first = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-            raise RuntimeError(
-                f"sweep {name!r}: {len(failed)} of {len(todo)} point(s) failed (first: {pid}: {first}); "
-                "finished points are kept, re-run to resume"
+            name, folder, exc = failed[0]
+            raise SweepError(
+                f"sweep {name!r}: {len(failed)} of {len(todo)} point(s) failed (first: {Path(folder).name}: "
+                f"{_last_line(exc)}; see {Path(folder) / 'failed.ipynb'}); finished points are kept, "
+                "re-run to resume"
             )
     return results
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def _last_line(exc: BaseException) -> str:
+    """The last line of an exception's text (papermill's error ends with "Name: value"), colourless."""
+    text = _ANSI.sub("", str(exc)).strip()
+    return text.splitlines()[-1].strip() if text else type(exc).__name__
 
 
 def _plan(specs) -> tuple[list, list[list[Path]]]:
@@ -286,13 +419,18 @@ def _plan(specs) -> tuple[list, list[list[Path]]]:
 
     Sweeps sharing an output folder share their common points: each is queued once.
     """
+    from enrs.study.results import clean_stale_temporaries
+
     todo = []
     results = []
     queued = set()
     for spec in specs:
         res = []
+        clean_stale_temporaries(spec.output_dir)  # collected.nc's temporary
         for p in points(spec):
             folder = point_folder(spec, p)
+            # scratch notebooks and result temporaries of a killed worker (tmp*.ipynb: older code)
+            clean_stale_temporaries(folder, patterns=("*.tmp", ".scratch~*.ipynb", "tmp*.ipynb"))
             res.append(folder / "result.nc")
             if not (folder / "result.nc").exists() and folder.resolve() not in queued:
                 queued.add(folder.resolve())
@@ -312,6 +450,8 @@ def _run_on_cluster(todo, address, workers, kernel, Client, LocalCluster, wait) 
             threads_per_worker=1,
             processes=True,
             dashboard_address=":0",
+            # a failing point is reported once, in one line, by run_sweeps; not as worker log tracebacks
+            silence_logs=logging.CRITICAL,
         )
         client = Client(cluster)
     try:
@@ -319,14 +459,14 @@ def _run_on_cluster(todo, address, workers, kernel, Client, LocalCluster, wait) 
         # wait for every point, so one failure does not cancel the others' work
         wait(futures)
         return [
-            (name, Path(f).name, fut.exception())
+            (name, f, fut.exception())
             for (name, _, f, _), fut in zip(todo, futures, strict=False)
             if fut.status == "error"
         ]
     finally:
-        client.close()
         if cluster is not None:
-            cluster.close()
+            cluster.close()  # workers first, so none logs a lost heartbeat to a closed client
+        client.close()
 
 
 def collect(spec: SweepSpec):
@@ -383,11 +523,13 @@ def shrink(
         if not isinstance(v, (list, tuple)) or not v:
             raise ValueError(f"sweep {spec.name!r}: grid[{k!r}] must be a non-empty list, got {v!r}")
         g[k] = tuple(_scalar(x, f"grid[{k!r}]") for x in v)
+        _check_values(spec.name, k, g[k])
     f = dict(spec.fixed)
     for k, v in (fixed or {}).items():
         if k in g:
             raise ValueError(f"sweep {spec.name!r}: parameter {k!r} is in the grid, not fixed")
         f[k] = _scalar(v, f"fixed[{k!r}]")
+    _check_keys(spec.name, spec.notebook, list(f))
     return replace(
         spec,
         output_dir=Path(output_dir),
@@ -446,7 +588,9 @@ def sweep_files(files, address: str | None = None, workers: int = 2, out=None) -
     Raises
     ------
     ValueError
-        A bad sweep file (named); RuntimeError when points failed (finished ones are kept).
+        A bad sweep file (named).
+    SweepError
+        When points failed (one line; finished points are kept).
     """
     out = sys.stdout if out is None else out
     if isinstance(files, (str, os.PathLike)):
@@ -476,7 +620,7 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"enrs sweep: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:
+    except RuntimeError as exc:  # SweepError: points failed
         print(f"enrs sweep: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 1
     return 0
