@@ -274,12 +274,14 @@ def _fmt_bytes(n: float) -> str:
 
 
 def memory_estimate(problem, runs: int, workers: int = 1) -> int:
-    """Bytes a Monte Carlo of ``problem`` over ``runs`` runs needs at least (a lower bound).
+    """Bytes a Monte Carlo of ``problem`` over ``runs`` runs needs, about (within a factor 1.3).
 
     Counts the recorded arrays (three (run, time, state) and two (run, time, quantity) float64
-    arrays and three (run, time)), their concatenation in the parent when ``workers > 1``, and the
-    per-run working state of the engine: the filter's P with its work copies (about eight n_f^2
-    arrays), the chunk of process noise (256 steps of the truth states) and the measurement noise.
+    arrays and three (run, time)) twice (the engine concatenates the blocks; four times with
+    ``workers > 1``: each worker's block is also pickled back to the parent), and the per-run
+    working state: the filter's P with its work copies (about eight n_f^2 arrays), the chunk of
+    process noise (256 steps of the truth states, drawn and stacked) and the measurement noise.
+    Measured against tracemalloc's peak (22-DGPS-P, 22-DGPS-1, 48-ENRS-P, 128-NRS): 0.98-1.26 of it.
     """
     traj_t = np.asarray(problem.traj.t, float)
     span = float(traj_t[-1] - traj_t[0]) if problem.duration is None else float(problem.duration)
@@ -289,10 +291,10 @@ def memory_estimate(problem, runs: int, workers: int = 1) -> int:
     nq = len(problem.output_names)
     recorded = n_out * (3 * n_f + 2 * nq + 3) * 8
     noise = 256 * n_t * 8
-    for slot in problem.measurements:
+    for slot in problem.measurements:  # up to eight channels (six transponders, four SVs)
         noise += (int(n_steps * float(problem.dt) // float(slot.meas.interval_s)) + 1) * 8 * 8
     state = 8 * n_f * n_f * 8 + 4 * n_t * 8
-    per_run = recorded * (2 if workers > 1 else 1) + noise + state
+    per_run = recorded * (4 if workers > 1 else 2) + 2 * noise + state
     return int(per_run) * int(runs)
 
 

@@ -28,8 +28,9 @@ a value (2 and 2.0 are the same value), so no two points compute the same thing.
 
 Quiet by design: a failing point is reported in one line at the end (its executed notebook is
 kept as ``<point>/failed.ipynb``); the local cluster's worker logs are silenced below CRITICAL
-and the kernel's "running over TCP without encryption" warning (ipykernel, one per point) is
-dropped from the kernel's standard error, everything else it writes is kept. A scratch notebook
+and the kernel's "running over TCP without encryption" warning (ipykernel, one per point) and its
+"KeyboardInterrupt caught" line (the SIGINT jupyter_client sends at every shutdown) are dropped
+from the kernel's standard error; everything else it writes is kept. A scratch notebook
 or temporary left by a killed worker is removed when the sweep next runs
 (:func:`enrs.study.results.clean_stale_temporaries`).
 
@@ -257,18 +258,20 @@ def points(spec: SweepSpec) -> list[dict]:
     return out
 
 
-#: The line ipykernel logs at every kernel start when it listens on TCP (papermill's default).
-_KERNEL_TCP_WARNING = b"Kernel is running over TCP without encryption"
+#: Kernel chatter dropped from a point's standard error: the warning ipykernel logs at every start
+#: when it listens on TCP (papermill's default), and the error it logs when jupyter_client's own
+#: shutdown sends it SIGINT (always, before the shutdown request) while it is still handling a message.
+_KERNEL_CHATTER = (b"Kernel is running over TCP without encryption", b"KeyboardInterrupt caught in kernel")
 
 
 class _DropStderrLines:
     """Pass file descriptor 2 (inherited by the kernel papermill starts) through a filter thread.
 
-    Lines containing ``needle`` are dropped; everything else reaches the original standard error.
+    Lines containing one of ``needles`` are dropped; everything else reaches the original standard error.
     """
 
-    def __init__(self, needle: bytes):
-        self.needle = needle
+    def __init__(self, needles: tuple[bytes, ...]):
+        self.needles = needles
 
     def __enter__(self):
         sys.stderr.flush()
@@ -283,7 +286,7 @@ class _DropStderrLines:
     def _pump(self, r: int) -> None:
         with os.fdopen(r, "rb") as f:
             for line in f:
-                if self.needle not in line:
+                if not any(n in line for n in self.needles):
                     os.write(self._saved, line)
 
     def __exit__(self, *exc):
@@ -309,7 +312,7 @@ def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str
     fd, tmp = tempfile.mkstemp(prefix=temporary_prefix("scratch"), suffix=".ipynb", dir=folder_p)
     os.close(fd)
     try:
-        with _DropStderrLines(_KERNEL_TCP_WARNING):
+        with _DropStderrLines(_KERNEL_CHATTER):
             pm.execute_notebook(
                 notebook,
                 tmp,
