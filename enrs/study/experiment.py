@@ -107,11 +107,13 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
     from enrs import engine
     from enrs.engine import stats
     from enrs.study.problem import build_problem
+    from enrs.study.results import check_memory
     from enrs.study.version import MODEL_VERSION
 
     cfg = experiment_config(config, runs, seed, duration_s, pr_variance_ft2)
     t0 = time.perf_counter()
     prob = build_problem(cfg)
+    check_memory(prob, cfg.runs, workers)  # refuse a run count that cannot fit, before allocating
     mc = engine.run_monte_carlo(prob, runs=cfg.runs, seed=cfg.seed, workers=workers)
     seconds = time.perf_counter() - t0
     s_true = stats.temporal_average(stats.sigma_true(mc.q_error))

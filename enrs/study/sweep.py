@@ -325,6 +325,12 @@ def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str
     finally:
         if os.path.exists(tmp):
             os.replace(tmp, folder_p / "failed.ipynb")
+        for name in ("executed.ipynb", "failed.ipynb"):  # mkstemp made it 0600; ordinary permissions
+            f = folder_p / name
+            if f.exists() and (f.stat().st_mode & 0o777) == 0o600:
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(f, 0o666 & ~umask)
     if not result.exists():
         raise RuntimeError(f"point {folder_p.name}: notebook finished without writing {result}")
     (folder_p / "params.json").write_text(json.dumps(params, sort_keys=True, indent=1))
