@@ -164,8 +164,11 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def _sigint_handler(parent: int):
-    """Ctrl-C: KeyboardInterrupt in the parent; a forked Monte Carlo worker (inheriting this
-    handler) exits quietly with 130 instead of printing its own traceback."""
+    """A SIGINT handler: KeyboardInterrupt in ``parent``, a quiet exit in a forked worker.
+
+    Monte Carlo workers are forked and inherit the handler; without it, a worker idle between
+    tasks printed its own KeyboardInterrupt traceback on Ctrl-C.
+    """
 
     def handler(signum, frame):
         if os.getpid() != parent:

@@ -93,7 +93,7 @@ BAD_INPUTS = (
     (("sweep", "{tmp}/sweeps/dup-float.yaml"), "grid['a'] repeats the value 2.0"),
     (("sweep", "{tmp}/sweeps/result-path.yaml"), "'result_path' is set by the sweep"),
     (("run", "22-DGPS-P", "--profile", "pole"), "lat_deg must be a latitude in (-90, 90) deg, got 95"),
-    (("run", "22-DGPS-P", "--profile", "toward"), "toward[0] must be a latitude in (-90, 90) deg, got 95.0"),
+    (("run", "22-DGPS-P", "--profile", "toward"), "profile 'toward': segment 0 (turn): toward[0] must be"),
     (("run", "22-DGPS-P", "--profile", "broken"), "broken.yaml': malformed YAML at line"),
     (("run", "22-DGPS-P", "--runs", "100000000", "--duration", "60"), "need about"),
     (("run", "22-DGPS-P", "--runs", "100000000", "--duration", "60", "--no-cache"), "use at most"),

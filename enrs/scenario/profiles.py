@@ -395,8 +395,15 @@ def parse_profile_spec(doc: dict, name: str = "") -> ProfileSpec:
         heading_deg=_num(where, "heading_deg", start["heading_deg"]),
         speed_kt=_num(where, "speed_kt", start["speed_kt"], nonneg=True),
         duration_s=_num(f"profile {name!r}", "duration_s", doc.get("duration_s"), positive=True),
-        segments=tuple(_parse_segment(i, r) for i, r in enumerate(rows)),
+        segments=_parse_segments(name, rows),
     )
+
+
+def _parse_segments(name: str, rows) -> tuple[Segment, ...]:
+    try:
+        return tuple(_parse_segment(i, r) for i, r in enumerate(rows))
+    except ValueError as exc:  # name the profile: the segment alone does not say which file
+        raise ValueError(f"profile {name!r}: {exc}") from None
 
 
 def profile_names() -> list[str]:

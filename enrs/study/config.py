@@ -240,7 +240,7 @@ class Config:
                 _fail(w, f"{label} model repeats a block: {names}")
         names = [m.name for m in self.measurements]
         twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:  # a second copy would update twice with the same noise draw's statistics
+        if twice:  # a copy would be processed twice per epoch, as if two independent sensors measured it
             _fail(w, f"measurement {twice[0]!r} is listed {names.count(twice[0])} times (list it once)")
 
     def _check_duration(self, w: str) -> None:
