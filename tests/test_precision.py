@@ -160,3 +160,20 @@ def test_float64_97_nrs_does_not_warn_and_carries_min_eig_into_the_results():
     ds = to_dataset(mc, cfg)
     assert np.isfinite(ds["min_eig"].values).all() and np.array_equal(ds["min_eig"].values, mc.min_eig)
     assert ds["min_eig"].values.min() > -h["psd_tolerance"]
+
+
+def test_a_cached_diverged_result_warns_again_when_loaded(tmp_path):
+    """The store re-issues the health warnings: a cache hit must not hide a diverged filter."""
+    from enrs.engine import FilterHealthWarning
+    from enrs.study import results
+
+    cfg, prob = _nrs97("float32", check_psd=True)
+    cfg = cfg.with_overrides(runs=3)
+    with pytest.warns(FilterHealthWarning):
+        _, cached = results.load_or_run(cfg, directory=tmp_path, problem=prob, check_psd=True)
+    assert not cached
+    with pytest.warns(FilterHealthWarning) as record:
+        _, cached = results.load_or_run(cfg, directory=tmp_path, check_psd=True)
+    assert cached
+    msgs = sorted(str(w.message) for w in record)
+    assert len(msgs) == 2 and "NEES far above" in msgs[0] and "lost positive definiteness" in msgs[1]

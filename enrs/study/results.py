@@ -345,6 +345,23 @@ def check_memory(problem, runs: int, workers: int = 1, available: int | None = N
 
 
 # --- the store -------------------------------------------------------------------------
+def _health_of_cached(ds, cfg: Config) -> None:
+    """Re-issue the engine's filter-health warnings for a result loaded from the store.
+
+    A cached result never reruns the engine, so without this a diverged filter would warn only
+    the first time it is computed.
+    """
+    from enrs import engine
+
+    arrays = {k: ds[k].values for k in ("nees", "error", "sigma_filter", "min_eig") if k in ds}
+    if "nees" not in arrays:
+        return
+    _, messages = engine.filter_health(arrays, ds["time"].values, str(ds.attrs.get("precision", cfg.precision)),
+                                       cfg.name)
+    for msg in messages:
+        warnings.warn(msg, engine.FilterHealthWarning, stacklevel=3)
+
+
 def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory=None, force: bool = False,
                 problem=None, check_psd: bool = False, on_write_error: str = "warn"):
     """The result Dataset of ``cfg``: loaded if its file exists and verifies, else computed and written.
@@ -393,6 +410,7 @@ def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory
         if ds is not None and check_psd and not ds.attrs.get("check_psd", 0):
             ds, reason = None, "has no min_eig (made without check_psd)"
         if ds is not None:
+            _health_of_cached(ds, cfg)
             return ds, True
         warnings.warn(f"results file {path.name} {reason}; recomputing it", ResultsWarning, stacklevel=2)
     prob = problem if problem is not None else build_problem(cfg, check_psd=check_psd)
