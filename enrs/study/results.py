@@ -356,8 +356,8 @@ def _health_of_cached(ds, cfg: Config) -> None:
     arrays = {k: ds[k].values for k in ("nees", "error", "sigma_filter", "min_eig") if k in ds}
     if "nees" not in arrays:
         return
-    _, messages = engine.filter_health(arrays, ds["time"].values, str(ds.attrs.get("precision", cfg.precision)),
-                                       cfg.name)
+    precision = str(ds.attrs.get("precision", cfg.precision))
+    _, messages = engine.filter_health(arrays, ds["time"].values, precision, cfg.name)
     for msg in messages:
         warnings.warn(msg, engine.FilterHealthWarning, stacklevel=3)
 
