@@ -273,7 +273,7 @@ class _ResetMap:
 class _Analysis:
     """The joint system of one Prepared problem (and optionally a source partition)."""
 
-    def __init__(self, prep: Prepared, sources: Sequence[Source] | None):
+    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce_delayed: bool = True):
         p = prep.problem
         self.prep = prep
         n_t, n_f = prep.n_t, prep.n_f
@@ -290,7 +290,7 @@ class _Analysis:
         self.d_off: dict[int, int] = {}
         off = n_t + n_f
         for m in self.delayed:
-            U = self._probe_previous(m)
+            U = self._probe_previous(m) if reduce_delayed else np.arange(n_t)
             self.d_sup[m] = U
             pos = np.full(n_t, -1, int)
             pos[U] = np.arange(len(U))
@@ -823,7 +823,8 @@ class _Jacobian:
 
 
 def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
-                            progress: Callable[[int], None] | None = None) -> CovarianceResult:
+                            progress: Callable[[int], None] | None = None,
+                            reduce_delayed: bool = True) -> CovarianceResult:
     """Covariance analysis of ``problem``: exact sigma_true, sigma_filter and mean at every stored time.
 
     Parameters
@@ -837,21 +838,25 @@ def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Sourc
         ``var_budget`` and ``q_var_budget``; the totals are their sums.
     progress : callable(steps_done) or None
         Called every 25 steps.
+    reduce_delayed : bool
+        Carry the delayed state d_m only over the truth states its measurement's previous-epoch
+        Jacobian touches (probed over the schedule, checked at every update). False carries all
+        n_t (same result, slower; for tests).
 
     Returns
     -------
     CovarianceResult
     """
     with blas_threads(1):
-        return _run(problem, sources, progress)
+        return _run(problem, sources, progress, reduce_delayed)
 
 
-def _run(problem, sources, progress) -> CovarianceResult:
+def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem)
     t_prep = _time.perf_counter() - t_start
     p = prep.problem
-    an = _Analysis(prep, sources)
+    an = _Analysis(prep, sources, reduce_delayed)
     n_t, n_f, S = an.n_t, an.n_f, an.S
     e_sl = an.e_sl
     n_out = len(prep.out_steps)
