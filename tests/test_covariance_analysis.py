@@ -69,8 +69,8 @@ class Oscillator:
 
     def F(self, traj, k):
         w = 0.05 * (1.0 + 0.5 * np.sin(2 * np.pi * k / 300.0))
-        return np.array([[0.0, 1.0, 0.0, 0.0], [-(w**2), -self.damping, 3.0, 2.0 * w], [0.0, 0.0, -1.0 / 60.0, 0.0],
-                         [0.0, 0.0, 0.0, 0.0]])
+        return np.array([[0.0, 1.0, 0.0, 0.0], [-(w**2), -self.damping, 3.0, 2.0 * w],
+                         [0.0, 0.0, -1.0 / 60.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
 
     def Qc(self, traj=None, k=0):
         return np.diag([0.0, 1e-3, 2.0 * 1e-2 / 60.0, 0.0])
@@ -100,7 +100,7 @@ class Linear:
 
 
 class Delayed(Linear):
-    """Truth: the change of h . x over the interval, per second (a delta-range); filter: h . x_dot-like row."""
+    """Truth: the change of h . x over the interval per second (a delta-range); filter: a rate row."""
 
     needs_previous = True
 
@@ -122,14 +122,18 @@ def _outputs(traj, k, states):
     return M
 
 
+def _sv_channel(channel):
+    """The SV block's states of channel 1 (the channel that changes SV at 150 s)."""
+    return ["SV_m", "SV_c"] if channel == 1 else []
+
+
 def linear_problem(span=400.0, R_scale=1.0, doubled=None):
     """Truth 12 states; filter 11 (no MK_c, its own oscillator damping and Markov time, tuned Q, R).
 
     ``doubled``: ("P0" | "Q", state) or ("R", measurement name) whose truth value is doubled.
     """
     truth_blocks = [Oscillator(0.02), _markov("MK", 3.0, 120.0, 2.0), _clock(),
-                    TunedModel(_markov("SV", 2.0, 1e9, 1.5), channel_fn=lambda c: ["SV_m", "SV_c"] if c == 1 else [],
-                               channel_kind="sv")]
+                    TunedModel(_markov("SV", 2.0, 1e9, 1.5), channel_fn=_sv_channel, channel_kind="sv")]
     if doubled is not None and doubled[0] in ("P0", "Q"):
         kind, name = doubled
         for i, b in enumerate(truth_blocks):
@@ -141,12 +145,12 @@ def linear_problem(span=400.0, R_scale=1.0, doubled=None):
                     b = b.base
                 truth_blocks[i] = TunedModel(b, **kw)
     truth = CompositeModel("lin truth", tuple(truth_blocks))
-    mk_f = ConstantModel(_states("MKF", ["MK_m"]), np.diag([-1.0 / 90.0]), np.diag([2 * 9.0 / 90.0]), np.diag([9.0]))
+    mk_f = ConstantModel(_states("MKF", ["MK_m"]), np.diag([-1.0 / 90.0]), np.diag([2 * 9.0 / 90.0]),
+                         np.diag([9.0]))
     filt = CompositeModel("lin filter", (
         TunedModel(Oscillator(0.03), Q_override=(("TV_v", 3e-3),)), mk_f,
         TunedModel(_clock(), Q_override=(("CLK_b", 5e-2),)),
-        TunedModel(_markov("SV", 2.0, 1e9, 1.5), channel_fn=lambda c: ["SV_m", "SV_c"] if c == 1 else [],
-                   channel_kind="sv"),
+        TunedModel(_markov("SV", 2.0, 1e9, 1.5), channel_fn=_sv_channel, channel_kind="sv"),
     ))
     rows = {0: {"TV_p": 1.0, "CLK_b": 1.0}, 1: {"SV_m": 1.0, "SV_c": 1.0, "CLK_b": 1.0},
             2: {"MK_m": 1.0, "MK_c": 1.0, "TV_v": 5.0}}
@@ -224,7 +228,8 @@ def test_a_wrong_analysis_fails_the_same_check(linear_case):
 def test_matched_linear_filter_sigma_true_is_sigma_filter():
     p = linear_problem()
     truth = p.truth
-    rows = {0: {"TV_p": 1.0, "CLK_b": 1.0}, 1: {"SV_m": 1.0, "SV_c": 1.0, "CLK_b": 1.0}, 2: {"MK_m": 1.0, "MK_c": 1.0}}
+    rows = {0: {"TV_p": 1.0, "CLK_b": 1.0}, 1: {"SV_m": 1.0, "SV_c": 1.0, "CLK_b": 1.0},
+            2: {"MK_m": 1.0, "MK_c": 1.0}}
     m = Linear(truth.states, truth.states, rows)
     full = Problem("full", p.traj, truth, truth, (MeasurementSlot(m, 4.0, 4.0),), dt=2.0, output_interval=4.0,
                    duration=400.0, events=p.events, output_fn=_outputs, output_names=p.output_names)
@@ -271,7 +276,7 @@ def test_real_configuration_monte_carlo_inside_chi_square_band(name, duration, r
     assert np.all(inside.mean(axis=0) >= 0.6), inside.mean(axis=0)
     # The filter's own sigma at the nominal is the Monte Carlo's (relinearized at x_hat) to 1e-3.
     np.testing.assert_allclose(ca.q_sigma_filter, stats.mean_sigma_filter(mc.q_sigma_filter), rtol=1e-3)
-    # Truth Jacobians by central differences = predict's exact H (sigma-weighted), where both are one function.
+    # Truth Jacobians by central differences = predict's exact H (sigma-weighted) where both are one function.
     assert ca.info["jacobian_rel_diff"] < 1e-6
     assert np.all(np.abs(ca.q_mean_error) < 1e-6 * ca.q_sigma_true.max(axis=0))  # difference models: no bias
 
@@ -319,3 +324,147 @@ def test_truth_jacobian_by_central_differences_matches_predict():
                 assert np.all(Ht[prep.map[Hf == 0]] == 0)
                 checked.add(slot.meas.name)
     assert checked == {"rrs_range", "rrs_range_rate", "dgps_pseudorange"}
+
+
+# ---------------------------------------------------------------------------
+# 3. Error budget
+# ---------------------------------------------------------------------------
+LINEAR_SOURCES = (
+    Source("P0 oscillator", "P0", ("TV_p", "TV_v", "TV_b", "TV_c")),
+    Source("P0 markov", "P0", ("MK_m", "MK_c")),
+    Source("P0 clock", "P0", ("CLK_b", "CLK_d")),
+    Source("P0 sv", "P0", ("SV_m", "SV_c")),
+    Source("Q oscillator velocity", "Q", ("TV_v",)),
+    Source("Q oscillator input", "Q", ("TV_b",)),
+    Source("Q markov", "Q", ("MK_m",)),
+    Source("Q clock", "Q", ("CLK_b", "CLK_d")),
+    Source("Q sv", "Q", ("SV_m", "SV_c")),
+    Source("Q none", "Q", ("TV_p", "TV_c", "MK_c")),  # states without process noise: an inert source
+    Source("R range", "R", ("rng",)),
+    Source("R delta", "R", ("delta",)),
+)
+
+
+@pytest.fixture(scope="module")
+def linear_budget():
+    prep = prepare(linear_problem())
+    return prep, run_covariance_analysis(prep), run_covariance_analysis(prep, sources=LINEAR_SOURCES)
+
+
+def test_budget_parts_add_up_to_the_total(linear_budget):
+    prep, total, b = linear_budget
+    assert b.var_budget.shape == (len(LINEAR_SOURCES), len(b.times), prep.n_f)
+    np.testing.assert_allclose(b.var_budget.sum(axis=0), total.sigma_true**2, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(b.q_var_budget.sum(axis=0), total.q_sigma_true**2, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(b.sigma_filter, total.sigma_filter, rtol=0, atol=0)
+    assert b.var_budget.min() > -1e-9 * total.sigma_true.max() ** 2  # each part a variance
+    assert np.all(b.var_budget[b.source_names.index("Q none")] == 0)
+    assert np.all(b.var_budget[b.source_names.index("Q sv")][1:].max(axis=0) > 0)  # 8e-9 ft^2/s: small, not 0
+    # additive shares of the temporal average (the tables' statistic)
+    np.testing.assert_allclose(b.budget_average().sum(axis=0), total.q_sigma_true.mean(axis=0), rtol=1e-10)
+
+
+def _alone(sources, kind, name):
+    """The partition with state ``name`` taken out of its ``kind`` source into a source of its own."""
+    out = []
+    for s in sources:
+        if s.kind == kind and name in s.members:
+            rest = tuple(m for m in s.members if m != name)
+            out.append(Source(f"{kind} {name} alone", kind, (name,)))
+            if rest:
+                out.append(Source(s.name, kind, rest))
+        else:
+            out.append(s)
+    return tuple(out)
+
+
+@pytest.mark.parametrize("doubled", [
+    ("P0", "TV_c"),  # a random constant of the time-varying block
+    ("P0", "SV_c"),  # includes its redraw at the SV change
+    ("Q", "TV_b"),  # Markov noise entering a coupled time-varying block (van Loan on the reached states)
+    ("Q", "CLK_d"),  # noise of a coupled time-invariant block
+    ("R", "rng"),
+])
+def test_budget_part_is_what_doubling_its_source_adds(linear_budget, doubled):
+    """Fixed gains: sigma_true^2 is linear in each source, so doubling it adds exactly its part."""
+    prep, total, _ = linear_budget
+    kind, name = doubled
+    sources = LINEAR_SOURCES if kind == "R" else _alone(LINEAR_SOURCES, kind, name)
+    b = run_covariance_analysis(prep, sources=sources)
+    label = "R range" if kind == "R" else f"{kind} {name} alone"
+    part = b.var_budget[b.source_names.index(label)]
+    twice = run_covariance_analysis(linear_problem(doubled=doubled))
+    np.testing.assert_allclose(twice.sigma_filter, total.sigma_filter, rtol=1e-12)  # the filter is unchanged
+    assert np.max(part) > 1e-4 * np.max(total.sigma_true**2)  # a part that matters
+    np.testing.assert_allclose(twice.sigma_true**2 - total.sigma_true**2, part, rtol=1e-7,
+                               atol=1e-11 * np.max(total.sigma_true**2))
+    q_part = b.q_var_budget[b.source_names.index(label)]
+    np.testing.assert_allclose(twice.q_sigma_true**2 - total.q_sigma_true**2, q_part,
+                               rtol=1e-7, atol=1e-11 * np.max(total.q_sigma_true**2))
+
+
+def test_budget_sources_must_partition_the_inputs():
+    prep = prepare(linear_problem(span=40.0))
+    with pytest.raises(ValueError, match="in no P0 source"):
+        run_covariance_analysis(prep, sources=LINEAR_SOURCES[1:])
+    with pytest.raises(ValueError, match="in no Q source"):
+        run_covariance_analysis(prep, sources=[s for s in LINEAR_SOURCES if s.name != "Q markov"])
+    with pytest.raises(ValueError, match="in two"):
+        run_covariance_analysis(prep, sources=LINEAR_SOURCES + (Source("again", "R", ("rng",)),))
+    with pytest.raises(ValueError, match="measurements in no R source"):
+        run_covariance_analysis(prep, sources=[s for s in LINEAR_SOURCES if s.name != "R delta"])
+    with pytest.raises(ValueError, match="kind"):
+        Source("x", "W", ("TV_p",))
+
+
+def test_every_model_state_has_one_error_source_family():
+    from enrs.study import budget
+    from enrs.study.config import MODEL_BLOCKS, BlockSpec
+    from enrs.study.problem import _make_block
+
+    seen = set()
+    for block in MODEL_BLOCKS:
+        model, _ = _make_block(BlockSpec(block, "truth"))
+        for n in model.states.names:
+            fams = [f for f, rx in budget._COMPILED if rx.fullmatch(n)]
+            assert len(fams) == 1, (n, fams)
+            seen.add(budget.family(n))
+    assert budget.family("phi_x", "Q") == "gyro noise" and budget.family("dV_z", "Q") == "accelerometer noise"
+    assert budget.family("dg_x", "Q") == "gravity"
+    assert seen == {f for f, _ in budget.FAMILIES}  # no family is dead
+    with pytest.raises(KeyError, match="no error-source family"):
+        budget.family("warp_drift")
+
+
+def test_real_budget_adds_up_and_its_table_matches_the_table_row():
+    from dataclasses import replace
+
+    from enrs.engine import stats as engine_stats
+    from enrs.study import budget
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    cfg = load_config("48-ENRS-P").with_overrides(duration=240.0)
+    for scale, rtol in ((1.0, 5e-3), (1e-8, 1e-9)):
+        prep = prepare(build_problem(replace(cfg, clock_variance_scale=scale)))
+        total = run_covariance_analysis(prep)
+        b = budget.error_budget(prep)
+        rel = np.abs(b.q_var_budget.sum(axis=0) / total.q_sigma_true**2 - 1)
+        # Round-off of the 9e14 ft^2 receiver-clock P0 (eq. 4.3) collapsing at the first epoch, not a
+        # modelling error: it scales with the clock variance (sec. 5.1.1's conditioning problem).
+        assert rel.max() < rtol, (scale, rel.max())
+    df = budget.budget_table(b)
+    assert list(df.index) == list(engine_stats.TABLE_KEYS.values())
+    row = budget.covariance_table_row(b)
+    assert set(row) == set(engine_stats.TABLE_KEYS.values())
+    np.testing.assert_allclose(df["total"].values, [row[k] for k in df.index], rtol=1e-12)
+    np.testing.assert_allclose(df.drop(columns="total").sum(axis=1).values, df["total"].values, rtol=1e-12)
+    frac = budget.budget_table(b, fraction=True)
+    np.testing.assert_allclose(frac.drop(columns="total").sum(axis=1).values, 1.0, rtol=1e-12)
+    assert "R rrs_range" in df.columns and "Q gyro noise" in df.columns and "P0 gyro drift" in df.columns
+    js = budget.budget_json(b, top=3)
+    assert set(js) == set(row) and all(len(v["sources"]) == 3 for v in js.values())
+    ds = budget.covariance_dataset(b, cfg)
+    assert ds.attrs["mode"] == "covariance" and ds.attrs["config_key"] == cfg.key()
+    assert ds["q_var_budget"].dims == ("source", "time", "quantity")
+    np.testing.assert_allclose(ds["q_sigma_true_avg"].values, [row[k] for k in df.index], rtol=1e-12)

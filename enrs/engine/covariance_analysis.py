@@ -308,6 +308,7 @@ class _Analysis:
         self._resolve_sources(sources)
         self._build_noise()
         self._build_resets()
+        self._compress()
 
     # --- structure --------------------------------------------------------
     def _probe_previous(self, m: int) -> np.ndarray:
@@ -639,6 +640,26 @@ class _Analysis:
                 fidx = np.asarray(rs.filt_idx, int)
                 self.resets.setdefault(j, []).append(
                     _ResetMap(idx, A, B, P0s, fidx, np.asarray(rs.filt_P0, np.float64)))
+
+    def _compress(self) -> None:
+        """Propagate only the sources with an input (P0, Qd, R or a redraw); the others stay zero."""
+        live = set(self.p0_source) | {nz.source for nz in self.noise} | set(self.r_of)
+        for lst in self.resets.values():
+            for rm in lst:
+                live |= {s for s in range(self.S) if rm.P0[s].any()}
+        self.active = np.array(sorted(live), int)
+        if len(self.active) == self.S:
+            return
+        pos = {int(s): i for i, s in enumerate(self.active)}
+        self.p0_source = [pos[s] for s in self.p0_source]
+        self.p0_of = np.array([pos.get(int(v), -1) for v in self.p0_of])
+        for nz in self.noise:
+            nz.source = pos[nz.source]
+        self.r_of = [pos[r] for r in self.r_of]
+        for lst in self.resets.values():
+            for rm in lst:
+                rm.P0 = rm.P0[self.active]
+        self.S = len(self.active)
 
     # --- the run -----------------------------------------------------------
     def initial(self) -> np.ndarray:
@@ -1013,6 +1034,13 @@ def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
             tick = 0
     tot = var.sum(axis=0)
     qtot = qvar.sum(axis=0)
+    if sources is not None and S < len(an.sources):  # inert sources: exactly zero parts
+        full = np.zeros((len(an.sources),) + var.shape[1:])
+        full[an.active] = var
+        var = full
+        full = np.zeros((len(an.sources),) + qvar.shape[1:])
+        full[an.active] = qvar
+        qvar = full
     arrays = {
         "mean_error": mean_e, "sigma_true": np.sqrt(np.clip(tot, 0.0, None)), "sigma_filter": sig_f,
         "q_mean_error": mean_q, "q_sigma_true": np.sqrt(np.clip(qtot, 0.0, None)), "q_sigma_filter": qsig_f,
