@@ -242,7 +242,7 @@ def test_matched_linear_filter_sigma_true_is_sigma_filter():
 def test_delayed_block_restricted_to_its_support_changes_nothing():
     prep = prepare(linear_problem(span=200.0))
     a = run_covariance_analysis(prep)
-    b = run_covariance_analysis(prep, reduce_delayed=False)
+    b = run_covariance_analysis(prep, reduce=False)
     assert a.info["n_joint"] < b.info["n_joint"]
     for k in ("sigma_true", "q_sigma_true", "mean_error", "sigma_filter"):
         np.testing.assert_allclose(a.arrays[k], b.arrays[k], rtol=1e-10, atol=1e-12)

@@ -38,6 +38,14 @@ diagonal (:class:`~enrs.models.base.CompositeModel`), so T C is formed block by 
 Markov/bias blocks elementwise) and D only where a filter block's dynamics differ from its
 truth block's (the reduced INS).
 
+Structure exploited: ``x_t`` enters the estimation errors only through D, through the
+residuals (``a_t`` below), the delayed states and the outputs, and through the truth states
+those depend on (Phi_t). The joint vector carries only that closure ``N`` of the truth states
+(for the 48-state ENRS filter: the 21 INS bias states it omits and the 20 DGPS SV states; for a
+full-order filter none, so C is just the error covariance), and each ``d_m`` only over the
+states its measurement reads at the previous epoch. The other rows of C would be written and
+never read; ``reduce=False`` carries them, with the same result (tested).
+
 Scalar update (eqs. 2.14-2.16 with H at the nominal), for a measurement with truth
 ``z = h_t(x_t, x_t(t_prev)) + v``, ``E[v^2] = R_t``, and filter prediction ``z_hat = h_f(x_hat)``::
 
@@ -48,10 +56,14 @@ Scalar update (eqs. 2.14-2.16 with H at the nominal), for a measurement with tru
 
 ``H_t``, ``H_p`` are the Jacobians of ``synthesize`` at zero with respect to the current and the
 previous truth state: the engine knows the measurement only through its contract, so they are
-taken by central differences (step 1e-4 of each state's current truth sigma: the functions are
-range or range-rate differences over ranges >= 1e4 ft, so the truncation error is ~1e-9
-relative and round-off ~1e-12; where truth and filter use the same function the result is
-checked against ``predict``'s exact H, see ``info["jacobian_rel_diff"]``).
+taken by central differences (:class:`_Jacobian`; step 1e-4 of each state's initial truth
+sigma: the functions are range and range-rate differences over ranges >= 1e4 ft, so truncation
+and round-off are ~1e-12 relative). Every update is linearized once, before the propagation
+(the nominal and the schedule do not depend on the covariances). Where truth and filter
+evaluate one function (the differences agree with ``predict``'s exact H to 1e-6 relative, or
+1e-8 of the measurement's sigma; ``info["jacobian_rel_diff"]`` is the largest sigma-weighted
+discrepancy), ``predict``'s exact H is used for the shared states, so that ``a_t`` is exactly
+zero there; the delta-range's two-epoch truth is never substituted.
 
 The mean of ``y`` (zero unless ``b != 0``) is propagated by the same maps.
 
@@ -270,10 +282,29 @@ class _ResetMap:
     filt_P0: np.ndarray
 
 
-class _Analysis:
-    """The joint system of one Prepared problem (and optionally a source partition)."""
+@dataclass
+class _Update:
+    """One scalar update linearized at the nominal, in joint coordinates."""
 
-    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce_delayed: bool = True):
+    slot: int
+    channel: int
+    nz: np.ndarray  # joint indices where a != 0
+    a: np.ndarray  # a there: r ~= b + a^T y + v
+    hz: np.ndarray  # filter indices where H_f != 0
+    h: np.ndarray  # H_f there
+    b: float  # residual at the nominal (h_t(0) - h_f(0))
+
+
+class _Analysis:
+    """The joint system of one Prepared problem (and optionally a source partition).
+
+    Construction: linearize every update of the schedule at the nominal (:meth:`_linearize`),
+    find the truth states the estimation error depends on (:meth:`_needed`), lay out the joint
+    coordinates ``[x_t(N); e; d_1(U_1); ...]`` and build the block operations, noise inputs,
+    resets and source partition on them.
+    """
+
+    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce: bool = True):
         p = prep.problem
         self.prep = prep
         n_t, n_f = prep.n_t, prep.n_f
@@ -284,60 +315,180 @@ class _Analysis:
         self.P0t = prep.sqrtP0_truth @ prep.sqrtP0_truth.T
         self.delayed = [m for m, s in enumerate(p.measurements)
                         if bool(getattr(s.meas, "needs_previous", False))]
-        # Delayed states: d_m over the truth states the previous-epoch Jacobian touches (U_m).
-        self.d_sup: dict[int, np.ndarray] = {}
-        self.d_pos: dict[int, np.ndarray] = {}
-        self.d_off: dict[int, int] = {}
-        off = n_t + n_f
-        for m in self.delayed:
-            U = self._probe_previous(m) if reduce_delayed else np.arange(n_t)
-            self.d_sup[m] = U
-            pos = np.full(n_t, -1, int)
-            pos[U] = np.arange(len(U))
-            self.d_pos[m] = pos
-            self.d_off[m] = off
-            off += len(U)
-        self.d_out = {m: np.flatnonzero(self.d_pos[m] < 0) for m in self.delayed}
-        self.n = off
-        self.e_sl = slice(n_t, n_t + n_f)
-        # Truth blocks: (slice, phi, sqrt Qd, varying, diag); filter blocks in float64.
         self.tblocks = prep.truth_disc
         self.fblocks = [(b.sl, np.asarray(b.phi, np.float64), np.asarray(b.q, np.float64), b.varying, b.diag)
                         for b in prep.filt_disc]
         self._pair_blocks()
+        raw = self._linearize()
+        # Coordinates: the kept truth states N, the filter errors, the delayed states on U_m.
+        N, U = self._needed(raw) if reduce else (np.arange(n_t), {m: np.arange(n_t) for m in self.delayed})
+        self.N = N
+        self.tpos = np.full(n_t, -1, int)
+        self.tpos[N] = np.arange(len(N))
+        self.n_x = len(N)
+        self.e_sl = slice(self.n_x, self.n_x + n_f)
+        self.d_sup, self.d_pos, self.d_off = {}, {}, {}
+        off = self.n_x + n_f
+        for m in self.delayed:
+            self.d_sup[m] = U[m]
+            pos = np.full(n_t, -1, int)
+            pos[U[m]] = np.arange(len(U[m]))
+            self.d_pos[m] = pos
+            self.d_off[m] = off
+            off += len(U[m])
+        self.n = off
+        self._reduce_blocks()
+        self.updates = self._place(raw)
         self._resolve_sources(sources)
         self._build_noise()
         self._build_resets()
         self._compress()
 
-    # --- structure --------------------------------------------------------
-    def _probe_previous(self, m: int) -> np.ndarray:
-        """Truth states on which slot m's synthesized measurement depends through the previous epoch.
+    # --- linearization at the nominal --------------------------------------
+    def _linearize(self) -> dict:
+        """Every scalar update the engine will process, linearized at the nominal (error states 0).
 
-        The union over every scheduled epoch and channel of the non-zero columns of the
-        previous-epoch Jacobian (at unit-sigma steps); the run checks every Jacobian against it.
+        Mirrors the skipping of :func:`~enrs.engine.simulate.simulate_block` (a delayed
+        measurement needs its channel at the previous epoch, not reset since), which depends only
+        on the schedule and the resets. Returns ``{step: [(slot, channel, a_t, H_p, H_f, b)]}``
+        over the full truth coordinates: ``a_t = H_t + H_p - S^T H_f`` the residual's dependence
+        on x_t, ``H_p`` (delayed slots) on x_t(prev). Where truth and filter evaluate one function
+        (the central differences of ``synthesize`` agree with ``predict``'s exact H to 1e-6, see
+        :class:`_Jacobian`), ``predict``'s H is used for the shared states, so that a_t is
+        exactly zero there.
         """
         prep = self.prep
-        meas = prep.problem.measurements[m].meas
+        p = prep.problem
+        n_t, n_f = self.n_t, self.n_f
+        slots = p.measurements
+        needs_prev = [m in self.delayed for m in range(len(slots))]
+        jac = [_Jacobian(n_t, needs_prev[m]) for m in range(len(slots))]
         sig = np.sqrt(np.clip(np.diag(self.P0t), 0.0, None))
-        jac = _Jacobian(self.n_t, True)
-        used = np.zeros(self.n_t, bool)
-        first = True
-        for j in sorted(prep.schedule):
-            for ep in prep.schedule[j]:
-                if ep.slot != m:
-                    continue
-                if first:  # the first epoch has no previous one (never processed)
-                    first = False
-                    continue
+        w = np.where(sig > 0, sig, 1.0)[self.map]
+        b_tol = [1e-9 * math.sqrt(float(s.R_truth)) for s in slots]
+        has_prev = [False] * len(slots)
+        prev_chans: list[set] = [set() for _ in slots]
+        stale: list[set] = [set() for _ in slots]
+        out: dict[int, list] = {}
+        self.jac_diff = 0.0
+        self.n_exact = 0
+        zf = np.zeros((1, n_f))
+        for j in range(1, prep.n_steps + 1):
+            for rs in prep.resets.get(j, ()):
+                for m in range(len(slots)):
+                    stale[m].add(rs.channel)
+            epochs = prep.schedule.get(j)
+            if not epochs:
+                continue
+            for ep in epochs:
+                m = ep.slot
+                meas = slots[m].meas
                 for ch in ep.channels:
-                    _, _, Hp = jac(meas, ep.k, ch, sig, sig)
-                    used |= Hp != 0
-        return np.flatnonzero(used)
+                    if needs_prev[m] and (not has_prev[m] or ch not in prev_chans[m] or ch in stale[m]):
+                        continue  # as simulate_block: a delayed measurement needs this channel before
+                    z0, Ht, Hp = jac[m](meas, ep.k, ch, sig, sig if needs_prev[m] else None)
+                    zh, Hf = meas.predict(ep.k, ch, zf, zf if (needs_prev[m] or has_prev[m]) else None)
+                    Hf = np.asarray(Hf, np.float64).reshape(-1)
+                    b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
+                    # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
+                    # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
+                    if abs(b) <= b_tol[m]:
+                        b = 0.0
+                    if not needs_prev[m]:
+                        hm = Ht[self.map]
+                        err = np.abs(hm - Hf) * w
+                        scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
+                        same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale))
+                        if scale > 0:
+                            self.jac_diff = max(self.jac_diff, float(err.max()) / scale)
+                        if same and scale > 0:
+                            Ht = Ht.copy()
+                            Ht[self.map] = Hf
+                            self.n_exact += 1
+                    a_t = Ht if Hp is None else Ht + Hp
+                    a_t = a_t.copy()
+                    a_t[self.map] -= Hf
+                    out.setdefault(j, []).append((m, ch, a_t, Hp, Hf, b))
+            for ep in epochs:
+                has_prev[ep.slot] = True
+                prev_chans[ep.slot] = set(ep.channels)
+                stale[ep.slot] = set()
+        return out
 
+    def _needed(self, raw: dict) -> tuple[np.ndarray, dict]:
+        """The truth states the estimation errors and outputs depend on, closed under Phi_t.
+
+        x_t enters e only through D = Phi_f S - S Phi_t (filter dynamics differing from the
+        truth's), through the residuals (a_t), through the delayed states (H_p, on U_m) and the
+        outputs (M_t - M_f S), and through the truth states these depend on (Phi_t). Any other
+        truth state's rows of the joint covariance are written but never read: leaving them out
+        changes nothing (``reduce=False`` keeps them, for the tests).
+        """
+        prep = self.prep
+        n_t = self.n_t
+        need = np.zeros(n_t, bool)
+        U = {m: np.zeros(n_t, bool) for m in self.delayed}
+        for lst in raw.values():
+            for m, _ch, a_t, Hp, _Hf, _b in lst:
+                need |= a_t != 0
+                if Hp is not None:
+                    U[m] |= Hp != 0
+        for m in self.delayed:
+            need |= U[m]
+        for _rows, tsl, D, fi, tb in self.dterms:
+            cols = np.zeros(tsl.stop - tsl.start, bool)
+            if D is not None:
+                cols |= D.any(axis=0)
+            else:
+                for j in range(prep.n_steps):
+                    cols |= self._dmatrix(fi, tb, j)[0].any(axis=0)
+            need[tsl] |= cols
+        if prep.M_f is not None:
+            for i in range(len(prep.out_steps)):
+                L = np.array(prep.M_t[i], float, copy=True)
+                L[:, self.map] -= prep.M_f[i]
+                need |= L.any(axis=0)
+        for lst in prep.resets.values():  # a filter reset without its truth (or the reverse) reads x_t
+            for rs in lst:
+                ti = set(int(t) for t in rs.truth_idx)
+                fi = set(int(i) for i in rs.filt_idx)
+                for i in range(self.n_f):
+                    if (i in fi) != (int(self.map[i]) in ti):
+                        need[self.map[i]] = True
+        adj = np.zeros((n_t, n_t), bool)
+        for b in self.tblocks:
+            adj[b.sl, b.sl] = np.any(b.phi != 0, axis=0) if b.varying else (b.phi != 0)
+        while True:  # state c is needed if a needed state r depends on it (Phi_t[r, c] != 0)
+            new = need | np.any(adj[need], axis=0)
+            if (new == need).all():
+                break
+            need = new
+        return np.flatnonzero(need), {m: np.flatnonzero(U[m]) for m in self.delayed}
+
+    def _place(self, raw: dict) -> dict:
+        """The linearized updates in joint coordinates."""
+        out: dict[int, list[_Update]] = {}
+        outside = np.ones(self.n_t, bool)
+        outside[self.N] = False
+        for j, lst in raw.items():
+            for m, ch, a_t, Hp, Hf, b in lst:
+                if np.any(a_t[outside] != 0):  # cannot happen: N holds every a_t's support
+                    raise RuntimeError("covariance analysis: a residual depends on a dropped truth state")
+                a = np.zeros(self.n)
+                a[:self.n_x] = a_t[self.N]
+                a[self.e_sl] = -Hf
+                if Hp is not None:
+                    U = self.d_sup[m]
+                    a[self.d_off[m]:self.d_off[m] + len(U)] = -Hp[U]
+                nz = np.flatnonzero(a)
+                hz = np.flatnonzero(Hf)
+                out.setdefault(j, []).append(_Update(m, ch, nz, a[nz], hz, Hf[hz], b))
+        return out
+
+    # --- structure --------------------------------------------------------
     def _pair_blocks(self) -> None:
         """D = Phi_f S - S Phi_t per filter block, against the truth block holding its states."""
-        self.dterms = []  # (e rows (global), truth slice, constant D or None, filter block, truth block)
+        self.dterms = []  # (filter rows, truth slice, constant D or None, filter block, truth block)
         for fi, (fsl, _phi, _q, fvar, _diag) in enumerate(self.fblocks):
             tix = self.map[fsl]
             tb = None
@@ -349,14 +500,13 @@ class _Analysis:
                 tb = -1  # spans several truth blocks: D over all truth columns, dense
             b = self.tblocks[tb] if tb >= 0 else None
             varying = fvar or (b.varying if b is not None else any(bb.varying for bb in self.tblocks))
-            rows = np.arange(fsl.start, fsl.stop) + self.n_t
+            rows = np.arange(fsl.start, fsl.stop)
+            tsl = b.sl if b is not None else slice(0, self.n_t)
             if not varying:
-                D, tsl = self._dmatrix(fi, tb, 0)
-                if not D.any():
-                    continue
-                self.dterms.append((rows, tsl, D, fi, tb))
+                D, _ = self._dmatrix(fi, tb, 0)
+                if D.any():
+                    self.dterms.append((rows, tsl, D, fi, tb))
             else:
-                tsl = self.tblocks[tb].sl if tb >= 0 else slice(0, self.n_t)
                 self.dterms.append((rows, tsl, None, fi, tb))
 
     def _dmatrix(self, fi: int, tb: int, j: int) -> tuple[np.ndarray, slice]:
@@ -382,14 +532,41 @@ class _Analysis:
         D -= phi_t[loc, :]
         return D, tsl
 
+    def _reduce_blocks(self) -> None:
+        """Truth blocks restricted to the kept states (exact: Phi_t[N, not N] = 0 by the closure)."""
+        self.tred = []  # (reduced slice, kept local indices, phi (const or stack), varying, diag, block)
+        for b in self.tblocks:
+            kb = self.N[(self.N >= b.sl.start) & (self.N < b.sl.stop)]
+            if not len(kb):
+                continue
+            loc = kb - b.sl.start
+            rs = slice(int(self.tpos[kb[0]]), int(self.tpos[kb[-1]]) + 1)
+            full = len(kb) == b.sl.stop - b.sl.start
+            phi = b.phi if full else (b.phi[:, loc[:, None], loc[None, :]] if b.varying
+                                      else b.phi[np.ix_(loc, loc)])
+            self.tred.append((rs, loc, phi, b.varying, b.diag, b))
+        self.dred = []  # D terms with columns restricted to the kept states
+        for rows_e, tsl, D, fi, tb in self.dterms:
+            kc = self.N[(self.N >= tsl.start) & (self.N < tsl.stop)]
+            loc = kc - tsl.start
+            rsl = slice(int(self.tpos[kc[0]]), int(self.tpos[kc[-1]]) + 1) if len(kc) else None
+            if rsl is None:
+                continue
+            self.dred.append((rows_e + self.n_x, rsl, None if D is None else D[:, loc], loc, fi, tb))
+
     def _ext(self, sup: np.ndarray, with_d: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Joint indices, support positions and sign products of Gamma for truth indices ``sup``."""
+        """Joint indices, support positions and sign products of Gamma for truth indices ``sup``.
+
+        Gamma maps a truth noise (or initial error) w on ``sup`` to the joint vector:
+        +w on the kept x_t, -w on the filter errors of the filter states, +w on each d_m.
+        """
         sup = np.asarray(sup, int)
         pos = np.arange(len(sup))
+        keep = self.tpos[sup] >= 0
         inf = self.finv[sup] >= 0
-        ext = [sup, self.n_t + self.finv[sup[inf]]]
-        src = [pos, pos[inf]]
-        sgn = [np.ones(len(sup)), -np.ones(int(inf.sum()))]
+        ext = [self.tpos[sup[keep]], self.n_x + self.finv[sup[inf]]]
+        src = [pos[keep], pos[inf]]
+        sgn = [np.ones(int(keep.sum())), -np.ones(int(inf.sum()))]
         if with_d:
             for m in self.delayed:
                 dp = self.d_pos[m][sup]
@@ -399,7 +576,6 @@ class _Analysis:
                 sgn.append(np.ones(int(inu.sum())))
         s = np.concatenate(sgn)
         return np.concatenate(ext), np.concatenate(src), np.outer(s, s)
-
     # --- sources ----------------------------------------------------------
     def _resolve_sources(self, sources: Sequence[Source] | None) -> None:
         p = self.prep.problem
@@ -536,7 +712,8 @@ class _Analysis:
 
     def _add_noise(self, s: int, sup: np.ndarray, get) -> None:
         ext, src, sign2 = self._ext(sup)
-        self.noise.append(_Noise(s, ext, src, sign2, get))
+        if len(ext):
+            self.noise.append(_Noise(s, ext, src, sign2, get))
 
     @staticmethod
     def _sqrt_getter(b, rows: np.ndarray):
@@ -586,42 +763,45 @@ class _Analysis:
 
     # --- resets ------------------------------------------------------------
     def _build_resets(self) -> None:
+        """SV-change resets as y <- A y + B z, z ~ N(0, P0 of the channel's truth states).
+
+        As :func:`~enrs.engine.simulate.simulate_block`: the truth states of the channel are
+        redrawn (x_t' = z), the filter's estimates of them zeroed (x_hat' = 0, so e' = -z), and the
+        delayed states follow the truth (d' = d + z - x_t); the filter's P rows and columns return
+        to its P0.
+        """
         self.resets: dict[int, list[_ResetMap]] = {}
-        n, n_t = self.n, self.n_t
+        n_x = self.n_x
         for j, lst in self.prep.resets.items():
             for rs in lst:
                 Ti = np.asarray(rs.truth_idx, int)
                 Fi = set(int(i) for i in rs.filt_idx)
                 pos = {int(t): q for q, t in enumerate(Ti)}
                 rows: dict[int, tuple[list, list]] = {}
-
-                def row(idx, a_terms, b_terms, rows=rows):
-                    rows[idx] = (a_terms, b_terms)
-
                 for t in Ti:  # x_t' = z
-                    row(int(t), [], [(pos[int(t)], 1.0)])
-                for i in range(self.n_f):  # e' = x_hat' - x_t'[map]
+                    if self.tpos[t] >= 0:
+                        rows[int(self.tpos[t])] = ([], [(pos[int(t)], 1.0)])
+                for i in range(self.n_f):  # e' = x_hat' - x_t'[map], x_hat = e + x_t[map]
                     t = int(self.map[i])
-                    ei = n_t + i
                     reset_f, reset_t = i in Fi, t in pos
                     if not (reset_f or reset_t):
                         continue
-                    # x_hat = e + x_t[map]; x_hat' = 0 if reset_f else x_hat
-                    a_terms = [] if reset_f else [(ei, 1.0), (t, 1.0)]
+                    ei = n_x + i
+                    a_terms = [] if reset_f else [(ei, 1.0), (int(self.tpos[t]), 1.0)]
                     if reset_t:
                         b_terms = [(pos[t], -1.0)]
                     else:
-                        a_terms = a_terms + [(t, -1.0)]
+                        a_terms = a_terms + [(int(self.tpos[t]), -1.0)]
                         b_terms = []
-                    row(ei, a_terms, b_terms)
+                    rows[ei] = (a_terms, b_terms)
                 for m in self.delayed:  # d' = d + x_t' - x_t (on U_m)
                     for t in Ti:
                         if self.d_pos[m][int(t)] < 0:
                             continue
                         di = self.d_off[m] + int(self.d_pos[m][int(t)])
-                        row(di, [(di, 1.0), (int(t), -1.0)], [(pos[int(t)], 1.0)])
+                        rows[di] = ([(di, 1.0), (int(self.tpos[t]), -1.0)], [(pos[int(t)], 1.0)])
                 idx = np.array(sorted(rows), int)
-                A = np.zeros((len(idx), n))
+                A = np.zeros((len(idx), self.n))
                 B = np.zeros((len(idx), len(Ti)))
                 for r, i in enumerate(idx):
                     for c, v in rows[int(i)][0]:
@@ -663,6 +843,7 @@ class _Analysis:
 
     # --- the run -----------------------------------------------------------
     def initial(self) -> np.ndarray:
+        """C(t0): x_t ~ N(0, P0_t), x_hat = 0 so e = -S x_t, d = 0."""
         C = np.zeros((self.S, self.n, self.n))
         ext, src, sign2 = self._ext(np.arange(self.n_t), with_d=False)
         for s in self.p0_source:
@@ -679,51 +860,51 @@ class _Analysis:
         time-invariant blocks are built once; those of time-varying blocks (the INS) every step.
         """
         if getattr(self, "_ops", None) is None:
-            self._ops = [op for op in self._block_ops(0, varying=False)]
+            self._ops = self._block_ops(0, varying=False)
         return self._ops + self._block_ops(j, varying=True)
 
     def _block_ops(self, j: int, varying: bool) -> list:
-        n_t = self.n_t
+        n_x = self.n_x
         ops = []
-        for b in self.tblocks:
-            if b.varying != varying:
+        for rs, _loc, phi, bvar, bdiag, _b in self.tred:  # x_t' = Phi_t x_t
+            if bvar != varying:
                 continue
-            phi, _ = b.at(j)
-            ops.append((b.sl, b.sl, np.diagonal(phi) if b.diag else phi, "set_diag" if b.diag else "set"))
-        for fsl, fphi, _q, fvar, fdiag in self.fblocks:
+            ph = phi[j] if bvar else phi
+            ops.append((rs, rs, np.diagonal(ph) if bdiag else ph, "set_diag" if bdiag else "set"))
+        for fsl, fphi, _q, fvar, fdiag in self.fblocks:  # e' = Phi_f e (+ D x_t below)
             if fvar != varying:
                 continue
             phi = fphi[j] if fvar else fphi
-            rs = slice(n_t + fsl.start, n_t + fsl.stop)
-            ops.append((rs, rs, np.diagonal(phi) if fdiag else phi, "set_diag" if fdiag else "set"))
+            es = slice(n_x + fsl.start, n_x + fsl.stop)
+            ops.append((es, es, np.diagonal(phi) if fdiag else phi, "set_diag" if fdiag else "set"))
         for m in self.delayed:  # d' = d + (Phi_t - I)[U, :] x_t
             o, U, pos = self.d_off[m], self.d_sup[m], self.d_pos[m]
             if not varying and len(U):
                 ops.append((slice(o, o + len(U)), slice(o, o + len(U)), None, "copy"))
-            for b in self.tblocks:
-                if b.varying != varying:
+            for rs, loc, phi, bvar, bdiag, b in self.tred:
+                if bvar != varying:
                     continue
                 Ub = U[(U >= b.sl.start) & (U < b.sl.stop)]
                 if not len(Ub):
                     continue
-                phi, _ = b.at(j)
+                ph = phi[j] if bvar else phi  # on the kept states of the block
                 dsb = slice(o + int(pos[Ub[0]]), o + int(pos[Ub[-1]]) + 1)
-                loc = Ub - b.sl.start
-                if b.diag:
-                    ops.append((dsb, Ub, np.diagonal(phi)[loc] - 1.0, "add_diag"))
+                rows_in = np.searchsorted(loc, Ub - b.sl.start)  # U is inside N
+                if bdiag:
+                    ops.append((dsb, self.tpos[Ub], np.diagonal(ph)[rows_in] - 1.0, "add_diag"))
                 else:
-                    M = phi[loc, :].copy()
-                    M[np.arange(len(loc)), loc] -= 1.0
-                    ops.append((dsb, b.sl, M, "add"))
+                    M = ph[rows_in, :].copy()
+                    M[np.arange(len(rows_in)), rows_in] -= 1.0
+                    ops.append((dsb, rs, M, "add"))
         # D terms last: they add to rows the "set" operations above have written
-        for rows_e, tsl, D, fi, tb in self.dterms:
+        for rows_e, rsl, D, loc, fi, tb in self.dred:
             if (D is None) != varying:
                 continue
             if D is None:
-                D, _ = self._dmatrix(fi, tb, j)
+                D = self._dmatrix(fi, tb, j)[0][:, loc]
                 if not D.any():
                     continue
-            ops.append((rows_e, tsl, D, "add"))
+            ops.append((rows_e, rsl, D, "add"))
         return ops
 
     @staticmethod
@@ -758,6 +939,7 @@ class _Analysis:
         return C, mean
 
     def propagate_filter(self, P: np.ndarray, j: int) -> np.ndarray:
+        """The filter's own P <- Phi_f P Phi_f^T + Qd_f (as enrs.engine.kalman)."""
         def rows(X):
             W = np.empty_like(X)
             for fsl, fphi, _q, fvar, fdiag in self.fblocks:
@@ -779,7 +961,8 @@ class _Analysis:
                 P[fsl, fsl] += q
         return P
 
-    def reset(self, C: np.ndarray, mean: np.ndarray, P: np.ndarray, rm: _ResetMap) -> tuple:
+    def reset(self, C: np.ndarray, mean: np.ndarray | None, P: np.ndarray, rm: _ResetMap) -> tuple:
+        """Apply one SV-change reset to the joint covariance, the mean and the filter's P."""
         R = rm.rows
         Y = C.copy()
         Y[:, R, :] = np.matmul(rm.A, C)
@@ -812,10 +995,11 @@ def _reach(adj: np.ndarray, start: np.ndarray) -> np.ndarray:
 class _Jacobian:
     """h_t(0), dh_t/dx_t and dh_t/dx_t(prev) at zero by central differences of ``synthesize``.
 
-    The step of state i is :data:`JACOBIAN_STEP` times its current truth sigma (1 where that is
-    0: such a state carries no covariance, so its column does not matter). One call of
-    ``synthesize`` evaluates every perturbation as a batch of "runs" (rows): +h_i, -h_i for each
-    state, then the nominal.
+    The step of state i is :data:`JACOBIAN_STEP` times its initial truth sigma (1 where that is 0).
+    One call of ``synthesize`` evaluates every perturbation as a batch of "runs" (rows): +h_i,
+    -h_i for each state, then the nominal (and the same for the previous epoch's state).
+    The measurements are range and range-rate differences over ranges >= 1e4 ft, so the
+    truncation error is ~(h |dr| / R)^2 ~ 1e-12 relative and the round-off ~1e-12.
     """
 
     def __init__(self, n: int, delayed: bool):
@@ -845,7 +1029,7 @@ class _Jacobian:
 
 def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
                             progress: Callable[[int], None] | None = None,
-                            reduce_delayed: bool = True) -> CovarianceResult:
+                            reduce: bool = True) -> CovarianceResult:
     """Covariance analysis of ``problem``: exact sigma_true, sigma_filter and mean at every stored time.
 
     Parameters
@@ -859,26 +1043,27 @@ def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Sourc
         ``var_budget`` and ``q_var_budget``; the totals are their sums.
     progress : callable(steps_done) or None
         Called every 25 steps.
-    reduce_delayed : bool
-        Carry the delayed state d_m only over the truth states its measurement's previous-epoch
-        Jacobian touches (probed over the schedule, checked at every update). False carries all
-        n_t (same result, slower; for tests).
+    reduce : bool
+        Carry only the truth states the estimation errors depend on, and each delayed state only
+        over the states its measurement's previous epoch reads (the same numbers, faster).
+        False carries all of them (for tests).
 
     Returns
     -------
     CovarianceResult
     """
     with blas_threads(1):
-        return _run(problem, sources, progress, reduce_delayed)
+        return _run(problem, sources, progress, reduce)
 
 
-def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
+def _run(problem, sources, progress, reduce) -> CovarianceResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem)
     t_prep = _time.perf_counter() - t_start
     p = prep.problem
-    an = _Analysis(prep, sources, reduce_delayed)
-    n_t, n_f, S = an.n_t, an.n_f, an.S
+    an = _Analysis(prep, sources, reduce)
+    t_setup = _time.perf_counter() - t_start - t_prep
+    n_f, S = an.n_f, an.S
     e_sl = an.e_sl
     n_out = len(prep.out_steps)
     nq = 0 if prep.M_f is None else prep.M_f.shape[1]
@@ -888,14 +1073,14 @@ def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
     mean_q = np.zeros((n_out, nq))
     sig_f = np.zeros((n_out, n_f))
     qsig_f = np.zeros((n_out, nq))
-    # Output maps over [x_t; e]: q = M_f x_hat - M_t x_t = M_f e - (M_t - M_f S) x_t.
+    # Output maps over [x_t(N); e]: q = M_f x_hat - M_t x_t = M_f e - (M_t - M_f S) x_t.
     qmaps = []
     if nq:
         for i in range(n_out):
             Mf, Mt = prep.M_f[i], prep.M_t[i]
             L = np.array(Mt, float, copy=True)
             L[:, an.map] -= Mf
-            Q = np.concatenate([-L, Mf], axis=1)
+            Q = np.concatenate([-L[:, an.N], Mf], axis=1)
             nz = np.flatnonzero(np.any(Q != 0, axis=0))
             qmaps.append((Q[:, nz], nz))
 
@@ -904,32 +1089,21 @@ def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
     P = np.asarray(prep.P0_filt, np.float64).copy()
 
     def record(i):
-        Cee = C[:, e_sl, e_sl]
-        var[:, i] = np.diagonal(Cee, axis1=1, axis2=2)
+        var[:, i] = np.diagonal(C[:, e_sl, e_sl], axis1=1, axis2=2)
         if mean is not None:
             mean_e[i] = mean[e_sl]
         sig_f[i] = np.sqrt(np.clip(np.diag(P), 0.0, None))
         if nq:
             Q, nz = qmaps[i]
-            Csub = C[:, nz[:, None], nz[None, :]]
-            qvar[:, i] = np.einsum("qa,sab,qb->sq", Q, Csub, Q)
+            qvar[:, i] = np.einsum("qa,sab,qb->sq", Q, C[:, nz[:, None], nz[None, :]], Q)
             if mean is not None:
                 mean_q[i] = Q @ mean[nz]
             Mf = prep.M_f[i]
             qsig_f[i] = np.sqrt(np.clip(np.einsum("qa,ab,qb->q", Mf, P, Mf), 0.0, None))
 
-    meas_slots = p.measurements
-    R_t = [float(s.R_truth) for s in meas_slots]
-    R_f = [float(s.R_filter) for s in meas_slots]
-    needs_prev = [m in an.d_off for m in range(len(meas_slots))]
-    has_prev = [False] * len(meas_slots)
-    prev_chans: list[set] = [set() for _ in meas_slots]
-    stale: list[set] = [set() for _ in meas_slots]
-    jac = [_Jacobian(n_t, needs_prev[m]) for m in range(len(meas_slots))]
-    # A residual at the nominal below 1e-9 of the measurement noise sigma is round-off (the
-    # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias: the mean stays zero.
-    b_tol = [1e-9 * math.sqrt(r) for r in R_t]
-    jac_diff = 0.0
+    slots = p.measurements
+    R_t = [float(s.R_truth) for s in slots]
+    R_f = [float(s.R_filter) for s in slots]
     n_upd = 0
     record(0)
     tick = 0
@@ -938,93 +1112,45 @@ def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
         P = an.propagate_filter(P, j - 1)
         for rm in an.resets.get(j, ()):
             C, mean, P = an.reset(C, mean, P, rm)
-        for rs in prep.resets.get(j, ()):
-            for m in range(len(meas_slots)):
-                stale[m].add(rs.channel)
+        for up in an.updates.get(j, ()):
+            m = up.slot
+            # filter gain and Joseph update (eqs. 2.14-2.16, as enrs.engine.kalman), rank 2
+            u_f = P[:, up.hz] @ up.h
+            s_f = float(u_f[up.hz] @ up.h) + R_f[m]
+            k = u_f / s_f
+            P += np.stack([-k, k * s_f - u_f], axis=1) @ np.stack([u_f, k])
+            # joint covariance: C + K u^T + u K^T + (a^T C a + R_t) K K^T, u = C a, K = [0; k; 0],
+            # as the symmetric rank-2 update C + K v^T + v K^T with v = u + (g/2) K
+            if S == 1:
+                C0 = C[0]
+                u = C0[:, up.nz] @ up.a
+                g = float(u[up.nz] @ up.a) + R_t[m]
+                u[e_sl] += (0.5 * g) * k
+                C0[e_sl] += k[:, None] * u[None, :]
+                C0[:, e_sl] += u[:, None] * k[None, :]
+            else:
+                u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
+                g = u[:, up.nz] @ up.a  # (S,)
+                g[an.r_of[m]] += R_t[m]
+                u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
+                C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
+                C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
+            if up.b != 0.0 and mean is None:
+                mean = np.zeros(an.n)
+            if mean is not None:
+                mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
+            n_upd += 1
         epochs = prep.schedule.get(j)
         if epochs:
-            for ep in epochs:
-                m = ep.slot
-                meas = meas_slots[m].meas
-                for ch in ep.channels:
-                    if needs_prev[m] and (not has_prev[m] or ch not in prev_chans[m] or ch in stale[m]):
-                        continue  # as simulate_block: a delayed measurement needs this channel before
-                    diag = np.einsum("sii->i", C)  # total variances (summed over the sources)
-                    dtt = np.clip(diag[:n_t], 0.0, None)
-                    if needs_prev[m]:
-                        o, U = an.d_off[m], an.d_sup[m]
-                        # variance of x_t(prev) = x_t - d on U (elsewhere x_t's scales the step)
-                        dpp = dtt.copy()
-                        dpp[U] += diag[o:o + len(U)] - 2.0 * np.einsum("sii->i", C[:, U, o:o + len(U)])
-                        z0, Ht, Hp = jac[m](meas, ep.k, ch, np.sqrt(dtt), np.sqrt(np.maximum(dpp, dtt)))
-                        if np.any(Hp[an.d_out[m]] != 0):
-                            raise RuntimeError(f"{meas.name}: the previous-epoch Jacobian left the probed "
-                                               "support (a state outside the delayed block)")
-                        xf_prev = np.zeros((1, n_f))
-                    else:
-                        z0, Ht, Hp = jac[m](meas, ep.k, ch, np.sqrt(dtt), None)
-                        xf_prev = np.zeros((1, n_f)) if has_prev[m] else None
-                    zh, Hf = meas.predict(ep.k, ch, np.zeros((1, n_f)), xf_prev)
-                    Hf = np.asarray(Hf, np.float64).reshape(-1)
-                    b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
-                    if abs(b) <= b_tol[m]:
-                        b = 0.0
-                    if not needs_prev[m] and n_upd % 16 == 0:
-                        # central differences vs predict's exact H, weighted by the truth sigmas:
-                        # the error of each column's contribution to the measurement's sigma
-                        w = np.sqrt(dtt[an.map])
-                        scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
-                        if scale > 0:
-                            jac_diff = max(jac_diff, float(np.max(np.abs(Ht[an.map] - Hf) * w)) / scale)
-                    # a over the joint coordinates [x_t; e; d_m]
-                    a = np.zeros(an.n)
-                    a[:n_t] = Ht if Hp is None else Ht + Hp
-                    a[an.map] -= Hf
-                    a[e_sl] = -Hf
-                    if Hp is not None:
-                        a[an.d_off[m]:an.d_off[m] + len(an.d_sup[m])] = -Hp[an.d_sup[m]]
-                    nz = np.flatnonzero(a)
-                    an_nz = a[nz]
-                    # filter gain and Joseph update (eqs. 2.14-2.16, as enrs.engine.kalman)
-                    fz = np.flatnonzero(Hf)
-                    u_f = P[:, fz] @ Hf[fz]
-                    s_f = float(u_f[fz] @ Hf[fz]) + R_f[m]
-                    k = u_f / s_f
-                    P = P - np.outer(k, u_f) + np.outer(k * s_f - u_f, k)
-                    # joint covariance: C+ = C + K u^T + u K^T + (a^T C a + R_t) K K^T
-                    # as a symmetric rank-2 update: C + K v^T + v K^T, v = u + (g/2) K
-                    if S == 1:
-                        C0 = C[0]
-                        u = C0[:, nz] @ an_nz
-                        g = float(u[nz] @ an_nz) + R_t[m]
-                        u[e_sl] += (0.5 * g) * k
-                        C0[e_sl] += np.outer(k, u)
-                        C0[:, e_sl] += np.outer(u, k)
-                    else:
-                        u = np.matmul(C[:, :, nz], an_nz)  # (S, n)
-                        g = u[:, nz] @ an_nz  # (S,)
-                        g[an.r_of[m]] += R_t[m]
-                        u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
-                        C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
-                        C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
-                    if b != 0.0 and mean is None:
-                        mean = np.zeros(an.n)
-                    if mean is not None:
-                        mean[e_sl] += k * (b + float(an_nz @ mean[nz]))
-                    n_upd += 1
             P = 0.5 * (P + P.T)
             C = 0.5 * (C + np.swapaxes(C, 1, 2))
-            for ep in epochs:
-                m = ep.slot
-                if needs_prev[m]:
-                    ds = slice(an.d_off[m], an.d_off[m] + len(an.d_sup[m]))
+            for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
+                if ep.slot in an.d_off:
+                    ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
                     C[:, ds, :] = 0.0
                     C[:, :, ds] = 0.0
                     if mean is not None:
                         mean[ds] = 0.0
-                has_prev[m] = True
-                prev_chans[m] = set(ep.channels)
-                stale[m] = set()
         i = prep.out_index.get(j)
         if i is not None:
             record(i)
@@ -1055,9 +1181,9 @@ def _run(problem, sources, progress, reduce_delayed) -> CovarianceResult:
         n_updates=n_upd,
         source_names=tuple(s.name for s in an.sources) if budget else (),
         source_kinds=tuple(s.kind for s in an.sources) if budget else (),
-        info={"prepare_seconds": t_prep, "n_joint": an.n, "n_truth": n_t, "n_filter": n_f,
-              "n_sources": S if budget else 0, "jacobian_rel_diff": jac_diff, "dt": float(p.dt),
+        info={"prepare_seconds": t_prep, "setup_seconds": t_setup, "n_joint": an.n, "n_truth": an.n_t,
+              "n_truth_kept": an.n_x, "n_filter": n_f, "n_sources": S if budget else 0,
+              "jacobian_rel_diff": an.jac_diff, "n_exact_jacobians": an.n_exact, "dt": float(p.dt),
               "filter_precision": p.precision, "precision": "float64",
               "min_variance": float(min(tot.min(initial=0.0), qtot.min(initial=0.0)))},
     )
-
