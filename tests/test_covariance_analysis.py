@@ -281,6 +281,26 @@ def test_real_configuration_monte_carlo_inside_chi_square_band(name, duration, r
     assert np.all(np.abs(ca.q_mean_error) < 1e-6 * ca.q_sigma_true.max(axis=0))  # difference models: no bias
 
 
+def test_mixed_delta_range_bias_is_the_monte_carlo_mean():
+    """The "mixed" delta-range truth carries Rdot - dR/T of the true geometry: a deterministic residual."""
+    from enrs.study import config, problem
+
+    cfg = config.parse_config({
+        "name": "mixed", "truth": ["INS41", "DGPS22"],
+        "filter": [{"block": "INS20", "tuning": "truth"}, {"block": "DGPS2", "tuning": "filter"}],
+        "measurements": [{"name": "dgps_pr", "R_filter": 30.0},
+                         {"name": "delta_range", "options": {"delta_range_model": "mixed"}}],
+        "profile": "fighter", "duration": 900.0,
+    })
+    prep = prepare(problem.build_problem(cfg))
+    ca = run_covariance_analysis(prep)
+    N = 40
+    mc = run_monte_carlo(prep, runs=N, seed=5)
+    assert np.all(np.abs(ca.q_mean_error / ca.q_sigma_true)[1:].max(axis=0) > 10)  # a bias of many sigma
+    z = (stats.mean_error(mc.q_error) - ca.q_mean_error)[1:] / (ca.q_sigma_true[1:] / np.sqrt(N))
+    assert np.mean(np.abs(z) < 3) > 0.95, np.mean(np.abs(z) < 3, axis=0)  # measured 0.99
+
+
 def test_full_order_real_filter_sigma_true_equals_sigma_filter():
     """INS41 + DGPS22 truth and the same filter, DGPS pseudoranges, 10 min of the fighter."""
     from enrs.study import config, problem

@@ -24,6 +24,11 @@ Structure
     P (B, n_f, n_f). Covariance propagation exploits the block-diagonal Phi of a
     :class:`~enrs.models.base.CompositeModel`; measurement updates are sequential
     scalar Joseph-form updates done with rank-1 operations, vectorized over runs.
+:func:`run_covariance_analysis`
+    Covariance analysis on the same :class:`Prepared` (Maybeck vol. 1 sec. 6.8): the exact
+    sigma_true, sigma_filter and mean at every stored time without sampling, from the joint
+    covariance of the truth state and the estimation error; with :class:`Source` partitions,
+    the exact error budget (:mod:`enrs.engine.covariance_analysis`).
 :func:`run_monte_carlo`
     Seeds (run i uses ``SeedSequence(seed, spawn_key=(i,))``, i.e.
     ``SeedSequence(seed).spawn(N)[i]``), splits runs over worker processes,
@@ -39,11 +44,8 @@ every scalar update: relinearization, eq. 2.17).
 
 Extension points (not implemented yet; each has one place to go)
 -----------------------------------------------------------------
-* Covariance analysis (truth and filter covariances propagated jointly, Maybeck
-  vol. 1 sec. 6.8): a second ``simulate_*`` function over the augmented
-  covariance of [x_true; x_true - x_hat], reusing :class:`Prepared` unchanged
-  (same Phi, Qd, schedule; H from ``predict`` at the nominal). Select it with
-  ``run_monte_carlo(..., mode="covariance")``, which now raises.
+* ``run_monte_carlo(..., mode="covariance")`` (reserved, raises): the dispatch to
+  :func:`run_covariance_analysis`, which exists beside it on the same :class:`Prepared`.
 * Fixed-interval RTS smoother: :class:`Recorder` is the single place where the
   step's Phi, P(t_i^-) and P(t_i^+) and x would be stored for a backward pass.
 * Delta-range as a delayed-state measurement (Brown and Hwang): the engine already
@@ -55,6 +57,7 @@ Extension points (not implemented yet; each has one place to go)
   place to switch to on-the-fly discretization.
 """
 
+from enrs.engine.covariance_analysis import CovarianceResult, Source, run_covariance_analysis
 from enrs.engine.kalman import joseph_scalar_update
 from enrs.engine.montecarlo import MonteCarloResult, run_monte_carlo
 from enrs.engine.prepare import Prepared, assemble_step, prepare
@@ -68,6 +71,9 @@ __all__ = [
     "TunedModel",
     "Prepared",
     "MonteCarloResult",
+    "CovarianceResult",
+    "Source",
+    "run_covariance_analysis",
     "prepare",
     "assemble_step",
     "simulate_block",
