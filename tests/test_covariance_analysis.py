@@ -225,6 +225,29 @@ def test_a_wrong_analysis_fails_the_same_check(linear_case):
     assert _inside(s_mc, wrong.sigma_true[1:], N)[live].mean() < 0.6
 
 
+def test_result_dataset_has_the_monte_carlo_summary_schema(linear_case, tmp_path):
+    """The store and the book read the covariance statistics under the Monte Carlo summary's names."""
+    import xarray as xr
+
+    from enrs.study import results
+
+    prep, mc, ca, N = linear_case
+    summary = stats.summarize(results.to_dataset(mc))
+    ds = ca.to_dataset()
+    missing = set(summary.data_vars) - set(ds.data_vars) - {"nees_mean"}
+    assert not missing, missing
+    for v in summary.data_vars:
+        if v in ds:
+            assert ds[v].dims == summary[v].dims, v
+    assert ds.attrs["mode"] == "covariance" and ds.attrs["runs"] == 0
+    path = tmp_path / "ca.nc"
+    ds.to_netcdf(path)
+    with xr.open_dataset(path) as back:
+        np.testing.assert_array_equal(back["q_sigma_true"].values, ca.q_sigma_true)
+    row = ca.table_row()
+    assert list(row) == ["p_sum", "clock", "sv_c"]  # names without a TABLE_KEYS entry pass through
+
+
 def test_matched_linear_filter_sigma_true_is_sigma_filter():
     p = linear_problem()
     truth = p.truth

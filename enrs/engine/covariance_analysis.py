@@ -220,7 +220,8 @@ class CovarianceResult:
                                     {"definition": "part of q_sigma_true^2 due to each source"})
         attrs = {"mode": "covariance", "config_name": self.problem_name, "runs": 0,
                  "seconds": float(self.seconds), "n_updates": int(self.n_updates)}
-        attrs.update({k: v for k, v in self.info.items() if isinstance(v, (int, float, str))})
+        attrs.update({k: v for k, v in self.info.items()
+                      if isinstance(v, (int, float, str)) and not isinstance(v, bool)})
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
     def table_row(self, t_start: float | None = None) -> dict[str, float]:
