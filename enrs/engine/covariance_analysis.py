@@ -577,20 +577,19 @@ class _Analysis:
                 sgn.append(np.ones(int(inu.sum())))
         s = np.concatenate(sgn)
         return np.concatenate(ext), np.concatenate(src), np.outer(s, s)
+
     # --- sources ----------------------------------------------------------
     def _resolve_sources(self, sources: Sequence[Source] | None) -> None:
+        """Map every truth state's P0 and Q, and every measurement's R, to its source (validated)."""
         p = self.prep.problem
         names = p.truth.states.names
         if sources is None:
             self.total = True
             self.sources = (Source("total", "P0", ("*",)),)
             self.S = 1
-            self.p0_groups = [np.arange(self.n_t)]
-            self.q_groups = [np.arange(self.n_t)]
             self.p0_of = np.zeros(self.n_t, int)
             self.q_of = np.zeros(self.n_t, int)
             self.r_of = [0] * len(p.measurements)
-            self.q_source = [0]
             self.p0_source = [0]
             return
         self.total = False
@@ -640,9 +639,6 @@ class _Analysis:
             raise ValueError(f"truth P0 correlates {names[i]!r} and {names[j]!r} of different sources")
         self.p0_of, self.q_of, self.r_of = p0_of, q_of, r_of
         self.p0_source = sorted({int(v) for v in p0_of if v >= 0})
-        self.q_source = sorted({int(v) for v in q_of if v >= 0})
-        self.p0_groups = [np.flatnonzero(p0_of == s) for s in range(self.S)]
-        self.q_groups = [np.flatnonzero(q_of == s) for s in range(self.S)]
 
     # --- process noise ------------------------------------------------------
     def _build_noise(self) -> None:
