@@ -511,3 +511,6 @@ def test_real_budget_adds_up_and_its_table_matches_the_table_row():
     assert ds.attrs["mode"] == "covariance" and ds.attrs["config_key"] == cfg.key()
     assert ds["q_var_budget"].dims == ("source", "time", "quantity")
     np.testing.assert_allclose(ds["q_sigma_true_avg"].values, [row[k] for k in df.index], rtol=1e-12)
+    # what the store gives back serves the CLI the same way
+    assert budget.covariance_table_row(ds) == row
+    assert budget.budget_json(ds, top=3) == js

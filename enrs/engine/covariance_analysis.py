@@ -224,6 +224,26 @@ class CovarianceResult:
                       if isinstance(v, (int, float, str)) and not isinstance(v, bool)})
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
+    @classmethod
+    def from_dataset(cls, ds) -> CovarianceResult:
+        """The result back from a Dataset of :meth:`to_dataset` (e.g. a file of the results store)."""
+        names = ["mean_error", "sigma_true", "sigma_filter", "q_mean_error", "q_sigma_true", "q_sigma_filter"]
+        arrays = {k: np.asarray(ds[k].values, float) for k in names}
+        src, kinds = (), ()
+        if "var_budget" in ds:
+            arrays["var_budget"] = np.asarray(ds["var_budget"].values, float)
+            arrays["q_var_budget"] = np.asarray(ds["q_var_budget"].values, float)
+            src = tuple(str(v) for v in ds["source"].values)
+            kinds = tuple(str(v) for v in ds["source_kind"].values)
+        skip = {"mode", "config_name", "runs", "seconds", "n_updates"}
+        return cls(problem_name=str(ds.attrs.get("config_name", "")),
+                   times=np.asarray(ds["time"].values, float),
+                   state_names=tuple(str(v) for v in ds["state"].values),
+                   output_names=tuple(str(v) for v in ds["quantity"].values), arrays=arrays,
+                   seconds=float(ds.attrs.get("seconds", np.nan)),
+                   n_updates=int(ds.attrs.get("n_updates", 0)), source_names=src, source_kinds=kinds,
+                   info={k: v for k, v in ds.attrs.items() if k not in skip})
+
     def table_row(self, t_start: float | None = None) -> dict[str, float]:
         """The Chapter V table row: temporal average of q_sigma_true, keyed as `stats.table_row`."""
         from enrs.engine.stats import TABLE_KEYS, temporal_average

@@ -140,14 +140,18 @@ def error_budget(problem, sources: Sequence[Source] | None = None, **kw) -> Cova
     return run_covariance_analysis(problem, sources=sources, **kw)
 
 
-def budget_table(result: CovarianceResult, t_start: float | None = None, fraction: bool = False,
-                 drop_zero: bool = True):
+def _result(result) -> CovarianceResult:
+    """A CovarianceResult, or the Dataset of one (:func:`covariance_dataset`, a store file)."""
+    return result if isinstance(result, CovarianceResult) else CovarianceResult.from_dataset(result)
+
+
+def budget_table(result, t_start: float | None = None, fraction: bool = False, drop_zero: bool = True):
     """The budget as a pandas DataFrame: output quantity (table key) x source, plus ``total``.
 
     Parameters
     ----------
-    result : CovarianceResult
-        From :func:`error_budget`.
+    result : CovarianceResult or xarray.Dataset
+        From :func:`error_budget` (or its :func:`covariance_dataset`).
     t_start : float, optional
         Average from this time on (default: every stored time, as the thesis' tables).
     fraction : bool
@@ -164,6 +168,7 @@ def budget_table(result: CovarianceResult, t_start: float | None = None, fractio
     """
     import pandas as pd
 
+    result = _result(result)
     shares = result.budget_average(t_start)  # (source, quantity)
     index = [TABLE_KEYS.get(q, q) for q in result.output_names]
     df = pd.DataFrame(shares.T, index=index, columns=list(result.source_names))
@@ -180,7 +185,7 @@ def budget_table(result: CovarianceResult, t_start: float | None = None, fractio
     return df
 
 
-def budget_json(result: CovarianceResult, t_start: float | None = None, top: int | None = None) -> dict:
+def budget_json(result, t_start: float | None = None, top: int | None = None) -> dict:
     """The budget for JSON output: ``{table key: {"total": x, "sources": {source: share}}}``.
 
     Shares in the quantity's unit, largest first (the ``top`` largest if given).
@@ -196,9 +201,12 @@ def budget_json(result: CovarianceResult, t_start: float | None = None, top: int
     return out
 
 
-def covariance_table_row(result: CovarianceResult, t_start: float | None = None) -> dict[str, float]:
-    """The Chapter V table row of a covariance analysis (the keys of :func:`enrs.engine.stats.table_row`)."""
-    return result.table_row(t_start)
+def covariance_table_row(result, t_start: float | None = None) -> dict[str, float]:
+    """The Chapter V table row of a covariance analysis (the keys of :func:`enrs.engine.stats.table_row`).
+
+    ``result``: a CovarianceResult or its Dataset (:func:`covariance_dataset`, a store file).
+    """
+    return _result(result).table_row(t_start)
 
 
 def covariance_dataset(result: CovarianceResult, cfg=None):
