@@ -81,6 +81,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-cache", action="store_true", help="neither load nor write data/results")
+    r.add_argument("--mode", choices=("monte_carlo", "covariance"), default="monte_carlo",
+                   help="monte_carlo (default) or covariance: exact sigma_true by covariance analysis")
+    r.add_argument("--budget", action="store_true",
+                   help="with --mode covariance: the error budget (each source's share of the table row)")
     r.add_argument("--check-psd", action="store_true",
                    help="record min_eig, the smallest eigenvalue of the normalized P (eigvalsh per output)")
     s = sub.add_parser("sweep", help="run papermill sweeps (enrs.study.sweep) and collect each")
@@ -115,6 +119,10 @@ def _cmd_run(args, out) -> int:
     cfg = load_config(args.name)
     cfg = cfg.with_overrides(runs=args.runs, seed=args.seed, profile=args.profile, precision=args.precision,
                              duration=args.duration)
+    if args.budget and args.mode != "covariance":
+        raise ValueError("--budget needs --mode covariance (the budget is a covariance analysis)")
+    if args.mode == "covariance":
+        return _cmd_run_covariance(args, cfg, out)
     if cfg.runs < 2:
         raise ValueError(f"--runs must be >= 2 to estimate sigma_true (eq. D.2), got {cfg.runs}")
     t0 = time.perf_counter()
@@ -144,6 +152,41 @@ def _cmd_run(args, out) -> int:
               "(temporal average of sigma_true)", file=out)
         for k, v in row.items():
             print(f"  {k:<18} {v:12.4g} {_UNITS.get(k, '')}", file=out)
+    if not_saved is not None:
+        out.flush()
+        print(f"enrs: {not_saved}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_run_covariance(args, cfg, out) -> int:
+    """``enrs run NAME --mode covariance [--budget]``: the same table keys, exact (no sampling)."""
+    from enrs.study import budget, results
+
+    t0 = time.perf_counter()
+    not_saved = None
+    if args.no_cache:
+        res = budget.run_config_covariance(cfg, budget=args.budget)
+    else:
+        try:
+            res, _ = results.load_or_run_covariance(cfg, budget=args.budget, on_write_error="raise")
+        except results.ResultNotSavedError as exc:
+            res, not_saved = exc.dataset, exc
+    seconds = time.perf_counter() - t0
+    row = budget.covariance_table_row(res)
+    if args.json:
+        obj = {"config": cfg.name, "mode": "covariance", "seconds": round(seconds, 3), "table": row}
+        if args.budget:
+            obj["budget"] = budget.budget_json(res)
+        print(json.dumps(obj), file=out)
+    else:
+        print(f"{cfg.name}: covariance analysis, {seconds:.1f} s (temporal average of sigma_true)", file=out)
+        for k, v in row.items():
+            print(f"  {k:<18} {v:12.4g} {_UNITS.get(k, '')}", file=out)
+        if args.budget:
+            for q, entry in budget.budget_json(res, top=3).items():
+                parts = ", ".join(f"{s} {v:.3g}" for s, v in entry["sources"].items())
+                print(f"  {q:<18} largest sources: {parts}", file=out)
     if not_saved is not None:
         out.flush()
         print(f"enrs: {not_saved}", file=sys.stderr)

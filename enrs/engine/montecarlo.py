@@ -197,8 +197,8 @@ def _worker(seed: int, runs: list[int]) -> dict[str, np.ndarray]:
 
 def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, workers: int = 1,
                     progress: bool = False, mode: str = "monte_carlo",
-                    run_ids: Sequence[int] | None = None) -> MonteCarloResult:
-    """N Monte Carlo runs of ``problem``.
+                    run_ids: Sequence[int] | None = None):
+    """N Monte Carlo runs of ``problem``, or its covariance analysis.
 
     Parameters
     ----------
@@ -211,8 +211,11 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
         Worker processes (fork). Results do not depend on it.
     progress : bool
         Show a tqdm bar over run-steps.
-    mode : {"monte_carlo"}
-        "covariance" (covariance analysis) is a reserved extension point.
+    mode : {"monte_carlo", "covariance"}
+        ``"covariance"`` returns the exact statistics of the same problem without sampling
+        (:func:`enrs.engine.covariance_analysis.run_covariance_analysis`, a
+        :class:`~enrs.engine.covariance_analysis.CovarianceResult`); ``runs``, ``seed``,
+        ``workers`` and ``run_ids`` do not apply to it.
     run_ids : sequence of int, optional
         Simulate these run indices only (reproduce one run alone).
 
@@ -222,8 +225,12 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
         When P lost definiteness (``check_psd``) or the NEES left its chi-square band by orders
         of magnitude (rules in :func:`filter_health`); the summary is in ``info["health"]``.
     """
+    if mode == "covariance":
+        from enrs.engine.covariance_analysis import run_covariance_analysis
+
+        return run_covariance_analysis(problem)
     if mode != "monte_carlo":
-        raise NotImplementedError(f"mode {mode!r} is not implemented (reserved: 'covariance')")
+        raise ValueError(f"mode must be 'monte_carlo' or 'covariance', got {mode!r}")
     if int(runs) != runs or runs < 1:
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
     if int(seed) != seed or seed < 0:

@@ -425,3 +425,68 @@ def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory
             raise ResultNotSavedError(msg, ds, path) from None
         warnings.warn(msg, ResultsWarning, stacklevel=2)
     return ds, False
+
+
+# --- covariance analysis ------------------------------------------------------------
+def covariance_path(cfg: Config, budget: bool = False, directory: str | os.PathLike | None = None) -> Path:
+    """``data/results/<name>-covariance[-budget]-<key>.nc``: the mode is part of the file key.
+
+    The key is the configuration's hash (:meth:`Config.key`, with MODEL_VERSION); it includes the
+    run count and seed, which the analysis does not use, so a change of ``runs`` recomputes it.
+    """
+    d = Path(directory) if directory is not None else RESULTS_DIR
+    return d / f"{cfg.name}-covariance{'-budget' if budget else ''}-{cfg.key()}.nc"
+
+
+def verify_covariance(path: str | os.PathLike, cfg: Config, budget: bool = False):
+    """Load the cached covariance-analysis file of ``cfg``: (Dataset, None) or (None, reason)."""
+    try:
+        ds = load_result(path)
+    except Exception as exc:  # noqa: BLE001 - truncated, empty or not netCDF
+        return None, f"cannot be read ({_first_line(exc)})"
+    if ds.attrs.get("mode") != "covariance":
+        return None, f"holds mode {ds.attrs.get('mode')!r}, not 'covariance'"
+    if ds.attrs.get("config_key") != cfg.key():
+        return None, f"carries key {ds.attrs.get('config_key')!r}, not {cfg.key()!r}"
+    need = ("sigma_true", "sigma_filter", "q_sigma_true", "q_sigma_filter")
+    need += ("q_var_budget",) if budget else ()
+    missing = [v for v in need if v not in ds.variables]
+    if missing:
+        return None, f"lacks variable {missing[0]!r}"
+    return ds, None
+
+
+def load_or_run_covariance(cfg: Config, budget: bool = False, directory=None, force: bool = False,
+                           problem=None, on_write_error: str = "warn"):
+    """The covariance analysis of ``cfg`` (with ``budget``, its error budget): loaded or computed.
+
+    The store's rules apply as for :func:`load_or_run`: a file that does not verify is recomputed
+    with a one-line :class:`ResultsWarning`; a write error warns (``"warn"``) or raises
+    :class:`ResultNotSavedError` carrying the result (``"raise"``).
+
+    Returns
+    -------
+    result : enrs.engine.CovarianceResult
+    cached : bool
+    """
+    from enrs.engine import CovarianceResult
+    from enrs.study import budget as _budget
+
+    if on_write_error not in ("warn", "raise"):
+        raise ValueError(f"on_write_error must be 'warn' or 'raise', got {on_write_error!r}")
+    path = covariance_path(cfg, budget, directory)
+    clean_stale_temporaries(path.parent)
+    if path.is_file() and not force:
+        ds, reason = verify_covariance(path, cfg, budget)
+        if ds is not None:
+            return CovarianceResult.from_dataset(ds), True
+        warnings.warn(f"results file {path.name} {reason}; recomputing it", ResultsWarning, stacklevel=2)
+    res = _budget.run_config_covariance(cfg, budget=budget, problem=problem)
+    try:
+        write_atomic(_budget.covariance_dataset(res, cfg), path)
+    except OSError as exc:
+        msg = f"result not saved: cannot write {path} ({_first_line(exc)})"
+        if on_write_error == "raise":
+            raise ResultNotSavedError(msg, res, path) from None
+        warnings.warn(msg, ResultsWarning, stacklevel=2)
+    return res, False

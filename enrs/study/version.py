@@ -9,7 +9,7 @@ from pathlib import Path
 #: the analyses that do not go through the results cache (Appendix C, the precision study, the
 #: sweeps) are left out, so editing them does not invalidate the cache.
 _RESULT_CODE = ("scenario", "models", "engine", "study/config.py", "study/problem.py", "study/results.py",
-                "study/version.py")
+                "study/budget.py", "study/version.py")
 
 
 def _model_version(root: Path | None = None) -> str:

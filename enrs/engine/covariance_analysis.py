@@ -1,0 +1,1206 @@
+"""Covariance analysis: the exact sigma_true of a (reduced-order) filter without sampling.
+
+MSOFE's covariance mode (Maybeck vol. 1, sec. 6.8, "performance analysis of suboptimal
+filters"; Gelb, *Applied Optimal Estimation*, sec. 7.1-7.3; Brown and Hwang, sec. 6.6) on the
+same :class:`~enrs.engine.prepare.Prepared` as the Monte Carlo: the joint covariance of the
+truth state and the filter's estimation error is propagated through the same Phi_k and Qd_k
+(truth: the S S^T whose square root S the Monte Carlo samples with; filter: its own Phi_k, Qd_k),
+the same measurement schedule, the same SV-change resets and the same sequential scalar
+updates, with the gains of the filter's own covariance P and the measurements linearized at
+the nominal trajectory (all error states zero).
+
+Joint vector
+------------
+``y = [x_t; e; d_1; ...; d_M]`` with
+
+* ``x_t`` (n_t) the truth error state;
+* ``e = x_hat - S x_t`` (n_f) the estimation error of the filter states (eq. D.1 sign), ``S``
+  the truth-to-filter selection (``Prepared.map``);
+* ``d_m = x_t - x_t(t_prev,m)`` (n_t) for each measurement slot ``m`` whose truth needs the
+  previous epoch (``needs_previous``, the DGPS delta-range synthesized as the difference of two
+  pseudoranges, thesis sec. 4.5): the delayed state, augmented exactly (Brown and Hwang, sec.
+  9.2, "delayed-state" measurements).
+
+The estimation error ``e`` and the change ``d`` are carried instead of ``x_hat`` and the stored
+``x_t(t_prev)`` because the truth receiver-clock bias grows to ~1e9 ft (variance ~1e18 ft^2,
+eq. 4.3 over two hours): recovering a variance of a few ft^2 as the difference of such numbers
+would lose every digit, while ``e`` and ``d`` never hold the clock bias itself.
+
+Propagation over one step (thesis eq. 2.18-2.19; x_hat^- = Phi_f x_hat^+)::
+
+    x_t' = Phi_t x_t + w,                 E[w w^T] = Qd_t
+    e'   = Phi_f e + D x_t - S w,         D = Phi_f S - S Phi_t   (zero when the filter's
+                                                                   dynamics are the truth's)
+    d'   = d + (Phi_t - I) x_t + w
+
+so ``C' = T C T^T + Gamma Qd_t Gamma^T`` with ``Gamma = [I; -S; I; ...]``. Every Phi is block
+diagonal (:class:`~enrs.models.base.CompositeModel`), so T C is formed block by block (diagonal
+Markov/bias blocks elementwise) and D only where a filter block's dynamics differ from its
+truth block's (the reduced INS).
+
+Structure exploited: ``x_t`` enters the estimation errors only through D, through the
+residuals (``a_t`` below), the delayed states and the outputs, and through the truth states
+those depend on (Phi_t). The joint vector carries only that closure ``N`` of the truth states
+(for the 48-state ENRS filter: the 21 INS bias states it omits and the 20 DGPS SV states; for a
+full-order filter none, so C is just the error covariance), and each ``d_m`` only over the
+states its measurement reads at the previous epoch. The other rows of C would be written and
+never read; ``reduce=False`` carries them, with the same result (tested).
+
+Scalar update (eqs. 2.14-2.16 with H at the nominal), for a measurement with truth
+``z = h_t(x_t, x_t(t_prev)) + v``, ``E[v^2] = R_t``, and filter prediction ``z_hat = h_f(x_hat)``::
+
+    r = z - z_hat ~= b + a^T y + v,   a = [H_t + H_p - S^T H_f ; -H_f ; -H_p (in d_m)],
+    b = h_t(0, 0) - h_f(0)            (zero except for the "mixed" delta-range model)
+    k = P h_f / (h_f^T P h_f + R_f),  P+ = (I - k h_f^T) P (I - k h_f^T)^T + R_f k k^T (Joseph)
+    e+ = e + k r   =>   C+ = C + K u^T + u K^T + (a^T C a + R_t) K K^T,  u = C a, K = [0; k; 0]
+
+``H_t``, ``H_p`` are the Jacobians of ``synthesize`` at zero with respect to the current and the
+previous truth state: the engine knows the measurement only through its contract, so they are
+taken by central differences (:class:`_Jacobian`; step 1e-4 of each state's initial truth
+sigma: the functions are range and range-rate differences over ranges >= 1e4 ft, so truncation
+and round-off are ~1e-12 relative). Every update is linearized once, before the propagation
+(the nominal and the schedule do not depend on the covariances). Where truth and filter
+evaluate one function (the differences agree with ``predict``'s exact H to 1e-6 relative, or
+1e-8 of the measurement's sigma; ``info["jacobian_rel_diff"]`` is the largest sigma-weighted
+discrepancy), ``predict``'s exact H is used for the shared states, so that ``a_t`` is exactly
+zero there; the delta-range's two-epoch truth is never substituted.
+
+The mean of ``y`` (zero unless ``b != 0``) is propagated by the same maps.
+
+SV-change resets (:class:`~enrs.engine.prepare._Reset`) do what :func:`~enrs.engine.simulate.simulate_block`
+does: the channel's truth states are redrawn from their P0 (independent of everything), the
+filter's estimates of them are zeroed and its P rows/columns reset to the filter's P0; in the
+joint coordinates this is ``y <- A y + B z``, ``z ~ N(0, P0_reset)``.
+
+Error budget (Maybeck vol. 1 sec. 6.8; Gelb sec. 7.3)
+-----------------------------------------------------
+With the gains fixed by the filter's own (deterministic) P, the joint system is linear in its
+inputs: the initial truth covariance, the truth process noise and the truth measurement noise,
+all mutually independent. Partitioning them into sources (:class:`Source`: a group of truth
+states' P0 -- and their redraws at SV changes --, a group of truth states' Qc, a measurement's
+R) and carrying one joint covariance per source through the same maps splits every variance
+exactly: ``C = sum_s C_s``. The Qd of a group in a coupled block is the van Loan integral of
+the block's Qc restricted to the group (Qd is linear in Qc), over the states the group's noise
+reaches.
+
+Result
+------
+:class:`CovarianceResult`; its arrays are over (time, state) and (time, quantity) -- the shape
+of the Monte Carlo *statistics* (:func:`enrs.engine.stats.summarize`), not of its per-run arrays:
+``mean_error``, ``sigma_true``, ``sigma_filter``, ``q_mean_error``, ``q_sigma_true``,
+``q_sigma_filter`` and, with sources, ``var_budget`` (source, time, state) and ``q_var_budget``
+(source, time, quantity), variances that add up to ``sigma_true**2``. The covariance analysis is
+always done in float64 (a float32 configuration's filter arithmetic is not reproduced).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from enrs.engine.discretize import _step_means, step_indices, van_loan, van_loan_batch
+from enrs.engine.prepare import Prepared, _blocks, prepare
+from enrs.engine.problem import Problem
+from enrs.engine.threads import blas_threads
+
+__all__ = [
+    "Source",
+    "CovarianceResult",
+    "run_covariance_analysis",
+    "JACOBIAN_STEP",
+]
+
+#: Central-difference step of the truth Jacobian, relative to each state's current truth sigma.
+JACOBIAN_STEP = 1e-4
+
+_KINDS = ("P0", "Q", "R")
+_CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
+
+
+@dataclass(frozen=True)
+class Source:
+    """One error source of the budget.
+
+    Parameters
+    ----------
+    name : str
+        Label (a column of the budget table), e.g. ``"Q: gyro noise"``.
+    kind : {"P0", "Q", "R"}
+        ``"P0"``: the initial covariance of the truth states ``members`` (and their redraws at
+        SV changes); ``"Q"``: the process noise Qc of the truth states ``members``; ``"R"``: the
+        truth measurement noise of the measurements named ``members`` (``Measurement.name``).
+    members : tuple of str
+        Truth state names (P0, Q) or measurement names (R).
+    """
+
+    name: str
+    kind: str
+    members: tuple
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ValueError(f"source {self.name!r}: kind must be one of {_KINDS}, got {self.kind!r}")
+        object.__setattr__(self, "members", tuple(str(m) for m in self.members))
+        if not self.members:
+            raise ValueError(f"source {self.name!r} has no members")
+
+
+@dataclass
+class CovarianceResult:
+    """Exact statistics of one problem from covariance analysis.
+
+    Arrays (``arrays``, also as attributes), time-major, float64:
+
+    * ``mean_error`` (time, state): E[x_hat - x_true] of the filter states (eq. D.1); zero
+      unless a measurement's truth and prediction differ at the nominal;
+    * ``sigma_true`` (time, state): sqrt(E[(e - E e)^2]), the limit of eq. D.2 as N -> inf;
+    * ``sigma_filter`` (time, state): sqrt(diag P) of the filter linearized at the nominal;
+    * ``q_mean_error``, ``q_sigma_true``, ``q_sigma_filter`` (time, quantity): the same for the
+      output quantities (``M_f x_hat - M_t x_true``; ft, ft/s, arcsec as ``output_fn`` gives);
+    * with sources, ``var_budget`` (source, time, state) and ``q_var_budget`` (source, time,
+      quantity): each source's part of ``sigma_true**2`` (they sum to it to round-off).
+
+    ``times`` (s), ``state_names``, ``output_names``, ``source_names``, ``source_kinds``;
+    ``seconds`` (wall time), ``n_updates`` (scalar updates processed), ``info`` (diagnostics:
+    ``n_joint``, ``jacobian_rel_diff``, ``filter_precision``, ...).
+    """
+
+    problem_name: str
+    times: np.ndarray
+    state_names: tuple
+    output_names: tuple
+    arrays: dict
+    seconds: float
+    n_updates: int
+    source_names: tuple = ()
+    source_kinds: tuple = ()
+    info: dict = field(default_factory=dict)
+
+    def __getattr__(self, item):
+        arrays = self.__dict__.get("arrays", {})
+        if item in arrays:
+            return arrays[item]
+        raise AttributeError(item)
+
+    def to_dataset(self):
+        """The statistics as an xarray Dataset with the variable names of :func:`enrs.engine.stats.summarize`.
+
+        Variables ``mean_error``, ``sigma_true``, ``sigma_filter`` (time, state), ``q_*`` (time,
+        quantity), their temporal averages ``*_avg`` and ``q_sigma_true_avg_lo/hi`` (equal to
+        ``q_sigma_true_avg``: no sampling, so no interval), plus ``var_budget`` (source, time,
+        state) and ``q_var_budget`` (source, time, quantity) when the budget was computed.
+        Attributes ``mode = "covariance"``, ``config_name``, ``runs = 0``, ``seconds``,
+        ``n_updates`` and the diagnostics of ``info`` that are scalars.
+        """
+        import xarray as xr
+
+        coords = {
+            "time": ("time", np.asarray(self.times, float), {"units": "s"}),
+            "state": np.asarray(self.state_names, dtype=object).astype(str),
+            "quantity": np.asarray(self.output_names, dtype=object).astype(str),
+        }
+        a = self.arrays
+        data = {}
+        for prefix, dims in (("", ("time", "state")), ("q_", ("time", "quantity"))):
+            for v in ("mean_error", "sigma_true", "sigma_filter"):
+                data[prefix + v] = (dims, a[prefix + v])
+                data[prefix + v + "_avg"] = (dims[1:], a[prefix + v].mean(axis=0))
+            data[prefix + "sigma_true_avg_lo"] = (dims[1:], a[prefix + "sigma_true"].mean(axis=0))
+            data[prefix + "sigma_true_avg_hi"] = (dims[1:], a[prefix + "sigma_true"].mean(axis=0))
+        if "var_budget" in a:
+            coords["source"] = np.asarray(self.source_names, dtype=object).astype(str)
+            coords["source_kind"] = ("source", np.asarray(self.source_kinds, dtype=object).astype(str))
+            data["var_budget"] = (("source", "time", "state"), a["var_budget"],
+                                  {"definition": "part of sigma_true^2 due to each source"})
+            data["q_var_budget"] = (("source", "time", "quantity"), a["q_var_budget"],
+                                    {"definition": "part of q_sigma_true^2 due to each source"})
+        attrs = {"mode": "covariance", "config_name": self.problem_name, "runs": 0,
+                 "seconds": float(self.seconds), "n_updates": int(self.n_updates)}
+        attrs.update({k: v for k, v in self.info.items()
+                      if isinstance(v, (int, float, str)) and not isinstance(v, bool)})
+        return xr.Dataset(data, coords=coords, attrs=attrs)
+
+    @classmethod
+    def from_dataset(cls, ds) -> CovarianceResult:
+        """The result back from a Dataset of :meth:`to_dataset` (e.g. a file of the results store)."""
+        names = ["mean_error", "sigma_true", "sigma_filter", "q_mean_error", "q_sigma_true", "q_sigma_filter"]
+        arrays = {k: np.asarray(ds[k].values, float) for k in names}
+        src, kinds = (), ()
+        if "var_budget" in ds:
+            arrays["var_budget"] = np.asarray(ds["var_budget"].values, float)
+            arrays["q_var_budget"] = np.asarray(ds["q_var_budget"].values, float)
+            src = tuple(str(v) for v in ds["source"].values)
+            kinds = tuple(str(v) for v in ds["source_kind"].values)
+        skip = {"mode", "config_name", "runs", "seconds", "n_updates"}
+        return cls(problem_name=str(ds.attrs.get("config_name", "")),
+                   times=np.asarray(ds["time"].values, float),
+                   state_names=tuple(str(v) for v in ds["state"].values),
+                   output_names=tuple(str(v) for v in ds["quantity"].values), arrays=arrays,
+                   seconds=float(ds.attrs.get("seconds", np.nan)),
+                   n_updates=int(ds.attrs.get("n_updates", 0)), source_names=src, source_kinds=kinds,
+                   info={k: v for k, v in ds.attrs.items() if k not in skip})
+
+    def table_row(self, t_start: float | None = None) -> dict[str, float]:
+        """The Chapter V table row: temporal average of q_sigma_true, keyed as `stats.table_row`."""
+        from enrs.engine.stats import TABLE_KEYS, temporal_average
+
+        if not len(self.output_names):
+            raise ValueError("the result has no output quantities (no errormap for this model)")
+        s = temporal_average(self.arrays["q_sigma_true"], self.times, t_start)
+        return {TABLE_KEYS.get(n, n): float(v) for n, v in zip(self.output_names, s, strict=True)}
+
+    def budget_average(self, t_start: float | None = None, quantities: bool = True) -> np.ndarray:
+        """Each source's additive share of the temporal average of sigma_true, (source, quantity or state).
+
+        The tables average sigma_true over time (section 5.2.1). Since
+        ``sigma(t) = sum_s var_s(t) / sigma(t)``, the share of source s,
+        ``c_s = mean_t [var_s(t) / sigma(t)]`` (0 where sigma = 0), adds up exactly to the
+        temporal average: ``sum_s c_s = mean_t sigma(t)``. Units of the quantity (ft, ft/s, arcsec).
+        """
+        if "var_budget" not in self.arrays:
+            raise ValueError("no budget: run_covariance_analysis(..., sources=...) computes it")
+        v = self.arrays["q_var_budget" if quantities else "var_budget"]
+        total = v.sum(axis=0)
+        sig = np.sqrt(np.clip(total, 0.0, None))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.where(sig > 0, v / np.where(sig > 0, sig, 1.0), 0.0)
+        times = np.asarray(self.times, float)
+        keep = np.ones(len(times), bool) if t_start is None else times >= t_start
+        if not keep.any():
+            raise ValueError(f"no stored time at or after t_start = {t_start!r}")
+        return share[:, keep].mean(axis=1)
+
+
+# ---------------------------------------------------------------------------
+# Preparation of the joint system
+# ---------------------------------------------------------------------------
+@dataclass
+class _Noise:
+    """One additive covariance input Gamma Q Gamma^T on joint indices ``ext``."""
+
+    source: int
+    ext: np.ndarray  # joint indices
+    src: np.ndarray  # positions into the support of Q
+    sign2: np.ndarray  # outer product of the signs
+    get: Callable[[int], np.ndarray]  # step -> Q on the support (len(sup), len(sup))
+
+    def __post_init__(self) -> None:
+        self.ix = np.ix_(self.ext, self.ext)
+        self.ix_src = np.ix_(self.src, self.src)
+
+
+@dataclass
+class _ResetMap:
+    rows: np.ndarray  # joint indices that change
+    A: np.ndarray  # (len(rows), n): new values of those rows as functions of y
+    B: np.ndarray  # (len(rows), m): their dependence on the redraw z
+    P0: np.ndarray  # (S, m, m): the redraw's covariance per source
+    filt_idx: np.ndarray
+    filt_P0: np.ndarray
+
+
+@dataclass
+class _Update:
+    """One scalar update linearized at the nominal, in joint coordinates."""
+
+    slot: int
+    channel: int
+    nz: np.ndarray  # joint indices where a != 0
+    a: np.ndarray  # a there: r ~= b + a^T y + v
+    hz: np.ndarray  # filter indices where H_f != 0
+    h: np.ndarray  # H_f there
+    b: float  # residual at the nominal (h_t(0) - h_f(0))
+
+
+class _Analysis:
+    """The joint system of one Prepared problem (and optionally a source partition).
+
+    Construction: linearize every update of the schedule at the nominal (:meth:`_linearize`),
+    find the truth states the estimation error depends on (:meth:`_needed`), lay out the joint
+    coordinates ``[x_t(N); e; d_1(U_1); ...]`` and build the block operations, noise inputs,
+    resets and source partition on them.
+    """
+
+    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce: bool = True):
+        p = prep.problem
+        self.prep = prep
+        n_t, n_f = prep.n_t, prep.n_f
+        self.n_t, self.n_f = n_t, n_f
+        self.map = np.asarray(prep.map, int)
+        self.finv = np.full(n_t, -1, int)
+        self.finv[self.map] = np.arange(n_f)
+        self.P0t = prep.sqrtP0_truth @ prep.sqrtP0_truth.T
+        self.delayed = [m for m, s in enumerate(p.measurements)
+                        if bool(getattr(s.meas, "needs_previous", False))]
+        self.tblocks = prep.truth_disc
+        self.fblocks = [(b.sl, np.asarray(b.phi, np.float64), np.asarray(b.q, np.float64), b.varying, b.diag)
+                        for b in prep.filt_disc]
+        self._pair_blocks()
+        raw = self._linearize()
+        # Coordinates: the kept truth states N, the filter errors, the delayed states on U_m.
+        N, U = self._needed(raw) if reduce else (np.arange(n_t), {m: np.arange(n_t) for m in self.delayed})
+        self.N = N
+        self.tpos = np.full(n_t, -1, int)
+        self.tpos[N] = np.arange(len(N))
+        self.n_x = len(N)
+        self.e_sl = slice(self.n_x, self.n_x + n_f)
+        self.d_sup, self.d_pos, self.d_off = {}, {}, {}
+        off = self.n_x + n_f
+        for m in self.delayed:
+            self.d_sup[m] = U[m]
+            pos = np.full(n_t, -1, int)
+            pos[U[m]] = np.arange(len(U[m]))
+            self.d_pos[m] = pos
+            self.d_off[m] = off
+            off += len(U[m])
+        self.n = off
+        self._reduce_blocks()
+        self.updates = self._place(raw)
+        self._resolve_sources(sources)
+        self._build_noise()
+        self._build_resets()
+        self._compress()
+
+    # --- linearization at the nominal --------------------------------------
+    def _linearize(self) -> dict:
+        """Every scalar update the engine will process, linearized at the nominal (error states 0).
+
+        Mirrors the skipping of :func:`~enrs.engine.simulate.simulate_block` (a delayed
+        measurement needs its channel at the previous epoch, not reset since), which depends only
+        on the schedule and the resets. Returns ``{step: [(slot, channel, a_t, H_p, H_f, b)]}``
+        over the full truth coordinates: ``a_t = H_t + H_p - S^T H_f`` the residual's dependence
+        on x_t, ``H_p`` (delayed slots) on x_t(prev). Where truth and filter evaluate one function
+        (the central differences of ``synthesize`` agree with ``predict``'s exact H to 1e-6, see
+        :class:`_Jacobian`), ``predict``'s H is used for the shared states, so that a_t is
+        exactly zero there.
+        """
+        prep = self.prep
+        p = prep.problem
+        n_t, n_f = self.n_t, self.n_f
+        slots = p.measurements
+        needs_prev = [m in self.delayed for m in range(len(slots))]
+        jac = [_Jacobian(n_t, needs_prev[m]) for m in range(len(slots))]
+        sig = np.sqrt(np.clip(np.diag(self.P0t), 0.0, None))
+        w = np.where(sig > 0, sig, 1.0)[self.map]
+        b_tol = [1e-9 * math.sqrt(float(s.R_truth)) for s in slots]
+        has_prev = [False] * len(slots)
+        prev_chans: list[set] = [set() for _ in slots]
+        stale: list[set] = [set() for _ in slots]
+        out: dict[int, list] = {}
+        self.jac_diff = 0.0
+        self.n_exact = 0
+        zf = np.zeros((1, n_f))
+        for j in range(1, prep.n_steps + 1):
+            for rs in prep.resets.get(j, ()):
+                for m in range(len(slots)):
+                    stale[m].add(rs.channel)
+            epochs = prep.schedule.get(j)
+            if not epochs:
+                continue
+            for ep in epochs:
+                m = ep.slot
+                meas = slots[m].meas
+                for ch in ep.channels:
+                    if needs_prev[m] and (not has_prev[m] or ch not in prev_chans[m] or ch in stale[m]):
+                        continue  # as simulate_block: a delayed measurement needs this channel before
+                    z0, Ht, Hp = jac[m](meas, ep.k, ch, sig, sig if needs_prev[m] else None)
+                    zh, Hf = meas.predict(ep.k, ch, zf, zf if (needs_prev[m] or has_prev[m]) else None)
+                    Hf = np.asarray(Hf, np.float64).reshape(-1)
+                    b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
+                    # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
+                    # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
+                    if abs(b) <= b_tol[m]:
+                        b = 0.0
+                    if not needs_prev[m]:
+                        hm = Ht[self.map]
+                        err = np.abs(hm - Hf) * w
+                        scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
+                        same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale))
+                        if scale > 0:
+                            self.jac_diff = max(self.jac_diff, float(err.max()) / scale)
+                        if same and scale > 0:
+                            Ht = Ht.copy()
+                            Ht[self.map] = Hf
+                            self.n_exact += 1
+                    a_t = Ht if Hp is None else Ht + Hp
+                    a_t = a_t.copy()
+                    a_t[self.map] -= Hf
+                    out.setdefault(j, []).append((m, ch, a_t, Hp, Hf, b))
+            for ep in epochs:
+                has_prev[ep.slot] = True
+                prev_chans[ep.slot] = set(ep.channels)
+                stale[ep.slot] = set()
+        return out
+
+    def _needed(self, raw: dict) -> tuple[np.ndarray, dict]:
+        """The truth states the estimation errors and outputs depend on, closed under Phi_t.
+
+        x_t enters e only through D = Phi_f S - S Phi_t (filter dynamics differing from the
+        truth's), through the residuals (a_t), through the delayed states (H_p, on U_m) and the
+        outputs (M_t - M_f S), and through the truth states these depend on (Phi_t). Any other
+        truth state's rows of the joint covariance are written but never read: leaving them out
+        changes nothing (``reduce=False`` keeps them, for the tests).
+        """
+        prep = self.prep
+        n_t = self.n_t
+        need = np.zeros(n_t, bool)
+        U = {m: np.zeros(n_t, bool) for m in self.delayed}
+        for lst in raw.values():
+            for m, _ch, a_t, Hp, _Hf, _b in lst:
+                need |= a_t != 0
+                if Hp is not None:
+                    U[m] |= Hp != 0
+        for m in self.delayed:
+            need |= U[m]
+        for _rows, tsl, D, fi, tb in self.dterms:
+            cols = np.zeros(tsl.stop - tsl.start, bool)
+            if D is not None:
+                cols |= D.any(axis=0)
+            else:
+                for j in range(prep.n_steps):
+                    cols |= self._dmatrix(fi, tb, j)[0].any(axis=0)
+            need[tsl] |= cols
+        if prep.M_f is not None:
+            for i in range(len(prep.out_steps)):
+                L = np.array(prep.M_t[i], float, copy=True)
+                L[:, self.map] -= prep.M_f[i]
+                need |= L.any(axis=0)
+        for lst in prep.resets.values():  # a filter reset without its truth (or the reverse) reads x_t
+            for rs in lst:
+                ti = set(int(t) for t in rs.truth_idx)
+                fi = set(int(i) for i in rs.filt_idx)
+                for i in range(self.n_f):
+                    if (i in fi) != (int(self.map[i]) in ti):
+                        need[self.map[i]] = True
+        adj = np.zeros((n_t, n_t), bool)
+        for b in self.tblocks:
+            adj[b.sl, b.sl] = np.any(b.phi != 0, axis=0) if b.varying else (b.phi != 0)
+        while True:  # state c is needed if a needed state r depends on it (Phi_t[r, c] != 0)
+            new = need | np.any(adj[need], axis=0)
+            if (new == need).all():
+                break
+            need = new
+        return np.flatnonzero(need), {m: np.flatnonzero(U[m]) for m in self.delayed}
+
+    def _place(self, raw: dict) -> dict:
+        """The linearized updates in joint coordinates."""
+        out: dict[int, list[_Update]] = {}
+        outside = np.ones(self.n_t, bool)
+        outside[self.N] = False
+        for j, lst in raw.items():
+            for m, ch, a_t, Hp, Hf, b in lst:
+                if np.any(a_t[outside] != 0):  # cannot happen: N holds every a_t's support
+                    raise RuntimeError("covariance analysis: a residual depends on a dropped truth state")
+                a = np.zeros(self.n)
+                a[:self.n_x] = a_t[self.N]
+                a[self.e_sl] = -Hf
+                if Hp is not None:
+                    U = self.d_sup[m]
+                    a[self.d_off[m]:self.d_off[m] + len(U)] = -Hp[U]
+                nz = np.flatnonzero(a)
+                hz = np.flatnonzero(Hf)
+                out.setdefault(j, []).append(_Update(m, ch, nz, a[nz], hz, Hf[hz], b))
+        return out
+
+    # --- structure --------------------------------------------------------
+    def _pair_blocks(self) -> None:
+        """D = Phi_f S - S Phi_t per filter block, against the truth block holding its states."""
+        self.dterms = []  # (filter rows, truth slice, constant D or None, filter block, truth block)
+        for fi, (fsl, _phi, _q, fvar, _diag) in enumerate(self.fblocks):
+            tix = self.map[fsl]
+            tb = None
+            for ti, b in enumerate(self.tblocks):
+                if b.sl.start <= tix.min() and tix.max() < b.sl.stop:
+                    tb = ti
+                    break
+            if tb is None:
+                tb = -1  # spans several truth blocks: D over all truth columns, dense
+            b = self.tblocks[tb] if tb >= 0 else None
+            varying = fvar or (b.varying if b is not None else any(bb.varying for bb in self.tblocks))
+            rows = np.arange(fsl.start, fsl.stop)
+            tsl = b.sl if b is not None else slice(0, self.n_t)
+            if not varying:
+                D, _ = self._dmatrix(fi, tb, 0)
+                if D.any():
+                    self.dterms.append((rows, tsl, D, fi, tb))
+            else:
+                self.dterms.append((rows, tsl, None, fi, tb))
+
+    def _dmatrix(self, fi: int, tb: int, j: int) -> tuple[np.ndarray, slice]:
+        fsl, fphi, _q, fvar, fdiag = self.fblocks[fi]
+        phi_f = fphi[j] if fvar else fphi
+        if fdiag:
+            phi_f = np.diag(np.diagonal(phi_f))
+        tix = self.map[fsl]
+        if tb >= 0:
+            b = self.tblocks[tb]
+            phi_t, _ = b.at(j)
+            tsl = b.sl
+            loc = tix - tsl.start
+        else:
+            phi_t = np.zeros((self.n_t, self.n_t))
+            for b in self.tblocks:
+                ph, _ = b.at(j)
+                phi_t[b.sl, b.sl] = ph
+            tsl = slice(0, self.n_t)
+            loc = tix
+        D = np.zeros((len(tix), tsl.stop - tsl.start))
+        D[:, loc] = phi_f
+        D -= phi_t[loc, :]
+        return D, tsl
+
+    def _reduce_blocks(self) -> None:
+        """Truth blocks restricted to the kept states (exact: Phi_t[N, not N] = 0 by the closure)."""
+        self.tred = []  # (reduced slice, kept local indices, phi (const or stack), varying, diag, block)
+        for b in self.tblocks:
+            kb = self.N[(self.N >= b.sl.start) & (self.N < b.sl.stop)]
+            if not len(kb):
+                continue
+            loc = kb - b.sl.start
+            rs = slice(int(self.tpos[kb[0]]), int(self.tpos[kb[-1]]) + 1)
+            full = len(kb) == b.sl.stop - b.sl.start
+            phi = b.phi if full else (b.phi[:, loc[:, None], loc[None, :]] if b.varying
+                                      else b.phi[np.ix_(loc, loc)])
+            self.tred.append((rs, loc, phi, b.varying, b.diag, b))
+        self.dred = []  # D terms with columns restricted to the kept states
+        for rows_e, tsl, D, fi, tb in self.dterms:
+            kc = self.N[(self.N >= tsl.start) & (self.N < tsl.stop)]
+            loc = kc - tsl.start
+            rsl = slice(int(self.tpos[kc[0]]), int(self.tpos[kc[-1]]) + 1) if len(kc) else None
+            if rsl is None:
+                continue
+            self.dred.append((rows_e + self.n_x, rsl, None if D is None else D[:, loc], loc, fi, tb))
+
+    def _ext(self, sup: np.ndarray, with_d: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint indices, support positions and sign products of Gamma for truth indices ``sup``.
+
+        Gamma maps a truth noise (or initial error) w on ``sup`` to the joint vector:
+        +w on the kept x_t, -w on the filter errors of the filter states, +w on each d_m.
+        """
+        sup = np.asarray(sup, int)
+        pos = np.arange(len(sup))
+        keep = self.tpos[sup] >= 0
+        inf = self.finv[sup] >= 0
+        ext = [self.tpos[sup[keep]], self.n_x + self.finv[sup[inf]]]
+        src = [pos[keep], pos[inf]]
+        sgn = [np.ones(int(keep.sum())), -np.ones(int(inf.sum()))]
+        if with_d:
+            for m in self.delayed:
+                dp = self.d_pos[m][sup]
+                inu = dp >= 0
+                ext.append(self.d_off[m] + dp[inu])
+                src.append(pos[inu])
+                sgn.append(np.ones(int(inu.sum())))
+        s = np.concatenate(sgn)
+        return np.concatenate(ext), np.concatenate(src), np.outer(s, s)
+
+    # --- sources ----------------------------------------------------------
+    def _resolve_sources(self, sources: Sequence[Source] | None) -> None:
+        """Map every truth state's P0 and Q, and every measurement's R, to its source (validated)."""
+        p = self.prep.problem
+        names = p.truth.states.names
+        if sources is None:
+            self.total = True
+            self.sources = (Source("total", "P0", ("*",)),)
+            self.S = 1
+            self.p0_of = np.zeros(self.n_t, int)
+            self.q_of = np.zeros(self.n_t, int)
+            self.r_of = [0] * len(p.measurements)
+            self.p0_source = [0]
+            return
+        self.total = False
+        sources = tuple(sources)
+        labels = [s.name for s in sources]
+        if len(set(labels)) != len(labels):
+            raise ValueError("source names must be unique")
+        self.sources = sources
+        self.S = len(sources)
+        index = {n: i for i, n in enumerate(names)}
+        p0_of = np.full(self.n_t, -1, int)
+        q_of = np.full(self.n_t, -1, int)
+        meas_names = [s.meas.name for s in p.measurements]
+        if len(set(meas_names)) != len(meas_names):
+            raise ValueError(f"two measurement slots share a name: {meas_names}")
+        r_of = [-1] * len(meas_names)
+        for si, s in enumerate(sources):
+            if s.kind == "R":
+                for mname in s.members:
+                    if mname not in meas_names:
+                        continue  # a grouping may name measurements this problem lacks
+                    m = meas_names.index(mname)
+                    if r_of[m] >= 0:
+                        raise ValueError(f"measurement {mname!r} is in two R sources")
+                    r_of[m] = si
+                continue
+            target = p0_of if s.kind == "P0" else q_of
+            for st in s.members:
+                i = index.get(st)
+                if i is None:
+                    continue  # a grouping may name states this truth model lacks
+                if target[i] >= 0:
+                    raise ValueError(f"truth state {st!r} is in two {s.kind} sources "
+                                     f"({sources[target[i]].name!r}, {s.name!r})")
+                target[i] = si
+        P0d = np.diag(self.P0t)
+        miss = [names[i] for i in range(self.n_t) if P0d[i] > 0 and p0_of[i] < 0]
+        if miss:
+            raise ValueError(f"truth states with P0 > 0 in no P0 source: {miss}")
+        miss = [m for m, r in zip(meas_names, r_of, strict=True) if r < 0]
+        if miss:
+            raise ValueError(f"measurements in no R source: {miss}")
+        # P0 must not correlate states of different sources (the split would not be exact).
+        off = (p0_of[:, None] != p0_of[None, :]) & (self.P0t != 0)
+        if off.any():
+            i, j = np.argwhere(off)[0]
+            raise ValueError(f"truth P0 correlates {names[i]!r} and {names[j]!r} of different sources")
+        self.p0_of, self.q_of, self.r_of = p0_of, q_of, r_of
+        self.p0_source = sorted({int(v) for v in p0_of if v >= 0})
+
+    # --- process noise ------------------------------------------------------
+    def _build_noise(self) -> None:
+        prep = self.prep
+        p = prep.problem
+        self.noise: list[_Noise] = []
+        truth_blocks = [blk for _sl, blk in _blocks(p.truth)]
+        for bi, b in enumerate(self.tblocks):
+            nb = b.sl.stop - b.sl.start
+            gidx = np.arange(b.sl.start, b.sl.stop)
+            if self.total:
+                # Total: S S^T of the Monte Carlo's square root, on the rows that receive noise.
+                if b.varying:
+                    rows = np.flatnonzero(np.any(b.q != 0, axis=(0, 2)))
+                else:
+                    rows = np.flatnonzero(np.any(b.q != 0, axis=1))
+                if not len(rows):
+                    continue
+                self._add_noise(0, gidx[rows], self._sqrt_getter(b, rows))
+                continue
+            # Budget: the block's Qc split over the Q sources of its states.
+            block = truth_blocks[bi]
+            Fs, Qs = self._structure(block, b)
+            names = p.truth.states.names
+            loc_of = self.q_of[gidx]
+            noisy = np.flatnonzero(np.diag(Qs))
+            orphan = [names[gidx[i]] for i in noisy if loc_of[i] < 0]
+            if orphan:
+                raise ValueError(f"truth states with Qc > 0 in no Q source: {orphan}")
+            off = (loc_of[:, None] != loc_of[None, :]) & Qs
+            if off.any():
+                i, j = np.argwhere(off)[0]
+                raise ValueError(f"truth Qc correlates {names[gidx[i]]!r} and {names[gidx[j]]!r} of "
+                                 "different sources")
+            for s in sorted({int(v) for v in loc_of[noisy]}):
+                g = noisy[loc_of[noisy] == s]
+                if b.diag:
+                    self._add_noise(s, gidx[g], self._sqrt_getter(b, g))
+                else:
+                    sup = _reach(Fs, g)
+                    self._add_noise(s, gidx[sup], self._group_qd(block, b, g, sup, nb))
+
+    def _steps(self):
+        """Trajectory samples of the problem's steps on the discretization grid, and the stride."""
+        prep = self.prep
+        traj = prep.problem.traj
+        dt = float(prep.problem.dt)
+        ks_all = step_indices(traj, dt)
+        first = int(np.searchsorted(ks_all, int(prep.k_grid[0])))
+        stride = int(round(dt / float(getattr(traj, "dt", traj.t[1] - traj.t[0]))))
+        return ks_all[first:first + prep.n_steps], stride
+
+    def _structure(self, block, b) -> tuple[np.ndarray, np.ndarray]:
+        """Where F and Qc of a block are non-zero over the problem's steps (as held by prepare)."""
+        traj = self.prep.problem.traj
+        k0 = int(self.prep.k_grid[0])
+        if not b.varying:
+            return (np.asarray(block.F(traj, k0)) != 0), (np.asarray(block.Qc(traj, k0)) != 0)
+        ks, stride = self._steps()
+        nb = b.sl.stop - b.sl.start
+        Fs = np.zeros((nb, nb), bool)
+        Qs = np.zeros((nb, nb), bool)
+        for c in range(0, len(ks), _CHUNK):
+            Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
+            Fs |= np.any(Fm != 0, axis=0)
+            Qs |= np.any(np.asarray(Qm) != 0, axis=0)
+        return Fs, Qs
+
+    def _add_noise(self, s: int, sup: np.ndarray, get) -> None:
+        ext, src, sign2 = self._ext(sup)
+        if len(ext):
+            self.noise.append(_Noise(s, ext, src, sign2, get))
+
+    @staticmethod
+    def _sqrt_getter(b, rows: np.ndarray):
+        if b.diag:
+            if b.varying:
+                return lambda j: np.diag(np.diagonal(b.q[j])[rows] ** 2)
+            q = np.diag(np.diagonal(b.q)[rows] ** 2)
+            return lambda j: q
+        if b.varying:
+            def get(j):
+                s = b.q[j][rows]
+                return s @ s.T
+            return get
+        s = b.q[rows]
+        q = s @ s.T
+        return lambda j: q
+
+    def _group_qd(self, block, b, g: np.ndarray, sup: np.ndarray, nb: int):
+        """Step -> Qd of the block's Qc restricted to local states ``g``, on the states ``sup`` it reaches.
+
+        Qd = int_0^dt Phi(s) Qc Phi(s)^T ds (van Loan 1978) is linear in Qc, so the groups' Qd add
+        up to the block's. The noise of g reaches only ``sup``, the states connected to g through
+        F: the other rows of Phi(s)[:, g] are zero, so van Loan on that sub-system is exact. F and
+        Qc are held over a step as :func:`enrs.engine.prepare.prepare` holds them (constant, or
+        the trapezoidal step mean of :func:`enrs.engine.discretize.discretize_along`).
+        """
+        traj = self.prep.problem.traj
+        dt = float(self.prep.problem.dt)
+        k0 = int(self.prep.k_grid[0])
+        mask = np.zeros(nb, bool)
+        mask[g] = True
+        mask2 = np.outer(mask, mask)[np.ix_(sup, sup)]
+        if not b.varying:
+            F0 = np.asarray(block.F(traj, k0), float)[np.ix_(sup, sup)]
+            Qc = np.asarray(block.Qc(traj, k0), float)[np.ix_(sup, sup)] * mask2
+            _, qd = van_loan(F0, Qc, dt)
+            return lambda j, q=qd: q
+        ks, stride = self._steps()
+        chunks = []
+        for c in range(0, len(ks), _CHUNK):
+            Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
+            Fm = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
+            Qm = np.ascontiguousarray(np.asarray(Qm)[:, sup[:, None], sup[None, :]] * mask2)
+            chunks.append(van_loan_batch(Fm, Qm, dt)[1])
+        stack = np.concatenate(chunks)
+        return lambda j: stack[j]
+
+    # --- resets ------------------------------------------------------------
+    def _build_resets(self) -> None:
+        """SV-change resets as y <- A y + B z, z ~ N(0, P0 of the channel's truth states).
+
+        As :func:`~enrs.engine.simulate.simulate_block`: the truth states of the channel are
+        redrawn (x_t' = z), the filter's estimates of them zeroed (x_hat' = 0, so e' = -z), and the
+        delayed states follow the truth (d' = d + z - x_t); the filter's P rows and columns return
+        to its P0.
+        """
+        self.resets: dict[int, list[_ResetMap]] = {}
+        n_x = self.n_x
+        for j, lst in self.prep.resets.items():
+            for rs in lst:
+                Ti = np.asarray(rs.truth_idx, int)
+                Fi = set(int(i) for i in rs.filt_idx)
+                pos = {int(t): q for q, t in enumerate(Ti)}
+                rows: dict[int, tuple[list, list]] = {}
+                for t in Ti:  # x_t' = z
+                    if self.tpos[t] >= 0:
+                        rows[int(self.tpos[t])] = ([], [(pos[int(t)], 1.0)])
+                for i in range(self.n_f):  # e' = x_hat' - x_t'[map], x_hat = e + x_t[map]
+                    t = int(self.map[i])
+                    reset_f, reset_t = i in Fi, t in pos
+                    if not (reset_f or reset_t):
+                        continue
+                    ei = n_x + i
+                    a_terms = [] if reset_f else [(ei, 1.0), (int(self.tpos[t]), 1.0)]
+                    if reset_t:
+                        b_terms = [(pos[t], -1.0)]
+                    else:
+                        a_terms = a_terms + [(int(self.tpos[t]), -1.0)]
+                        b_terms = []
+                    rows[ei] = (a_terms, b_terms)
+                for m in self.delayed:  # d' = d + x_t' - x_t (on U_m)
+                    for t in Ti:
+                        if self.d_pos[m][int(t)] < 0:
+                            continue
+                        di = self.d_off[m] + int(self.d_pos[m][int(t)])
+                        rows[di] = ([(di, 1.0), (int(self.tpos[t]), -1.0)], [(pos[int(t)], 1.0)])
+                idx = np.array(sorted(rows), int)
+                A = np.zeros((len(idx), self.n))
+                B = np.zeros((len(idx), len(Ti)))
+                for r, i in enumerate(idx):
+                    for c, v in rows[int(i)][0]:
+                        A[r, c] += v
+                    for c, v in rows[int(i)][1]:
+                        B[r, c] += v
+                P0r = rs.truth_sqrtP0 @ rs.truth_sqrtP0.T
+                P0s = np.zeros((self.S, len(Ti), len(Ti)))
+                if self.total:
+                    P0s[0] = P0r
+                else:
+                    grp = self.p0_of[Ti]
+                    for s in set(int(v) for v in grp if v >= 0):
+                        mk = grp == s
+                        P0s[s] = P0r * np.outer(mk, mk)
+                fidx = np.asarray(rs.filt_idx, int)
+                self.resets.setdefault(j, []).append(
+                    _ResetMap(idx, A, B, P0s, fidx, np.asarray(rs.filt_P0, np.float64)))
+
+    def _compress(self) -> None:
+        """Propagate only the sources with an input (P0, Qd, R or a redraw); the others stay zero."""
+        live = set(self.p0_source) | {nz.source for nz in self.noise} | set(self.r_of)
+        for lst in self.resets.values():
+            for rm in lst:
+                live |= {s for s in range(self.S) if rm.P0[s].any()}
+        self.active = np.array(sorted(live), int)
+        if len(self.active) == self.S:
+            return
+        pos = {int(s): i for i, s in enumerate(self.active)}
+        self.p0_source = [pos[s] for s in self.p0_source]
+        self.p0_of = np.array([pos.get(int(v), -1) for v in self.p0_of])
+        for nz in self.noise:
+            nz.source = pos[nz.source]
+        self.r_of = [pos[r] for r in self.r_of]
+        for lst in self.resets.values():
+            for rm in lst:
+                rm.P0 = rm.P0[self.active]
+        self.S = len(self.active)
+
+    # --- the run -----------------------------------------------------------
+    def initial(self) -> np.ndarray:
+        """C(t0): x_t ~ N(0, P0_t), x_hat = 0 so e = -S x_t, d = 0."""
+        C = np.zeros((self.S, self.n, self.n))
+        ext, src, sign2 = self._ext(np.arange(self.n_t), with_d=False)
+        for s in self.p0_source:
+            mk = self.p0_of == s
+            P0 = self.P0t * np.outer(mk, mk)
+            C[s][np.ix_(ext, ext)] += sign2 * P0[np.ix_(src, src)]
+        return C
+
+    def step_ops(self, j: int) -> list:
+        """The joint transition T of step j as block operations (out rows, in rows, matrix, mode).
+
+        Modes: ``"set"``/``"add"`` W[out] (+)= M X[in]; ``"set_diag"``/``"add_diag"`` the same with
+        a diagonal M given as a vector; ``"copy"`` W[out] = X[in]. The operations of
+        time-invariant blocks are built once; those of time-varying blocks (the INS) every step.
+        """
+        if getattr(self, "_ops", None) is None:
+            self._ops = self._block_ops(0, varying=False)
+        return self._ops + self._block_ops(j, varying=True)
+
+    def _block_ops(self, j: int, varying: bool) -> list:
+        n_x = self.n_x
+        ops = []
+        for rs, _loc, phi, bvar, bdiag, _b in self.tred:  # x_t' = Phi_t x_t
+            if bvar != varying:
+                continue
+            ph = phi[j] if bvar else phi
+            ops.append((rs, rs, np.diagonal(ph) if bdiag else ph, "set_diag" if bdiag else "set"))
+        for fsl, fphi, _q, fvar, fdiag in self.fblocks:  # e' = Phi_f e (+ D x_t below)
+            if fvar != varying:
+                continue
+            phi = fphi[j] if fvar else fphi
+            es = slice(n_x + fsl.start, n_x + fsl.stop)
+            ops.append((es, es, np.diagonal(phi) if fdiag else phi, "set_diag" if fdiag else "set"))
+        for m in self.delayed:  # d' = d + (Phi_t - I)[U, :] x_t
+            o, U, pos = self.d_off[m], self.d_sup[m], self.d_pos[m]
+            if not varying and len(U):
+                ops.append((slice(o, o + len(U)), slice(o, o + len(U)), None, "copy"))
+            for rs, loc, phi, bvar, bdiag, b in self.tred:
+                if bvar != varying:
+                    continue
+                Ub = U[(U >= b.sl.start) & (U < b.sl.stop)]
+                if not len(Ub):
+                    continue
+                ph = phi[j] if bvar else phi  # on the kept states of the block
+                dsb = slice(o + int(pos[Ub[0]]), o + int(pos[Ub[-1]]) + 1)
+                rows_in = np.searchsorted(loc, Ub - b.sl.start)  # U is inside N
+                if bdiag:
+                    ops.append((dsb, self.tpos[Ub], np.diagonal(ph)[rows_in] - 1.0, "add_diag"))
+                else:
+                    M = ph[rows_in, :].copy()
+                    M[np.arange(len(rows_in)), rows_in] -= 1.0
+                    ops.append((dsb, rs, M, "add"))
+        # D terms last: they add to rows the "set" operations above have written
+        for rows_e, rsl, D, loc, fi, tb in self.dred:
+            if (D is None) != varying:
+                continue
+            if D is None:
+                D = self._dmatrix(fi, tb, j)[0][:, loc]
+                if not D.any():
+                    continue
+            ops.append((rows_e, rsl, D, "add"))
+        return ops
+
+    @staticmethod
+    def rows(X: np.ndarray, ops: list) -> np.ndarray:
+        """T X for X (S, n, m): the block operations of :meth:`step_ops` applied to the rows."""
+        W = np.empty_like(X)
+        for out, inp, M, mode in ops:
+            if mode == "set":
+                W[:, out] = np.matmul(M, X[:, inp])
+            elif mode == "set_diag":
+                W[:, out] = M[:, None] * X[:, inp]
+            elif mode == "add":
+                W[:, out] += np.matmul(M, X[:, inp])
+            elif mode == "add_diag":
+                W[:, out] += M[:, None] * X[:, inp]
+            else:
+                W[:, out] = X[:, inp]
+        return W
+
+    def propagate(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
+        """C <- T C T^T + Gamma Qd Gamma^T (and the mean <- T mean) over step j."""
+        ops = self.step_ops(j)
+        W = self.rows(C, ops)
+        W = self.rows(np.swapaxes(W, 1, 2), ops)  # (T (T C)^T) = (T C T^T)^T
+        C = np.add(W, np.swapaxes(W, 1, 2), out=C)  # symmetric part, in place of the old C
+        C *= 0.5
+        for nz in self.noise:
+            q = nz.get(j)
+            C[nz.source][nz.ix] += nz.sign2 * q[nz.ix_src]
+        if mean is not None:
+            mean = self.rows(mean[None, :, None], ops)[0, :, 0]
+        return C, mean
+
+    def propagate_filter(self, P: np.ndarray, j: int) -> np.ndarray:
+        """The filter's own P <- Phi_f P Phi_f^T + Qd_f (as enrs.engine.kalman)."""
+        def rows(X):
+            W = np.empty_like(X)
+            for fsl, fphi, _q, fvar, fdiag in self.fblocks:
+                phi = fphi[j] if fvar else fphi
+                if fdiag:
+                    W[fsl] = np.diagonal(phi)[:, None] * X[fsl]
+                else:
+                    W[fsl] = phi @ X[fsl]
+            return W
+
+        P = rows(rows(P).T).T
+        P = 0.5 * (P + P.T)
+        for fsl, _phi, fq, fvar, fdiag in self.fblocks:
+            q = fq[j] if fvar else fq
+            if fdiag:
+                idx = np.arange(fsl.start, fsl.stop)
+                P[idx, idx] += np.diagonal(q)
+            else:
+                P[fsl, fsl] += q
+        return P
+
+    def reset(self, C: np.ndarray, mean: np.ndarray | None, P: np.ndarray, rm: _ResetMap) -> tuple:
+        """Apply one SV-change reset to the joint covariance, the mean and the filter's P."""
+        R = rm.rows
+        Y = C.copy()
+        Y[:, R, :] = np.matmul(rm.A, C)
+        C2 = Y.copy()
+        C2[:, :, R] = np.matmul(Y, rm.A.T)
+        C2[:, R[:, None], R[None, :]] += np.matmul(np.matmul(rm.B, rm.P0), rm.B.T)
+        C2 = 0.5 * (C2 + np.swapaxes(C2, 1, 2))
+        if mean is not None:
+            mean = mean.copy()
+            mean[R] = rm.A @ mean
+        if rm.filt_idx.size:
+            P = P.copy()
+            P[rm.filt_idx, :] = 0.0
+            P[:, rm.filt_idx] = 0.0
+            P[np.ix_(rm.filt_idx, rm.filt_idx)] = rm.filt_P0
+        return C2, mean, P
+
+
+def _reach(adj: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """States reachable from ``start`` when state c feeds state r wherever adj[r, c]."""
+    seen = np.zeros(adj.shape[0], bool)
+    seen[np.asarray(start, int)] = True
+    while True:
+        new = seen | np.any(adj[:, seen], axis=1)
+        if (new == seen).all():
+            return np.flatnonzero(seen)
+        seen = new
+
+
+class _Jacobian:
+    """h_t(0), dh_t/dx_t and dh_t/dx_t(prev) at zero by central differences of ``synthesize``.
+
+    The step of state i is :data:`JACOBIAN_STEP` times its initial truth sigma (1 where that is 0).
+    One call of ``synthesize`` evaluates every perturbation as a batch of "runs" (rows): +h_i,
+    -h_i for each state, then the nominal (and the same for the previous epoch's state).
+    The measurements are range and range-rate differences over ranges >= 1e4 ft, so the
+    truncation error is ~(h |dr| / R)^2 ~ 1e-12 relative and the round-off ~1e-12.
+    """
+
+    def __init__(self, n: int, delayed: bool):
+        self.n = n
+        self.delayed = delayed
+        rows = 2 * n + 1 if not delayed else 4 * n + 1
+        self.X = np.zeros((rows, n))
+        self.Xp = np.zeros((rows, n)) if delayed else None
+        self.i = np.arange(n)
+
+    def __call__(self, meas, k: int, ch: int, sig_now: np.ndarray, sig_prev: np.ndarray | None):
+        n, i = self.n, self.i
+        h = JACOBIAN_STEP * np.where(sig_now > 0, sig_now, 1.0)
+        self.X[i, i] = h
+        self.X[n + i, i] = -h
+        if not self.delayed:
+            z = np.asarray(meas.synthesize(k, ch, self.X, None), np.float64)
+            return z[2 * n], (z[:n] - z[n:2 * n]) / (2.0 * h), None
+        hp = JACOBIAN_STEP * np.where(sig_prev > 0, sig_prev, 1.0)
+        self.Xp[2 * n + 1 + i, i] = hp
+        self.Xp[3 * n + 1 + i, i] = -hp
+        z = np.asarray(meas.synthesize(k, ch, self.X, self.Xp), np.float64)
+        Ht = (z[:n] - z[n:2 * n]) / (2.0 * h)
+        Hp = (z[2 * n + 1:3 * n + 1] - z[3 * n + 1:]) / (2.0 * hp)
+        return z[2 * n], Ht, Hp
+
+
+def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
+                            progress: Callable[[int], None] | None = None,
+                            reduce: bool = True) -> CovarianceResult:
+    """Covariance analysis of ``problem``: exact sigma_true, sigma_filter and mean at every stored time.
+
+    Parameters
+    ----------
+    problem : Problem or Prepared
+        The same object :func:`enrs.engine.run_monte_carlo` takes (a Prepared is reused as is).
+    sources : sequence of Source, optional
+        A partition of the error sources for the budget: every truth state with P0 > 0 in one P0
+        source, every truth state with Qc > 0 in one Q source, every measurement in one R
+        source (ValueError naming what is missing or doubled). The result then also holds
+        ``var_budget`` and ``q_var_budget``; the totals are their sums.
+    progress : callable(steps_done) or None
+        Called every 25 steps.
+    reduce : bool
+        Carry only the truth states the estimation errors depend on, and each delayed state only
+        over the states its measurement's previous epoch reads (the same numbers, faster).
+        False carries all of them (for tests).
+
+    Returns
+    -------
+    CovarianceResult
+    """
+    with blas_threads(1):
+        return _run(problem, sources, progress, reduce)
+
+
+def _run(problem, sources, progress, reduce) -> CovarianceResult:
+    t_start = _time.perf_counter()
+    prep = problem if isinstance(problem, Prepared) else prepare(problem)
+    t_prep = _time.perf_counter() - t_start
+    p = prep.problem
+    an = _Analysis(prep, sources, reduce)
+    t_setup = _time.perf_counter() - t_start - t_prep
+    n_f, S = an.n_f, an.S
+    e_sl = an.e_sl
+    n_out = len(prep.out_steps)
+    nq = 0 if prep.M_f is None else prep.M_f.shape[1]
+    var = np.zeros((S, n_out, n_f))
+    qvar = np.zeros((S, n_out, nq))
+    mean_e = np.zeros((n_out, n_f))
+    mean_q = np.zeros((n_out, nq))
+    sig_f = np.zeros((n_out, n_f))
+    qsig_f = np.zeros((n_out, nq))
+    # Output maps over [x_t(N); e]: q = M_f x_hat - M_t x_t = M_f e - (M_t - M_f S) x_t.
+    qmaps = []
+    if nq:
+        for i in range(n_out):
+            Mf, Mt = prep.M_f[i], prep.M_t[i]
+            L = np.array(Mt, float, copy=True)
+            L[:, an.map] -= Mf
+            Q = np.concatenate([-L[:, an.N], Mf], axis=1)
+            nz = np.flatnonzero(np.any(Q != 0, axis=0))
+            qmaps.append((Q[:, nz], nz))
+
+    C = an.initial()
+    mean = None  # the mean of y stays exactly zero until a residual at the nominal is not (b != 0)
+    P = np.asarray(prep.P0_filt, np.float64).copy()
+
+    def record(i):
+        var[:, i] = np.diagonal(C[:, e_sl, e_sl], axis1=1, axis2=2)
+        if mean is not None:
+            mean_e[i] = mean[e_sl]
+        sig_f[i] = np.sqrt(np.clip(np.diag(P), 0.0, None))
+        if nq:
+            Q, nz = qmaps[i]
+            qvar[:, i] = np.einsum("qa,sab,qb->sq", Q, C[:, nz[:, None], nz[None, :]], Q)
+            if mean is not None:
+                mean_q[i] = Q @ mean[nz]
+            Mf = prep.M_f[i]
+            qsig_f[i] = np.sqrt(np.clip(np.einsum("qa,ab,qb->q", Mf, P, Mf), 0.0, None))
+
+    slots = p.measurements
+    R_t = [float(s.R_truth) for s in slots]
+    R_f = [float(s.R_filter) for s in slots]
+    n_upd = 0
+    record(0)
+    tick = 0
+    for j in range(1, prep.n_steps + 1):
+        C, mean = an.propagate(C, j - 1, mean)
+        P = an.propagate_filter(P, j - 1)
+        for rm in an.resets.get(j, ()):
+            C, mean, P = an.reset(C, mean, P, rm)
+        for up in an.updates.get(j, ()):
+            m = up.slot
+            # filter gain and Joseph update (eqs. 2.14-2.16, as enrs.engine.kalman), rank 2
+            u_f = P[:, up.hz] @ up.h
+            s_f = float(u_f[up.hz] @ up.h) + R_f[m]
+            k = u_f / s_f
+            P += np.stack([-k, k * s_f - u_f], axis=1) @ np.stack([u_f, k])
+            # joint covariance: C + K u^T + u K^T + (a^T C a + R_t) K K^T, u = C a, K = [0; k; 0],
+            # as the symmetric rank-2 update C + K v^T + v K^T with v = u + (g/2) K
+            if S == 1:
+                C0 = C[0]
+                u = C0[:, up.nz] @ up.a
+                g = float(u[up.nz] @ up.a) + R_t[m]
+                u[e_sl] += (0.5 * g) * k
+                C0[e_sl] += k[:, None] * u[None, :]
+                C0[:, e_sl] += u[:, None] * k[None, :]
+            else:
+                u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
+                g = u[:, up.nz] @ up.a  # (S,)
+                g[an.r_of[m]] += R_t[m]
+                u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
+                C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
+                C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
+            if up.b != 0.0 and mean is None:
+                mean = np.zeros(an.n)
+            if mean is not None:
+                mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
+            n_upd += 1
+        epochs = prep.schedule.get(j)
+        if epochs:
+            P = 0.5 * (P + P.T)
+            C = 0.5 * (C + np.swapaxes(C, 1, 2))
+            for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
+                if ep.slot in an.d_off:
+                    ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
+                    C[:, ds, :] = 0.0
+                    C[:, :, ds] = 0.0
+                    if mean is not None:
+                        mean[ds] = 0.0
+        i = prep.out_index.get(j)
+        if i is not None:
+            record(i)
+        tick += 1
+        if progress is not None and (tick == 25 or j == prep.n_steps):
+            progress(tick)
+            tick = 0
+    tot = var.sum(axis=0)
+    qtot = qvar.sum(axis=0)
+    if sources is not None and S < len(an.sources):  # inert sources: exactly zero parts
+        full = np.zeros((len(an.sources),) + var.shape[1:])
+        full[an.active] = var
+        var = full
+        full = np.zeros((len(an.sources),) + qvar.shape[1:])
+        full[an.active] = qvar
+        qvar = full
+    arrays = {
+        "mean_error": mean_e, "sigma_true": np.sqrt(np.clip(tot, 0.0, None)), "sigma_filter": sig_f,
+        "q_mean_error": mean_q, "q_sigma_true": np.sqrt(np.clip(qtot, 0.0, None)), "q_sigma_filter": qsig_f,
+    }
+    budget = sources is not None
+    if budget:
+        arrays["var_budget"] = var
+        arrays["q_var_budget"] = qvar
+    return CovarianceResult(
+        problem_name=p.name, times=prep.out_times.copy(), state_names=tuple(p.filt.states.names),
+        output_names=tuple(prep.output_names), arrays=arrays, seconds=_time.perf_counter() - t_start,
+        n_updates=n_upd,
+        source_names=tuple(s.name for s in an.sources) if budget else (),
+        source_kinds=tuple(s.kind for s in an.sources) if budget else (),
+        info={"prepare_seconds": t_prep, "setup_seconds": t_setup, "n_joint": an.n, "n_truth": an.n_t,
+              "n_truth_kept": an.n_x, "n_filter": n_f, "n_sources": S if budget else 0,
+              "jacobian_rel_diff": an.jac_diff, "n_exact_jacobians": an.n_exact, "dt": float(p.dt),
+              "filter_precision": p.precision, "precision": "float64",
+              "min_variance": float(min(tot.min(initial=0.0), qtot.min(initial=0.0)))},
+    )
