@@ -102,13 +102,18 @@ def test_markov_states_keep_their_variance_independent_of_step(key):
             assert stationary == pytest.approx(Q[i, i] * tau / 2, rel=1e-9)
 
 
-def test_transponder_atmosphere_is_a_dimensionless_ppm_state():
+def test_transponder_atmosphere_is_the_printed_range_error_state():
+    """Baseline: eq. 3.18 as printed (a range error in ft), the numbers of eqs. 3.8, 3.10, Table 5.10."""
     p = rrs.parameters().entry("rrs_T1_atm")
-    assert p.state.unit == "1" and p.kind == "markov" and p.tau_s == 300.0
-    # eq. 3.8: P0 = 100 PPM^2; eq. 3.10: Q = 2 sigma^2 / 300 s with sigma^2 = 1e-10; stationary = P0
+    assert p.state.unit == "ft" and p.kind == "markov" and p.tau_s == 300.0
+    # eq. 3.8: P0 = 100 (PPM)^2 = 1e-10; eq. 3.10: Q = 2 sigma^2 / 300 s with sigma^2 = 1e-10; stationary = P0
     assert p.p0 == pytest.approx(100 * (1e-6) ** 2)
     assert p.q_truth == pytest.approx(2 * 1e-10 / 300.0)
     assert p.q_truth * p.tau_s / 2 == pytest.approx(p.p0)
+    assert p.q_filter == 6.66e-6  # Table 5.10 filter value, as printed
+    for i in range(1, 7):
+        e = rrs.parameters().entry(f"rrs_T{i}_atm")
+        assert (e.p0, e.q_truth, e.q_filter) == (p.p0, p.q_truth, p.q_filter)
 
 
 def test_truth_values_from_the_text():

@@ -168,8 +168,40 @@ def test_range_sign_convention():
     assert meas.synthesize(k, ch, x)[0] == pytest.approx(-3.0, rel=1e-6)
 
 
-def test_transponder_atmosphere_scales_with_range():
+def test_transponder_atmosphere_enters_with_coefficient_one_by_default():
+    """eq. 3.18 as printed: '- [1] dR_atm', the state a range error in ft."""
     meas = RRSRange(SCEN, TRUTH, TRUTH)
+    assert meas.atmosphere == "ft"
+    x = np.zeros((1, len(TRUTH)))
+    x[0, TRUTH.index("rrs_T2_atm")] = 0.7
+    assert meas.synthesize(0, 1, x)[0] == pytest.approx(-0.7, rel=1e-12)
+    _, H = meas.predict(0, 1, x)
+    assert H[0, TRUTH.index("rrs_T2_atm")] == -1.0
+    assert H[0, TRUTH.index("rrs_T1_atm")] == 0.0
+    with pytest.raises(ValueError, match="atmosphere must be one of"):
+        RRSRange(SCEN, TRUTH, TRUTH, atmosphere="ppm")
+
+
+def test_atmosphere_option_changes_only_the_atmosphere_coefficient():
+    ft = RRSRange(SCEN, TRUTH, TRUTH)
+    fr = RRSRange(SCEN, TRUTH, TRUTH, atmosphere="fraction")
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(4, len(TRUTH))) * 3.0
+    k = 0
+    for ch in ft.channels(k) or [1]:
+        d, _ = ft.relative(k, ch)
+        _, H1 = ft.predict(k, ch, x)
+        _, H2 = fr.predict(k, ch, x)
+        atm = TRUTH.index(f"rrs_T{ch + 1}_atm")
+        diff = np.flatnonzero(np.any(H1 != H2, axis=0))
+        assert list(diff) == [atm]
+        np.testing.assert_allclose(H2[:, atm], -np.linalg.norm(d))
+        z1, z2 = ft.synthesize(k, ch, x), fr.synthesize(k, ch, x)
+        np.testing.assert_allclose(z2 - z1, -(np.linalg.norm(d) - 1.0) * x[:, atm], rtol=1e-9)
+
+
+def test_transponder_atmosphere_as_a_fraction_scales_with_range():
+    meas = RRSRange(SCEN, TRUTH, TRUTH, atmosphere="fraction")
     x = np.zeros((1, len(TRUTH)))
     x[0, TRUTH.index("rrs_T2_atm")] = 1e-5  # 10 PPM, one sigma
     d, _ = meas.relative(0, 1)

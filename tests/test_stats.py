@@ -88,3 +88,34 @@ def test_summarize_and_table_row():
     assert list(row) == list(stats.TABLE_KEYS.values())
     np.testing.assert_allclose(list(row.values()), s["q_sigma_true_avg"].values)
     assert all(0.5 * a < b < 1.5 * a for a, b in zip(sig, row.values(), strict=True))
+
+
+def test_table_row_options_change_only_their_reduction():
+    """t_start drops the early stored times only; printed uses the printed D.2 at every time."""
+    ds, _ = _dataset()
+    t = ds["time"].values
+    base = stats.table_row(ds)
+    late = stats.table_row(ds, t_start=t[1])
+    s = stats.sigma_true(ds["q_error"].values)
+    np.testing.assert_allclose(list(late.values()), s[1:].mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(list(base.values()), s.mean(axis=0), rtol=1e-12)
+    p = stats.table_row(ds, printed=True)
+    sp = stats.sigma_true(ds["q_error"].values, printed=True)
+    np.testing.assert_allclose(list(p.values()), sp.mean(axis=0), rtol=1e-12)
+    assert all(a > b for a, b in zip(p.values(), base.values(), strict=True))
+
+
+def test_expected_sigma_true_is_the_mean_square_of_each_estimator():
+    """Covariance analysis' counterpart of eq. D.2: E[s^2] of the unbiased and printed forms."""
+    rng = np.random.default_rng(5)
+    N, trials, sigma, mu = 10, 200000, 2.0, 1.5
+    e = rng.normal(mu, sigma, size=(N, trials))
+    for printed in (False, True):
+        ms = np.mean(stats.sigma_true(e, printed=printed) ** 2)
+        expect = stats.expected_sigma_true(sigma, mu, N, printed=printed) ** 2
+        assert ms == pytest.approx(float(expect), rel=0.01), printed
+    # zero mean, N = 10: the printed form is sqrt(1 + 1/9 - 1/100) = 1.04934 times sigma
+    assert float(stats.expected_sigma_true(1.0, 0.0, 10, printed=True)) == pytest.approx(1.049338, abs=1e-6)
+    assert float(stats.expected_sigma_true(3.0, 7.0, 10)) == 3.0
+    with pytest.raises(ValueError, match="n_runs"):
+        stats.expected_sigma_true(1.0, 0.0, 1)

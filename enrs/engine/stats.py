@@ -9,11 +9,16 @@ truth):
 
 Eq. (D.2) is printed as sqrt( (1/(N-1)) sum e^2 - (1/N) M_e^2 ); the unbiased sample
 variance (Maybeck vol. 1, eq. 6-80) subtracts N/(N-1) M_e^2. The corrected form is used;
-``printed=True`` gives the printed one for comparison (docs/notes/engine.md).
+``printed=True`` gives the printed one (the configuration reading ``d2_form``,
+docs/notes/readings.md). For covariance analysis, which gives the exact sigma and mean,
+:func:`expected_sigma_true` is the root of the expected square of either estimator over N runs:
+sigma for the unbiased form, sqrt(sigma^2 (1 + 1/(N-1) - 1/N^2) + mu^2 (N/(N-1) - 1/N)) for the
+printed one.
 
 The Chapter V tables give, for each output quantity, the *temporal average* of sigma_true
 over the 2-hour profile ("the scalar temporal average is simply the average of the ensemble
-average", section 5.2.1): :func:`temporal_average` over the stored times.
+average", section 5.2.1): :func:`temporal_average` over the stored times, all of them by
+default; ``t_start`` averages from that time on (the reading ``average_window``).
 
 Confidence intervals for sigma_true from N runs use (N-1) s^2 / sigma^2 ~ chi^2(N-1)
 (Gaussian errors). For a filter whose model equals the truth, N times the run-averaged NEES
@@ -29,6 +34,7 @@ __all__ = [
     "TABLE_KEYS",
     "mean_error",
     "sigma_true",
+    "expected_sigma_true",
     "mean_sigma_filter",
     "temporal_average",
     "sigma_true_ci",
@@ -80,6 +86,33 @@ def sigma_true(e: np.ndarray, printed: bool = False) -> np.ndarray:
     s2 = (e**2).sum(axis=0) / (N - 1)
     s2 = s2 - (M**2 / N if printed else N * M**2 / (N - 1))
     return np.sqrt(np.clip(s2, 0.0, None))
+
+
+def expected_sigma_true(sigma: np.ndarray, mean: np.ndarray | float = 0.0, n_runs: int = 10,
+                        printed: bool = False) -> np.ndarray:
+    """Root of the expected square of the eq. D.2 estimator over ``n_runs`` independent runs.
+
+    For errors of exact standard deviation ``sigma`` and mean ``mean`` (covariance analysis),
+    ``E[s^2] = sigma^2`` for the unbiased form, and for the printed form (subtracting M^2 / N)
+    ``E[s^2] = sigma^2 (N/(N-1) - 1/N^2) + mean^2 (N/(N-1) - 1/N)``, since
+    ``E[sum e^2] = N (sigma^2 + mean^2)`` and ``E[M^2] = sigma^2 / N + mean^2``.
+
+    Parameters
+    ----------
+    sigma, mean : array_like
+        Exact standard deviation and mean of the errors (broadcast together).
+    n_runs : int
+        N, the runs of the Monte Carlo whose estimator is meant (>= 2).
+    printed : bool
+        The printed form of eq. D.2 instead of the unbiased one.
+    """
+    if isinstance(n_runs, bool) or int(n_runs) != n_runs or n_runs < 2:
+        raise ValueError(f"n_runs must be an integer >= 2, got {n_runs!r}")
+    s, m = np.broadcast_arrays(np.asarray(sigma, float), np.asarray(mean, float))
+    if not printed:
+        return s.copy()
+    N = float(n_runs)
+    return np.sqrt(s**2 * (N / (N - 1) - 1 / N**2) + m**2 * (N / (N - 1) - 1 / N))
 
 
 def mean_sigma_filter(sigma: np.ndarray) -> np.ndarray:
@@ -175,14 +208,23 @@ def summarize(ds, t_start: float | None = None, printed: bool = False):
     return out
 
 
-def table_row(ds, t_start: float | None = None) -> dict[str, float]:
+def table_row(ds, t_start: float | None = None, printed: bool = False) -> dict[str, float]:
     """The Chapter V table row: temporal average of sigma_true of each output quantity.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A Monte Carlo result (:func:`enrs.study.results.to_dataset`).
+    t_start : float, optional
+        Average from this time on (default every stored time, t = 0 included).
+    printed : bool
+        Eq. D.2 as printed instead of the unbiased form.
 
     Keys are :data:`TABLE_KEYS` values (latitude_ft, ..., azimuth_arcsec).
     """
     if "quantity" not in ds.coords or not ds.sizes.get("quantity", 0):
         raise ValueError("the result has no output quantities (no errormap for this model)")
     e = ds["q_error"].values
-    s = temporal_average(sigma_true(e), ds["time"].values, t_start)
+    s = temporal_average(sigma_true(e, printed=printed), ds["time"].values, t_start)
     names = [str(q) for q in ds["quantity"].values]
     return {TABLE_KEYS.get(n, n): float(v) for n, v in zip(names, s, strict=True)}

@@ -11,11 +11,12 @@ trajectory sample ``k``:
 * site/SV: nominal = true + ``dX_S`` (survey / ephemeris error states, ECEF);
 * RRS range (eqs. 3.11-3.18)::
 
-      h = |d + e| - |d| (1 + a) - b_r,       d = X_U - X_T,  e = dr_U - dX_T
+      h = |d + e| - |d| - c_a a - b_r,       d = X_U - X_T,  e = dr_U - dX_T
 
-  with ``a`` the transponder atmospheric state (a dimensionless fraction of range, so its
-  range error is ``a |d|``; eq. 3.18 prints "[1] dR_atm", which holds for the range error
-  ``dR_atm = a |d|``);
+  with ``a`` the transponder atmospheric state and ``c_a`` its coefficient, option
+  ``atmosphere`` of :class:`RRSRange`: ``"ft"`` (default, eq. 3.18 as printed, "- [1] dR_atm":
+  the state is a range error in ft, ``c_a = 1``) or ``"fraction"`` (the state is a fraction of
+  range, PPM in eq. 3.8, ``c_a = |d|``);
 * GPS pseudorange (eqs. 3.26-3.33): ``h = |d + e| - |d| - (cl + trop + ion + sclk + uclk)``;
 * DGPS pseudorange (eqs. 4.8-4.9): ``h = |d + e| - |d| - (trop + ion + uclk)``;
 * RRS range-rate (eqs. 4.21-4.30) and DGPS delta-range (eqs. 4.10-4.20)::
@@ -78,8 +79,12 @@ __all__ = [
     "DGPSDeltaRange",
     "MEASUREMENTS",
     "DELTA_RANGE_MODELS",
+    "RRS_ATMOSPHERE",
     "build_measurement",
 ]
+
+#: Units of the transponder atmospheric state in the range measurement (option of RRSRange).
+RRS_ATMOSPHERE = ("ft", "fraction")
 
 #: Truth models of the delta-range (see the module docstring).
 DELTA_RANGE_MODELS = ("difference", "instantaneous", "mixed")
@@ -452,8 +457,14 @@ class _Measurement:
 class RRSRange(_Measurement):
     """RRS range difference measurement (eqs. 3.11-3.18): R = 4 ft^2, every 6 s.
 
-    ``h = |d + e| - |d| (1 + a_T) - b_r``, ``d`` user minus transponder, ``e = dr_U - dX_T``;
-    the atmospheric state ``a_T`` (fraction of range) contributes ``-|d|`` to H.
+    ``h = |d + e| - |d| - c_a a_T - b_r``, ``d`` user minus transponder, ``e = dr_U - dX_T``.
+
+    Parameters
+    ----------
+    atmosphere : {"ft", "fraction"}
+        Unit of the atmospheric state ``a_T``: ``"ft"`` (eq. 3.18 as printed, a range error in
+        ft, ``c_a = 1``: it contributes -1 to H) or ``"fraction"`` (a fraction of range,
+        ``c_a = |d|``: it contributes ``-|d|`` to H).
     """
 
     name = "rrs_range"
@@ -461,7 +472,18 @@ class RRSRange(_Measurement):
     default_R = 4.0
     kind = "transponder"
     n_channels = 6
-    spec = _Spec("rrs_T{i}", (("rrs_br", "unit"), ("rrs_T{i}_atm", "range")))
+    spec = _Spec("rrs_T{i}", (("rrs_br", "unit"), ("rrs_T{i}_atm", "unit")))
+
+    def __init__(self, scenario, truth_states, filter_states, *, R=None, atmosphere="ft"):
+        if atmosphere not in RRS_ATMOSPHERE:
+            raise ValueError(f"{self.name}: atmosphere must be one of {RRS_ATMOSPHERE}, got {atmosphere!r}")
+        self.atmosphere = atmosphere
+        if atmosphere == "fraction":  # the instance's spec: the atmosphere term scales with the range
+            self.spec = _Spec("rrs_T{i}", (("rrs_br", "unit"), ("rrs_T{i}_atm", "range")))
+        super().__init__(scenario, truth_states, filter_states, R=R)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(R={self.R}, interval_s={self.interval_s}, atmosphere={self.atmosphere!r})"
 
 
 class RRSRangeRate(_Measurement):

@@ -3,9 +3,12 @@
 States (Table A.5, eqs. 3.3-3.10): the interrogator range and range-rate biases
 (random constants), and for each of six transponders its ECEF x, y, z survey error
 (random constants, surveyed minus true) and its atmospheric propagation error, a
-first-order Markov process with tau = 300 s. The atmospheric state is dimensionless
-(a fraction of range; P0 = 100 PPM^2 = 1e-10, Q = 2 sigma^2 / tau with sigma^2 = 1e-10),
-so its range error is the state times the range (see ``enrs.models.measurements``).
+first-order Markov process with tau = 300 s. As printed, the atmospheric state is a range
+error in ft entering the range measurement with coefficient 1 (eq. 3.18; P0 = 1e-10 ft^2,
+Q = 2 sigma^2 / tau with sigma^2 = 1e-10 ft^2, filter Q 6.66e-6 ft^2/s of Table 5.10). The
+fraction-of-range reading (eq. 3.8's "(PPM)^2": range error = state x range) is the range
+measurement's option ``atmosphere="fraction"`` (``enrs.models.measurements.RRSRange``), chosen
+by the configuration reading ``rrs_atmosphere`` (``enrs.study.config.READINGS``).
 
 Values live in ``data/aiding_parameters.csv`` (truth values by default, the thesis'
 Table 5.10 filter tuning on request).

@@ -25,6 +25,22 @@ truth-model values) or ``filter`` (the thesis' "Filter Value" columns of Tables 
 held by the model's own data file, so each value lives in one place). ``Q_filter`` replaces
 further diagonal entries of the filter's Qc by state name; ``clock_variance_scale`` scales
 the initial variances of the receiver-clock states of truth and filter (section 5.1.1).
+
+Readings
+--------
+Where the printed thesis is unclear or contradicts itself, the configurations follow the
+printed text wherever it is self-consistent (the *baseline*), and every other reading is a
+named option, :data:`READINGS`, set per file under ``readings:``::
+
+    readings:
+      rrs_atmosphere: fraction      # the atmospheric state as a fraction of range
+
+A reading has a baseline value (the one a file without the key gets), the alternatives, the
+configurations it can act on, and its scope: ``"model"`` readings change the truth or filter
+model or a measurement (so the results-cache key), ``"statistics"`` readings only how a table
+entry is reduced from the stored result (:meth:`Config.statistics`; not in the key). A baseline
+value written out is dropped, so it hashes as the file without it. :mod:`enrs.study.problem`
+applies the model readings; :mod:`enrs.study.sensitivity` toggles each alone and measures it.
 """
 
 from __future__ import annotations
@@ -46,6 +62,8 @@ __all__ = [
     "MODEL_BLOCKS",
     "MEASUREMENTS",
     "PROFILES",
+    "READINGS",
+    "Reading",
     "BlockSpec",
     "MeasurementSpec",
     "Config",
@@ -100,6 +118,165 @@ _PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,99}")
 
 PRECISIONS = ("float64", "float32")
 TUNINGS = ("truth", "filter")
+
+
+# ---------------------------------------------------------------------------
+# Readings: the baseline is the printed thesis; every other reading a named option
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Reading:
+    """One named reading of the thesis: its values, the baseline and where it acts.
+
+    Parameters
+    ----------
+    name : str
+        The key under ``readings:`` in a configuration file.
+    baseline : str
+        The value a file without the key gets: the thesis as printed where it is self-consistent.
+    values : tuple of (str, str)
+        Every value (the baseline first) with a one-line meaning.
+    scope : {"model", "statistics"}
+        ``"model"``: changes the problem (truth, filter, measurement; part of the cache key);
+        ``"statistics"``: changes only the reduction of a stored result to a table entry.
+    where : str
+        Thesis sections, equations and tables concerned.
+    reason : str
+        Why the baseline is the baseline, and what the alternatives stand for.
+    applies_to : str
+        In words, the configurations the reading can act on (:meth:`applies` decides).
+    """
+
+    name: str
+    baseline: str
+    values: tuple
+    scope: str
+    where: str
+    reason: str
+    applies_to: str
+
+    @property
+    def value_names(self) -> tuple[str, ...]:
+        """The values, baseline first."""
+        return tuple(v for v, _ in self.values)
+
+    @property
+    def alternatives(self) -> tuple[str, ...]:
+        """The non-baseline values."""
+        return tuple(v for v in self.value_names if v != self.baseline)
+
+    def meaning(self, value: str) -> str:
+        """The one-line meaning of ``value``."""
+        return dict(self.values)[value]
+
+    def applies(self, cfg: Config) -> bool:
+        """Whether the reading can change anything in ``cfg`` (see :data:`_APPLIES`)."""
+        return _APPLIES[self.name](cfg)
+
+
+def _blocks_of(cfg) -> set[str]:
+    return {b.block for b in cfg.truth} | {b.block for b in cfg.filter}
+
+
+def _measurement_names(cfg) -> set[str]:
+    return {m.name for m in cfg.measurements}
+
+
+#: Which configurations each reading acts on.
+_APPLIES = {
+    "rrs_atmosphere": lambda c: "RRS26" in {b.block for b in c.truth} and "range" in _measurement_names(c),
+    "average_window": lambda c: True,
+    "d2_form": lambda c: True,
+    "ins41_accel_misalignment": lambda c: "INS41" in _blocks_of(c),
+    "ins_gyro_misalignment": lambda c: bool(_blocks_of(c) & {"INS72", "INS93"}),
+    "nrs_bias_q": lambda c: {"RRS26", "GPS30"} <= {b.block for b in c.filter},
+    "nrs128_pr_variance": lambda c: "INS72" in {b.block for b in c.truth} and "gps_pr" in _measurement_names(c),
+}
+
+#: The readings (issue 14): name -> :class:`Reading`. docs/notes/readings.md gives each its reason
+#: and measured effect.
+READINGS: dict[str, Reading] = {r.name: r for r in (
+    Reading(
+        "rrs_atmosphere", "range_ft",
+        (("range_ft", "eq. 3.18 as printed: the state is a range error in ft entering with coefficient 1; "
+                      "P0 1e-10 ft^2, truth Q 6.67e-13 ft^2/s, filter Q 6.66e-6 ft^2/s (Table 5.10)"),
+         ("fraction", "a fraction of range (PPM of eq. 3.8): range error = state x |d| (H = -|d|); the "
+                      "filter Q of Table 5.10 replaced by the truth value 6.67e-13 1/s"),
+         ("fraction_printed_q", "a fraction of range with the printed filter Q 6.66e-6 1/s kept")),
+        "model", "eqs. 3.8, 3.10, 3.18; Table 5.10",
+        "P0 = 1e-10, H = 1 and the filter Q 6.66e-6 of Table 5.10 are consistent with one another only if "
+        "the state is a range error in ft (then it is negligible: 1e-5 ft rms); only the label '(PPM)^2' of "
+        "eq. 3.8 says otherwise. Read as a fraction of range (the physically realistic 10 PPM rms, 1.9 ft at "
+        "the fighter's median slant range) the printed filter Q would be a 3 % of range stationary error "
+        "that voids every range measurement, so that reading needs the filter Q replaced too.",
+        "configurations with the 26-state RRS in the truth and range measurements"),
+    Reading(
+        "average_window", "all",
+        (("all", "temporal average over every stored time, t = 0 (the prior) included"),
+         ("no_prior", "temporal average from the first stored time after t = 0 (the prior dropped)")),
+        "statistics", "sec. 5.2.1; Tables 5.1-5.8",
+        "The thesis defines a table entry as 'the average of the ensemble average for the 2-hour "
+        "trajectories' and says no more; the baseline averages every stored time. Dropping the t = 0 "
+        "sample (the 100 ft prior position sigma) shows how much one sample among 721 weighs.",
+        "every configuration"),
+    Reading(
+        "d2_form", "unbiased",
+        (("unbiased", "sigma_true^2 = (sum e^2 - N M^2) / (N - 1), the sample variance about the mean "
+                      "(Maybeck vol. 1, eq. 6-80, the thesis' reference 14)"),
+         ("printed", "eq. D.2 as printed: sum e^2 / (N - 1) - M^2 / N")),
+        "statistics", "eq. D.2 (Appendix D)",
+        "Eq. D.2 calls sigma_true the square root of P_e, the true error covariance plotted about the mean "
+        "(M +/- sigma_true); the printed M^2 / N term does not remove the mean (for zero-mean errors it "
+        "estimates 1.10 sigma^2 at N = 10), so the printed formula contradicts its own definition and its "
+        "cited source; the unbiased form is most likely what MSOFE computed. Covariance analysis gives the "
+        "expectation of the squared estimator for the configuration's N runs.",
+        "every configuration"),
+    Reading(
+        "ins41_accel_misalignment", "table_a8",
+        (("table_a8", "Table A.8 as printed: six accelerometer misalignments, sigma_1 and sigma_2 with the "
+                      "initial sigma of the other four (data/ln93_parameters.csv, sigma_3)"),
+         ("litton_frame", "sigma_1 = sigma_2 = 0 (the 93-state frame: the X-Y accelerometer plane defines level; "
+                          "the parameter file's value)")),
+        "model", "Tables A.3, A.8, B.4; sec. 3.4",
+        "The 41-state model has no gyro misalignment states, so the gyro triad defines its frame and all six "
+        "accelerometer misalignments Table A.8 lists are physical (5 arcsec is 24 ug in 1-g flight, 145 ug at "
+        "6 g). Zeroing two of them makes the 41-state model an exact reduction of the 93-state one, which the "
+        "thesis does not say it did.",
+        "configurations with the 41-state INS (truth or filter)"),
+    Reading(
+        "ins_gyro_misalignment", "public",
+        (("public", "the public stand-ins of data/ln93_parameters.csv: gyro misalignments 5 arcsec, "
+                    "compliance 1 arcsec/g"),
+         ("negligible", "gyro misalignment and compliance initial variances zero (what the thesis' 1 % "
+                        "agreement of the 41- and 93-state models implies, sec. 6.1.1.1, Appendix C)")),
+        "model", "Tables A.2, A.4; sec. 3.4, 6.1.1.1; Appendix C",
+        "The Litton values are not public; the stand-ins make gyro misalignment 80-88 % of the 93-state error, "
+        "so the 72-state INS of the 128-state NRS carries an error source the 41-state INS lacks and the "
+        "128- vs 97-state comparison measures the stand-ins. The thesis' 41-vs-93 agreement within 1 % "
+        "implies these values were negligible on its profile.",
+        "configurations with the 72- or 93-state INS (the 128-state NRS)"),
+    Reading(
+        "nrs_bias_q", "tables",
+        (("tables", "the filter Q of Tables 5.10-5.11 (the final values, sec. 5.6)"),
+         ("sec_5_2_1", "Q = 1e-3 ft^2/s on the RRS range bias, transponder position, GPS SV clock and SV "
+                       "position states (sec. 5.2.1: 'a dynamics noise strength Q(t) addition of "
+                       "approximately 1e-3 ft^2/sec'), the other states as in the tables")),
+        "model", "sec. 5.2.1, 5.2.2, 5.6; Tables 5.10-5.11",
+        "Section 5.6 presents Tables 5.10-5.11 as the final tuning values of the filters; sec. 5.2.1 describes "
+        "the tuning of the 128-state NRS as 'approximately 1e-3' on the bias states, and 5.2.2 the 97-state "
+        "NRS' as similar. The tables are exact numbers, the text an approximation: the tables are the baseline.",
+        "the full-order NRS filters (26-state RRS and 30-state GPS in the filter: 128-, 97-NRS)"),
+    Reading(
+        "nrs128_pr_variance", "stacey",
+        (("stacey", "pseudorange R = 2 ft^2 in truth and filter (sec. 3.3.3.3, 3.5: Stacey's value)"),
+         ("sec_5_6", "R = 9 ft^2 in truth and filter (sec. 5.6: 'the full-order GPS/DGPS filters "
+                     "measurement noise variance is always 9 ft^2')")),
+        "model", "sec. 3.3.3.3, 3.5, 5.6; Table 5.13",
+        "Section 3.3.3.3 says Stacey used 2 ft^2 and that the 97-state NRS truth 'also has slightly higher "
+        "noise' (9 ft^2); sec. 5.6 says every full-order filter used 9 ft^2. The specific statement about "
+        "Stacey's filter is the baseline; the general one the alternative.",
+        "the 128-state NRS (72-state INS truth with GPS pseudorange)"),
+)}
+_SCOPES = ("model", "statistics")
 
 
 def _fail(where: str, msg: str) -> None:
@@ -197,6 +374,7 @@ class Config:
     duration: float | None = None
     Q_filter: tuple = ()
     Q_filter_add: tuple = ()
+    readings: tuple = ()
     description: str = ""
     source: str = ""
     notes: tuple = field(default=(), compare=True)
@@ -234,6 +412,7 @@ class Config:
                 if not _is_num(v) or not (v >= 0 and math.isfinite(v)):
                     _fail(w, f"{key}[{n}] = {v!r} is not >= 0 (a diagonal Q must stay PSD)")
             object.__setattr__(self, key, tuple((n, float(v)) for n, v in getattr(self, key)))
+        self._check_readings(w)
         for label, specs in (("truth", self.truth), ("filter", self.filter)):
             names = [b.block for b in specs]
             if len(set(names)) != len(names):
@@ -242,6 +421,54 @@ class Config:
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:  # a copy would be processed twice per epoch, as if two independent sensors measured it
             _fail(w, f"measurement {twice[0]!r} is listed {names.count(twice[0])} times (list it once)")
+
+    def _check_readings(self, w: str) -> None:
+        """Known names and values, applicable here; baseline values dropped; sorted (one spelling)."""
+        items = self.readings.items() if isinstance(self.readings, Mapping) else self.readings
+        out = {}
+        for item in items:
+            if not (isinstance(item, tuple) and len(item) == 2):
+                _fail(w, f"readings must be (name, value) pairs, got {item!r}")
+            name, value = item
+            r = READINGS.get(name)
+            if r is None:
+                _fail(w, f"unknown reading {name!r} (known: {', '.join(READINGS)})")
+            if value not in r.value_names:
+                _fail(w, f"reading {name}: unknown value {value!r} (known: {', '.join(r.value_names)})")
+            if name in out:
+                _fail(w, f"reading {name} given twice")
+            if value != r.baseline and not r.applies(self):
+                _fail(w, f"reading {name} does not act on this configuration (it acts on {r.applies_to})")
+            out[name] = value
+        object.__setattr__(self, "readings",
+                           tuple(sorted((n, v) for n, v in out.items() if v != READINGS[n].baseline)))
+
+    def reading(self, name: str) -> str:
+        """The value of reading ``name`` (its baseline unless the configuration sets another)."""
+        if name not in READINGS:
+            raise ValueError(f"unknown reading {name!r} (known: {', '.join(READINGS)})")
+        return dict(self.readings).get(name, READINGS[name].baseline)
+
+    def with_reading(self, name: str, value: str) -> Config:
+        """A copy with reading ``name`` set to ``value`` (validated; the baseline value removes it)."""
+        if name not in READINGS:
+            raise ValueError(f"unknown reading {name!r} (known: {', '.join(READINGS)})")
+        d = dict(self.readings)
+        d[name] = value
+        return replace(self, readings=tuple(d.items()))
+
+    def statistics(self) -> dict:
+        """How a table entry is reduced from a result, by the statistics readings.
+
+        Returns
+        -------
+        dict
+            ``t_start`` (s; None = every stored time, reading ``average_window``) and ``printed``
+            (eq. D.2 as printed, reading ``d2_form``): the keyword arguments of
+            :func:`enrs.engine.stats.table_row`.
+        """
+        t_start = None if self.reading("average_window") == "all" else self.output_interval
+        return {"t_start": t_start, "printed": self.reading("d2_form") == "printed"}
 
     def _check_duration(self, w: str) -> None:
         """A duration must hold at least one step and end on an output time (else it is cut short)."""
@@ -285,6 +512,7 @@ class Config:
             "duration": self.duration,
             "Q_filter": dict(self.Q_filter),
             "Q_filter_add": dict(self.Q_filter_add),
+            "readings": dict(self.readings),
             "notes": list(self.notes),
         }
         return d
@@ -297,11 +525,16 @@ class Config:
         """Hash of everything that changes the numbers (description, source and notes excluded).
 
         Numbers are hashed in one spelling (``duration: 60`` in a file, ``--duration 60`` and 60.0
-        give the same key).
+        give the same key). Readings of scope ``"statistics"`` are left out (they change only the
+        reduction of a stored result, not the result), and a configuration without readings
+        hashes without the key, as before readings existed.
         """
         d = self.to_dict()
         for k in ("description", "source", "notes"):
             d.pop(k)
+        model = {n: v for n, v in d.pop("readings").items() if READINGS[n].scope == "model"}
+        if model:
+            d["readings"] = model
         text = yaml.safe_dump(canonical_numbers(d), sort_keys=True) + "\nMODEL_VERSION=" + model_version
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -325,7 +558,7 @@ def _is_num(v) -> bool:
 _TOP_KEYS = {
     "name", "description", "source", "truth", "filter", "measurements", "profile", "runs", "seed",
     "precision", "clock_variance_scale", "dt", "output_interval", "duration", "Q_filter", "Q_filter_add",
-    "notes",
+    "readings", "notes",
 }  # fmt: skip
 _REQUIRED = ("name", "truth", "filter", "measurements")
 
@@ -391,6 +624,9 @@ def parse_config(data: Any, where: str = "config") -> Config:
     for key, val in (("Q_filter", q), ("Q_filter_add", qa)):
         if not isinstance(val, Mapping):
             _fail(where, f"{key} must be a mapping of state name to value, got {val!r}")
+    readings = data.get("readings") or {}
+    if not isinstance(readings, Mapping):
+        _fail(where, f"readings must be a mapping of reading name to value, got {readings!r}")
     notes = data.get("notes") or []
     if not isinstance(notes, list) or not all(isinstance(n, str) for n in notes):
         _fail(where, "notes must be a list of strings")
@@ -417,6 +653,7 @@ def parse_config(data: Any, where: str = "config") -> Config:
             Q_filter=tuple(sorted((str(k), _num(v, f"{where}: Q_filter[{k}]")) for k, v in q.items())),
             Q_filter_add=tuple(sorted((str(k), _num(v, f"{where}: Q_filter_add[{k}]"))
                                       for k, v in qa.items())),
+            readings=tuple((str(k), v) for k, v in readings.items()),
             notes=tuple(notes),
             **kw,
         )

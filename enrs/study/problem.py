@@ -3,11 +3,27 @@
 The registry of :data:`enrs.study.config.MODEL_BLOCKS` names the model factories; this module
 builds the truth and filter models (tuning applied), the measurement slots, the SV-change events
 and the output-quantity map, and hands them to the generic engine.
+
+It also applies the configuration's model readings (:data:`enrs.study.config.READINGS`), each in
+one place and touching only what it names:
+
+* ``rrs_atmosphere``: the range measurement's ``atmosphere`` option (coefficient 1 in ft or
+  |d| for a fraction of range) and, for ``fraction``, the filter Q of the ``rrs_T{i}_atm``
+  states replaced by their truth value;
+* ``ins41_accel_misalignment``: the initial sigma of ``sigma_1``, ``sigma_2`` in every 41-state
+  INS block (``table_a8``: that of ``sigma_3``; ``litton_frame``: the parameter file's 0);
+* ``ins_gyro_misalignment``: ``negligible`` zeroes the initial sigma of the gyro misalignment and
+  compliance states of the 72/93-state INS blocks;
+* ``nrs_bias_q``: ``sec_5_2_1`` sets the filter Q of the RRS range bias, transponder position,
+  GPS SV clock and SV position states to 1e-3 ft^2/s;
+* ``nrs128_pr_variance``: ``sec_5_6`` gives the GPS pseudorange its own R (9 ft^2) in truth and
+  filter instead of the file's 2 ft^2.
 """
 
 from __future__ import annotations
 
 import importlib
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,7 +35,35 @@ from enrs.scenario.build import build_scenario
 from enrs.study.config import _CHANNEL_KIND, MEASUREMENTS, MODEL_BLOCKS, BlockSpec, Config
 
 
-def _make_block(spec: BlockSpec):
+#: Filter Q of the bias states of reading ``nrs_bias_q = sec_5_2_1`` (sec. 5.2.1), ft^2/s.
+SEC_5_2_1_BIAS_Q = 1.0e-3
+_SEC_5_2_1_STATES = re.compile(r"rrs_br|rrs_T\d+_[xyz]|gps_sv\d+_(clk|[xyz])")
+_ATM_STATE = re.compile(r"rrs_T\d+_atm")
+_LEVEL_ACCEL_MISALIGNMENT = ("sigma_1", "sigma_2")
+
+
+def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
+    """Initial-sigma replacements of an LN-93 block by the INS readings (empty for the baseline file)."""
+    if cfg is None:
+        return {}
+    from enrs.models import ln93
+
+    params = ln93.load_parameters()
+    out: dict[str, float] = {}
+    names = set(states.names)
+    if cfg.reading("ins41_accel_misalignment") == "table_a8" and set(_LEVEL_ACCEL_MISALIGNMENT) <= names:
+        # Table A.8: six physical accelerometer misalignments, sigma_1, sigma_2 as the other four
+        out.update({n: params.sigma0["sigma_3"] for n in _LEVEL_ACCEL_MISALIGNMENT})
+    if cfg.reading("ins_gyro_misalignment") == "negligible":
+        for n in states.names:
+            st = ln93.MASTER[n]
+            if st.category == "compliance" or (st.category == "gyro" and "misalignment" in st.definition):
+                out[n] = 0.0
+    return out
+
+
+def _make_block(spec: BlockSpec, cfg: Config | None = None):
+    """The model of one block (and its module); ``cfg`` applies the INS readings."""
     module, factory, kw = MODEL_BLOCKS[spec.block]
     try:
         mod = importlib.import_module(module)
@@ -32,8 +76,36 @@ def _make_block(spec: BlockSpec):
         if spec.tuning != "truth":
             raise ValueError(f"block {spec.block}: INS blocks take tuning 'truth' "
                              "(Table 5.9 goes in Q_filter_add)")
-        return fn(getattr(mod, kw["states"])), mod
+        states = getattr(mod, kw["states"])
+        sigma0 = _ins_sigma0(states, cfg)
+        if not sigma0:
+            return fn(states), mod
+        return fn(states, mod.load_parameters().with_sigma0(sigma0)), mod
     return fn(tuning=spec.tuning, **kw), mod
+
+
+def _reading_q(cfg: Config, filt_names) -> tuple:
+    """Filter Q replacements (state, value) of the model readings, over the filter's state names."""
+    out = {}
+    if cfg.reading("rrs_atmosphere") == "fraction":
+        from enrs.models import rrs
+
+        p = rrs.parameters()
+        out.update({n: p.entry(n).q_truth for n in filt_names if _ATM_STATE.fullmatch(n)})
+    if cfg.reading("nrs_bias_q") == "sec_5_2_1":
+        out.update({n: SEC_5_2_1_BIAS_Q for n in filt_names if _SEC_5_2_1_STATES.fullmatch(n)})
+    return tuple(sorted(out.items()))
+
+
+def _measurement_options(cfg: Config, ms) -> dict:
+    """Constructor options of one measurement: the file's plus those of the readings."""
+    opts = dict(ms.options)
+    if ms.name == "range":
+        if "atmosphere" in opts:
+            raise ValueError(f"config {cfg.name}: set the range atmosphere with 'readings: rrs_atmosphere', "
+                             "not as a measurement option")
+        opts["atmosphere"] = "ft" if cfg.reading("rrs_atmosphere") == "range_ft" else "fraction"
+    return opts
 
 
 def _annotate(spec: BlockSpec, model, mod, q_override: tuple, clock_scale: float, q_add: tuple = ()):
@@ -101,18 +173,20 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
         Use this scenario instead of building the one of ``cfg.profile``.
     """
     scale = float(cfg.clock_variance_scale)
-    qf = tuple(cfg.Q_filter)
     truth_blocks = []
     for spec in cfg.truth:
-        m, mod = _make_block(spec)
+        m, mod = _make_block(spec, cfg)
         truth_blocks.append(_annotate(spec, m, mod, (), scale))
+    built = [_make_block(spec, cfg) for spec in cfg.filter]
+    # the readings' filter Q first, the file's Q_filter over it (a file entry is explicit)
+    qf = tuple({**dict(_reading_q(cfg, [n for m, _ in built for n in m.states.names])),
+                **dict(cfg.Q_filter)}.items())
     filt_blocks = []
-    for spec in cfg.filter:
-        m, mod = _make_block(spec)
+    for spec, (m, mod) in zip(cfg.filter, built, strict=True):
         filt_blocks.append(_annotate(spec, m, mod, qf, scale, tuple(cfg.Q_filter_add)))
     truth = CompositeModel(f"{cfg.name} truth", tuple(truth_blocks))
     filt = CompositeModel(f"{cfg.name} filter", tuple(filt_blocks))
-    for key, pairs in (("Q_filter", qf), ("Q_filter_add", cfg.Q_filter_add)):
+    for key, pairs in (("Q_filter", cfg.Q_filter), ("Q_filter_add", cfg.Q_filter_add)):
         missing = [n for n, _ in pairs if n not in filt.states]
         if missing:
             raise ValueError(f"config {cfg.name}: {key} names unknown filter state {missing[0]!r}")
@@ -124,13 +198,15 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
         raise ValueError(f"scenario of profile {cfg.profile} has no trajectory")
     slots = []
     for ms in cfg.measurements:
+        opts = _measurement_options(cfg, ms)
         try:
-            meas = build_measurement(MEASUREMENTS[ms.name], sc, truth.states, filt.states,
-                                              **dict(ms.options))
+            meas = build_measurement(MEASUREMENTS[ms.name], sc, truth.states, filt.states, **opts)
         except TypeError as exc:
             raise ValueError(f"measurement {ms.name}: bad options {dict(ms.options)} ({exc})") from None
         R_t = float(ms.R_truth) if ms.R_truth is not None else float(meas.R)
         R_f = float(ms.R_filter) if ms.R_filter is not None else R_t
+        if ms.name == "gps_pr" and cfg.reading("nrs128_pr_variance") == "sec_5_6":
+            R_t = R_f = float(meas.R)  # sec. 5.6: the measurement's own 9 ft^2 in truth and filter
         slots.append(MeasurementSlot(meas, R_t, R_f))
     return Problem(
         name=cfg.name, traj=traj, truth=truth, filt=filt, measurements=tuple(slots), dt=float(cfg.dt),
