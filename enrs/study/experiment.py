@@ -8,6 +8,12 @@ NRS, 30 ft^2 for the 48-state ENRS and 22-state DGPS filters, while the truth ke
 is not a key of :meth:`enrs.study.config.Config.with_overrides` (it sits inside the measurement
 list), so :func:`experiment_config` rebuilds the configuration's plain-data form with the
 new ``R_filter`` and validates it again with :func:`enrs.study.config.parse_config`.
+
+A point may also toggle readings of the thesis (``reading``: a case of
+:mod:`enrs.study.sensitivity`, e.g. ``"rrs_atmosphere=fraction"``; a reading that does not act on
+the configuration leaves it as it is, and the point says so in its ``affected`` attribute) and be
+computed by covariance analysis instead of Monte Carlo (``mode="covariance"``: exact, no
+interval; the table entry follows the configuration's statistics readings in both modes).
 """
 
 from __future__ import annotations
@@ -39,7 +45,8 @@ def _positive(value, what: str) -> float:
 
 
 def experiment_config(config: str | Config, runs: int | None = None, seed: int | None = None,
-                      duration_s: float | None = None, pr_variance_ft2: float | None = None) -> Config:
+                      duration_s: float | None = None, pr_variance_ft2: float | None = None,
+                      reading: str | None = None) -> Config:
     """``config`` with the sweep's overrides applied (None keeps the configuration's value).
 
     Parameters
@@ -51,6 +58,9 @@ def experiment_config(config: str | Config, runs: int | None = None, seed: int |
         Simulated span (s); None = the whole profile.
     pr_variance_ft2 : float, optional
         The filter's R of the GPS or DGPS pseudorange (ft^2); the truth R is unchanged.
+    reading : str, optional
+        A case of :mod:`enrs.study.sensitivity` (``"baseline"``, ``"old_baseline"`` or
+        ``"<reading>=<value>"``), applied where it acts; None = the configuration's readings.
 
     Raises
     ------
@@ -64,6 +74,10 @@ def experiment_config(config: str | Config, runs: int | None = None, seed: int |
     if duration_s is not None:
         duration_s = _positive(duration_s, "duration_s")
     cfg = cfg.with_overrides(runs=None if runs is None else int(runs), seed=seed, duration=duration_s)
+    if reading is not None:
+        from enrs.study.sensitivity import case_config
+
+        cfg = case_config(cfg, reading)[0]
     if pr_variance_ft2 is None:
         return cfg
     r = _positive(pr_variance_ft2, "pr_variance_ft2")
@@ -79,7 +93,7 @@ def experiment_config(config: str | Config, runs: int | None = None, seed: int |
 
 def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: int | None = None,
               duration_s: float | None = None, pr_variance_ft2: float | None = None, workers: int = 1,
-              level: float = 0.95):
+              level: float = 0.95, mode: str = "montecarlo", reading: str | None = None):
     """Run one point and reduce it to the table row with confidence intervals.
 
     Parameters
@@ -91,6 +105,11 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
     level : float
         Confidence level of the chi-square interval of each temporal average of sigma_true
         (:func:`enrs.engine.stats.sigma_true_ci`, conservative for a temporal average).
+    mode : {"montecarlo", "covariance"}
+        Monte Carlo, or covariance analysis (exact: ``ci_low = ci_high = sigma_true``; the result
+        is kept in the results store, :func:`enrs.study.results.load_or_run_covariance`).
+    reading : str, optional
+        As :func:`experiment_config`.
 
     Returns
     -------
@@ -100,7 +119,9 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
         average of the run-mean filter sigma); attributes ``config_name``, ``config``
         (YAML), ``config_key``, ``runs``, ``seed``, ``duration_s`` (-1 = whole profile),
         ``pr_variance_ft2`` (the filter's pseudorange R, -1 if none), ``ci_level``,
-        ``seconds``, ``model_version``.
+        ``seconds``, ``model_version``, ``mode``, ``reading`` (the case, "" if none),
+        ``readings`` (the configuration's non-baseline readings, "name=value;...") and
+        ``affected`` (1 if the case's readings act on the configuration, else 0).
     """
     import xarray as xr
 
@@ -110,21 +131,42 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
     from enrs.study.results import check_memory
     from enrs.study.version import MODEL_VERSION
 
+    if mode not in ("montecarlo", "covariance"):
+        raise ValueError(f"mode must be 'montecarlo' or 'covariance', got {mode!r}")
     cfg = experiment_config(config, runs, seed, duration_s, pr_variance_ft2)
+    affected = False
+    if reading is not None:
+        from enrs.study.sensitivity import case_config
+
+        cfg, affected = case_config(cfg, reading)
+    st = cfg.statistics()
     t0 = time.perf_counter()
     prob = build_problem(cfg)
-    check_memory(prob, cfg.runs, workers)  # refuse a run count that cannot fit, before allocating
-    mc = engine.run_monte_carlo(prob, runs=cfg.runs, seed=cfg.seed, workers=workers)
-    seconds = time.perf_counter() - t0
-    s_true = stats.temporal_average(stats.sigma_true(mc.q_error))
-    s_filt = stats.temporal_average(stats.mean_sigma_filter(mc.q_sigma_filter))
-    lo, hi = stats.sigma_true_ci(s_true, cfg.runs, level)
+    if mode == "covariance":
+        from enrs.study.results import load_or_run_covariance
+        from enrs.study.sensitivity import table_row
+
+        res, _ = load_or_run_covariance(cfg, problem=prob)
+        seconds = time.perf_counter() - t0
+        s_true = np.array(list(table_row(res, cfg).values()))
+        s_filt = stats.temporal_average(res.q_sigma_filter, res.times, st["t_start"])
+        lo = hi = s_true
+        out_names = res.output_names
+    else:
+        check_memory(prob, cfg.runs, workers)  # refuse a run count that cannot fit, before allocating
+        mc = engine.run_monte_carlo(prob, runs=cfg.runs, seed=cfg.seed, workers=workers)
+        seconds = time.perf_counter() - t0
+        s_true = stats.temporal_average(stats.sigma_true(mc.q_error, printed=st["printed"]), mc.times,
+                                        st["t_start"])
+        s_filt = stats.temporal_average(stats.mean_sigma_filter(mc.q_sigma_filter), mc.times, st["t_start"])
+        lo, hi = stats.sigma_true_ci(s_true, cfg.runs, level)
+        out_names = mc.output_names
     # the filter R actually used (the measurement's own value when the configuration gives none)
     pr = [s.R_filter for s in prob.measurements if s.meas.name in ("gps_pseudorange", "dgps_pseudorange")]
     units = {"latitude": "ft", "longitude": "ft", "altitude": "ft", "east_velocity": "ft/s",
              "north_velocity": "ft/s", "up_velocity": "ft/s", "east_tilt": "arcsec", "north_tilt": "arcsec",
              "azimuth": "arcsec"}
-    q = [str(n) for n in mc.output_names]
+    q = [str(n) for n in out_names]
     return xr.Dataset(
         {
             "sigma_true": ("quantity", s_true, {"definition": "temporal average of sigma_true (eq. D.2)"}),
@@ -138,7 +180,9 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
             "config_name": cfg.name, "config": cfg.to_yaml(), "config_key": cfg.key(), "runs": int(cfg.runs),
             "seed": int(cfg.seed), "duration_s": -1.0 if cfg.duration is None else float(cfg.duration),
             "pr_variance_ft2": float(pr[0]) if pr else -1.0, "ci_level": float(level),
-            "seconds": float(seconds), "model_version": MODEL_VERSION,
+            "seconds": float(seconds), "model_version": MODEL_VERSION, "mode": mode,
+            "reading": reading or "", "readings": ";".join(f"{n}={v}" for n, v in cfg.readings),
+            "affected": int(affected),
         },
     )
 
