@@ -483,7 +483,8 @@ class RRSRange(_Measurement):
         super().__init__(scenario, truth_states, filter_states, R=R)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(R={self.R}, interval_s={self.interval_s}, atmosphere={self.atmosphere!r})"
+        return (f"{type(self).__name__}(R={self.R}, interval_s={self.interval_s}, "
+                f"atmosphere={self.atmosphere!r})")
 
 
 class RRSRangeRate(_Measurement):

@@ -189,7 +189,8 @@ _APPLIES = {
     "ins41_accel_misalignment": lambda c: "INS41" in _blocks_of(c),
     "ins_gyro_misalignment": lambda c: bool(_blocks_of(c) & {"INS72", "INS93"}),
     "nrs_bias_q": lambda c: {"RRS26", "GPS30"} <= {b.block for b in c.filter},
-    "nrs128_pr_variance": lambda c: "INS72" in {b.block for b in c.truth} and "gps_pr" in _measurement_names(c),
+    "nrs128_pr_variance": lambda c: ("INS72" in {b.block for b in c.truth}
+                                     and "gps_pr" in _measurement_names(c)),
 }
 
 #: The readings (issue 14): name -> :class:`Reading`. docs/notes/readings.md gives each its reason
@@ -234,13 +235,13 @@ READINGS: dict[str, Reading] = {r.name: r for r in (
         "ins41_accel_misalignment", "table_a8",
         (("table_a8", "Table A.8 as printed: six accelerometer misalignments, sigma_1 and sigma_2 with the "
                       "initial sigma of the other four (data/ln93_parameters.csv, sigma_3)"),
-         ("litton_frame", "sigma_1 = sigma_2 = 0 (the 93-state frame: the X-Y accelerometer plane defines level; "
-                          "the parameter file's value)")),
+         ("litton_frame", "sigma_1 = sigma_2 = 0 (the 93-state frame: the X-Y accelerometer plane defines "
+                          "level; the parameter file's value)")),
         "model", "Tables A.3, A.8, B.4; sec. 3.4",
         "The 41-state model has no gyro misalignment states, so the gyro triad defines its frame and all six "
-        "accelerometer misalignments Table A.8 lists are physical (5 arcsec is 24 ug in 1-g flight, 145 ug at "
-        "6 g). Zeroing two of them makes the 41-state model an exact reduction of the 93-state one, which the "
-        "thesis does not say it did.",
+        "accelerometer misalignments Table A.8 lists are physical (5 arcsec is 24 ug in 1-g flight, 145 ug "
+        "at 6 g). Zeroing two of them makes the 41-state model an exact reduction of the 93-state one, which "
+        "the thesis does not say it did.",
         "configurations with the 41-state INS (truth or filter)"),
     Reading(
         "ins_gyro_misalignment", "public",
@@ -249,10 +250,10 @@ READINGS: dict[str, Reading] = {r.name: r for r in (
          ("negligible", "gyro misalignment and compliance initial variances zero (what the thesis' 1 % "
                         "agreement of the 41- and 93-state models implies, sec. 6.1.1.1, Appendix C)")),
         "model", "Tables A.2, A.4; sec. 3.4, 6.1.1.1; Appendix C",
-        "The Litton values are not public; the stand-ins make gyro misalignment 80-88 % of the 93-state error, "
-        "so the 72-state INS of the 128-state NRS carries an error source the 41-state INS lacks and the "
-        "128- vs 97-state comparison measures the stand-ins. The thesis' 41-vs-93 agreement within 1 % "
-        "implies these values were negligible on its profile.",
+        "The Litton values are not public; the stand-ins make gyro misalignment 80-88 % of the 93-state "
+        "error, so the 72-state INS of the 128-state NRS carries an error source the 41-state INS lacks "
+        "and the 128- vs 97-state comparison measures the stand-ins. The thesis' 41-vs-93 agreement within "
+        "1 % implies these values were negligible on its profile.",
         "configurations with the 72- or 93-state INS (the 128-state NRS)"),
     Reading(
         "nrs_bias_q", "tables",
@@ -261,9 +262,10 @@ READINGS: dict[str, Reading] = {r.name: r for r in (
                        "position states (sec. 5.2.1: 'a dynamics noise strength Q(t) addition of "
                        "approximately 1e-3 ft^2/sec'), the other states as in the tables")),
         "model", "sec. 5.2.1, 5.2.2, 5.6; Tables 5.10-5.11",
-        "Section 5.6 presents Tables 5.10-5.11 as the final tuning values of the filters; sec. 5.2.1 describes "
-        "the tuning of the 128-state NRS as 'approximately 1e-3' on the bias states, and 5.2.2 the 97-state "
-        "NRS' as similar. The tables are exact numbers, the text an approximation: the tables are the baseline.",
+        "Section 5.6 presents Tables 5.10-5.11 as the final tuning values of the filters; sec. 5.2.1 "
+        "describes the tuning of the 128-state NRS as 'approximately 1e-3' on the bias states, and 5.2.2 the "
+        "97-state NRS' as similar. The tables are exact numbers, the text an approximation: the tables are "
+        "the baseline.",
         "the full-order NRS filters (26-state RRS and 30-state GPS in the filter: 128-, 97-NRS)"),
     Reading(
         "nrs128_pr_variance", "stacey",

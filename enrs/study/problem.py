@@ -34,7 +34,6 @@ from enrs.models.measurements import build_measurement
 from enrs.scenario.build import build_scenario
 from enrs.study.config import _CHANNEL_KIND, MEASUREMENTS, MODEL_BLOCKS, BlockSpec, Config
 
-
 #: Filter Q of the bias states of reading ``nrs_bias_q = sec_5_2_1`` (sec. 5.2.1), ft^2/s.
 SEC_5_2_1_BIAS_Q = 1.0e-3
 _SEC_5_2_1_STATES = re.compile(r"rrs_br|rrs_T\d+_[xyz]|gps_sv\d+_(clk|[xyz])")

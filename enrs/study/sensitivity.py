@@ -345,7 +345,7 @@ def _group_variances(n_states: int, alignment: str, traj, dt_step: float, durati
 
 @dataclass(frozen=True)
 class INSAgreement:
-    """The 93- and 41-state free-inertial output variances of Appendix C, by parts (see :func:`ins_agreement`).
+    """The 93- and 41-state free-inertial output variances of Appendix C by parts (:func:`ins_agreement`).
 
     ``var93(k_m, k_c) = rest + k_m^2 mis + k_c^2 comp`` exactly, for the gyro misalignment and
     compliance sigmas at ``k_m``, ``k_c`` times the stand-ins ``m0`` (arcsec) and ``c0``
@@ -381,7 +381,8 @@ class INSAgreement:
         d = dev[self.t >= self.t_from]
         j = int(np.nanargmax(np.nanmax(d, axis=0)))
         je = int(np.nanargmax(dev[-1]))
-        return 100.0 * float(np.nanmax(d)), self.quantities[j], 100.0 * float(dev[-1, je]), self.quantities[je]
+        q = self.quantities
+        return 100.0 * float(np.nanmax(d)), q[j], 100.0 * float(dev[-1, je]), q[je]
 
     def grid(self, misalignment_scales: Sequence[float], compliance_scales: Sequence[float]):
         """The deviations (both metrics) over a grid of scales: a DataFrame, one row per pair."""
@@ -443,8 +444,9 @@ class INSAgreement:
 
 
 def ins_agreement(alignment: str = "none", accel_misalignment: str = "litton_frame", traj=None,
-                  dt_step: float = 10.0, duration: float | None = None, t_from: float = 600.0) -> INSAgreement:
-    """The 41- vs 93-state comparison of Appendix C, ready to be evaluated at any gyro misalignment/compliance.
+                  dt_step: float = 10.0, duration: float | None = None,
+                  t_from: float = 600.0) -> INSAgreement:
+    """The 41- vs 93-state comparison of Appendix C, to be evaluated at any gyro misalignment and compliance.
 
     Free inertial (:func:`enrs.study.inscompare.free_model`), exact covariance propagation
     (:func:`enrs.study.inscompare.exact_sigma`): four propagations of the 93-state model (all
