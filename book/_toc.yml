@@ -17,6 +17,7 @@ parts:
       - file: executed/05_results
         sections:
           - file: executed/05a_precision
+          - file: executed/05b_sensitivities
           - file: executed/sweep_summary
       - file: executed/06_conclusions
   - caption: Appendices

@@ -23,6 +23,11 @@ appendix_k_48enrs: *thesis_program
 05a_precision:
   runs: 10
   duration_s: null
+05b_sensitivities:
+  duration_s: null
+  ins_traj_dt: 0.1
+  ins_dt_step: 2.0
+  ins_duration_s: null
 appendix_c_ins_comparison:
   runs: 10
   duration_s: null

@@ -299,3 +299,26 @@ def test_ins_agreement_is_exact_by_linearity():
     k = a.limit((1.0, 1.0), lim)
     assert 0 < k < 1 and a.deviation(k, k)[0] == pytest.approx(lim, abs=1e-6)
     assert np.isnan(a.limit((1.0, 1.0), 0.5 * d0))
+
+
+def test_sweep_points_resolve_and_a_covariance_point_runs(tmp_path, monkeypatch):
+    from enrs.study import experiment, results, sweep
+
+    spec = sweep.load_sweep(S.__file__.replace("enrs/study/sensitivity.py", "sweeps/sensitivities.yaml"))
+    for p in sweep.points(spec):
+        cfg = experiment.experiment_config(p["config"], p["runs"], p["seed"], p["duration_s"],
+                                           p["pr_variance_ft2"], reading=p["reading"])
+        assert cfg.name == p["config"] and cfg.runs == load_config(p["config"]).runs
+    monkeypatch.setattr(results, "RESULTS_DIR", tmp_path)
+    pts = {}
+    for case in (S.BASELINE, "d2_form=printed", "rrs_atmosphere=fraction"):
+        pts[case] = experiment.run_point("22-DGPS-P", runs=None, duration_s=60.0, mode="covariance",
+                                         reading=case)
+    b, d, r = pts[S.BASELINE], pts["d2_form=printed"], pts["rrs_atmosphere=fraction"]
+    assert (b.attrs["affected"], d.attrs["affected"], r.attrs["affected"]) == (0, 1, 0)
+    assert d.attrs["readings"] == "d2_form=printed" and b.attrs["mode"] == "covariance"
+    np.testing.assert_allclose(b["ci_low"], b["sigma_true"])
+    np.testing.assert_allclose(r["sigma_true"], b["sigma_true"])  # no RRS: the baseline's numbers
+    ratio = d["sigma_true"].values / b["sigma_true"].values  # zero-mean errors, N = 10
+    np.testing.assert_allclose(ratio, float(stats.expected_sigma_true(1.0, 0.0, 10, printed=True)), rtol=1e-9)
+    assert len(list(tmp_path.glob("22-DGPS-P-covariance-*.nc"))) == 1  # statistics readings share it

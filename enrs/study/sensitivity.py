@@ -41,6 +41,7 @@ __all__ = [
     "THESIS_FILTERS",
     "QUANTITY_KEYS",
     "all_cases",
+    "readings_table",
     "parse_case",
     "case_config",
     "cases",
@@ -48,6 +49,7 @@ __all__ = [
     "covariance_row",
     "case_tables",
     "effect_table",
+    "baseline_change",
     "verdict_changes",
     "INSAgreement",
     "ins_agreement",
@@ -78,6 +80,25 @@ def all_cases(readings: Iterable[str] | None = None) -> tuple[str, ...]:
         if n not in READINGS:
             raise ValueError(f"unknown reading {n!r} (known: {', '.join(READINGS)})")
     return tuple(f"{n}={v}" for n in names for v in READINGS[n].alternatives)
+
+
+def readings_table():
+    """The readings as a table: one row per reading, its baseline, alternatives, scope, where, reason.
+
+    Returns
+    -------
+    DataFrame
+        Index reading name; columns ``baseline`` (value: meaning), ``alternatives`` (values:
+        meanings, "; "-joined), ``scope``, ``acts on``, ``thesis``, ``reason``.
+    """
+    import pandas as pd
+
+    rows = []
+    for r in READINGS.values():
+        rows.append({"reading": r.name, "baseline": f"{r.baseline}: {r.meaning(r.baseline)}",
+                     "alternatives": "; ".join(f"{v}: {r.meaning(v)}" for v in r.alternatives),
+                     "scope": r.scope, "acts on": r.applies_to, "thesis": r.where, "reason": r.reason})
+    return pd.DataFrame(rows).set_index("reading")
 
 
 def parse_case(case: str | None) -> tuple[tuple[str, str], ...]:
@@ -253,6 +274,38 @@ def effect_table(tables: dict, reference: str = BASELINE, relative: bool = True,
     if not parts:
         return pd.DataFrame(columns=list(QUANTITY_KEYS))
     return pd.concat(parts)
+
+
+def baseline_change(tables: dict, old: str = OLD, new: str = BASELINE, thesis=None):
+    """The table quantities on the old and the new baseline side by side, with the change.
+
+    Parameters
+    ----------
+    tables : dict
+        From :func:`case_tables` (holding ``old`` and ``new``).
+    old, new : str
+        Cases.
+    thesis : DataFrame, optional
+        The thesis' table (filters x :data:`QUANTITY_KEYS`); adds a ``thesis`` column.
+
+    Returns
+    -------
+    DataFrame
+        MultiIndex (filter, quantity); columns ``thesis`` (if given), ``old``, ``new``,
+        ``change_pct`` (100 (new / old - 1)).
+    """
+    import pandas as pd
+
+    q = list(QUANTITY_KEYS)
+    o = tables[old][q].astype(float).stack()
+    n = tables[new][q].astype(float).stack()
+    out = pd.DataFrame({"old": o, "new": n})
+    out["change_pct"] = 100.0 * (out["new"] / out["old"] - 1.0)
+    if thesis is not None:
+        th = thesis.reindex(index=tables[new].index, columns=q).astype(float).stack()
+        out.insert(0, "thesis", th.reindex(out.index))
+    out.index.names = ["filter", "quantity"]
+    return out
 
 
 def verdict_changes(tables: dict, verdicts: Callable, reference: str = BASELINE):
