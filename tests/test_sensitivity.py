@@ -316,6 +316,7 @@ def test_sweep_points_resolve_and_a_covariance_point_runs(tmp_path, monkeypatch)
                                          reading=case)
     b, d, r = pts[S.BASELINE], pts["d2_form=printed"], pts["rrs_atmosphere=fraction"]
     assert (b.attrs["affected"], d.attrs["affected"], r.attrs["affected"]) == (0, 1, 0)
+    assert int(d["affected"]) == 1 and int(r["affected"]) == 0
     assert d.attrs["readings"] == "d2_form=printed" and b.attrs["mode"] == "covariance"
     np.testing.assert_allclose(b["ci_low"], b["sigma_true"])
     np.testing.assert_allclose(r["sigma_true"], b["sigma_true"])  # no RRS: the baseline's numbers

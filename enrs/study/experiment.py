@@ -121,7 +121,8 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
         ``pr_variance_ft2`` (the filter's pseudorange R, -1 if none), ``ci_level``,
         ``seconds``, ``model_version``, ``mode``, ``reading`` (the case, "" if none),
         ``readings`` (the configuration's non-baseline readings, "name=value;...") and
-        ``affected`` (1 if the case's readings act on the configuration, else 0).
+        ``affected`` (1 if the case's readings act on the configuration, else 0; also a scalar
+        variable, kept by the sweep's collection).
     """
     import xarray as xr
 
@@ -174,6 +175,8 @@ def run_point(config: str | Config = "22-DGPS-P", runs: int | None = 10, seed: i
             "ci_high": ("quantity", hi, {"definition": f"{level:.0%} chi-square interval, upper"}),
             "sigma_filter": ("quantity", s_filt, {"definition": "temporal average of the filter sigma"}),
             "unit": ("quantity", [units.get(n, "") for n in q]),
+            # a variable, not only an attribute, so that it survives the sweep's collection
+            "affected": ((), int(affected), {"definition": "1 if the point's reading acts on the config"}),
         },
         coords={"quantity": q},
         attrs={
