@@ -15,6 +15,8 @@ parse:
     - colon_fence
     - deflist
     - substitution
+    # [text]{.class} spans: the results tables style thesis value, ours and the interval apart.
+    - attrs_inline
   myst_dmath_double_inline: true
   myst_heading_anchors: 3
 
@@ -47,6 +49,10 @@ sphinx:
     enrs_offline: _ext
     # Expands {notes-fragments} on reproduction_notes.md into an include per docs/notes/*.md.
     enrs_notes: _ext
+    # Numbers figures, tables and equations as the thesis does (Table 5.4, Figure D.8, (2.14)).
+    enrs_numbers: _ext
+    # Drops papermill's parameter cells (tags parameters, injected-parameters) from the pages.
+    enrs_cells: _ext
   extra_extensions:
     # Bundles MathJax 3 into _static/mathjax and points mathjax_path at it (no CDN).
     - sphinx-mathjax-offline
@@ -54,7 +60,22 @@ sphinx:
     numfig: true
     math_numfig: true
     numfig_secnum_depth: 1
+    numfig_format:
+      figure: "Figure %s"
+      table: "Table %s"
+      code-block: "Listing %s"
+      section: "Section %s"
     math_eqref_format: "({number})"
+    # The thesis' last figure, table and equation number per chapter (its List of Figures, List of
+    # Tables and equations): the replication's own objects are numbered after them (enrs_numbers).
+    enrs_thesis_last:
+      figure: {"3": 1, "4": 1, "5": 1, "C": 4, "D": 10, "E": 10, "F": 8, "G": 10, "H": 8, "I": 12,
+               "J": 14, "K": 8}
+      table: {"5": 13, "A": 9, "B": 10}
+      displaymath: {"2": 22, "3": 33, "4": 30, "D": 2}
+    # Markdown outputs of the notebooks (tables, figures, computed prose) are MyST: math, directives
+    # and references in them render as in the pages' own text.
+    nb_render_markdown_format: myst
     bibtex_reference_style: label
     bibtex_default_style: plain
     nb_merge_streams: true

@@ -18,9 +18,13 @@
   the mean error +/- sigma_true (D.2) and 0 +/- sigma_filter (:func:`plot_panel`).
 * **Chapter VI** (:func:`claim_verdicts`): the claims of sections 6.1.x
   (data/thesis/chapter6_claims.csv) tested on our table and on the thesis' own.
+* **Display** (:mod:`enrs.report.display`): one number style, MyST tables with captions and
+  labels, glued figures with captions and alt text (what the book's pages show); the book's
+  layouts of Tables 5.1-5.13 (:func:`results_table`, :func:`summary_table`, ...).
 """
 
 
+from enrs.report import display
 from enrs.report.claims import (
     CHECKS,
     QUANTITY_GROUPS,
@@ -43,6 +47,7 @@ from enrs.report.figures import (
     panel_series,
     plot_panel,
     profile_figure,
+    ratio_figure,
 )
 from enrs.report.program import (
     RESULT_TABLES,
@@ -52,17 +57,45 @@ from enrs.report.program import (
     thesis_configs,
     thesis_program,
 )
-from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS
+from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, QUANTITY_NAMES, QUANTITY_UNITS
 from enrs.report.tables import (
+    OUTSIDE_MARK,
+    aiding_tuning_display,
     comparison_table,
     format_sig,
+    ins_tuning_display,
     load_thesis_table,
+    new_filters,
+    outside_count,
+    r_tuning_display,
+    ranking_table,
+    results_caption,
+    results_table,
+    runs_text,
+    span_text,
     style_comparison,
+    summary_table,
     wide_comparison,
 )
 from enrs.report.tuning import aiding_tuning_table, ins_tuning_table, r_tuning_table
 
 __all__ = [
+    "display",
+    "OUTSIDE_MARK",
+    "QUANTITY_NAMES",
+    "QUANTITY_UNITS",
+    "ratio_figure",
+    "new_filters",
+    "results_table",
+    "summary_table",
+    "results_caption",
+    "outside_count",
+    "runs_text",
+    "span_text",
+    "ranking_table",
+    "ins_tuning_display",
+    "aiding_tuning_display",
+    "r_tuning_display",
     "CHECKS",
     "VERDICTS",
     "QUANTITIES",

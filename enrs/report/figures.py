@@ -282,3 +282,34 @@ def consistency_table(ds, panels=None) -> pd.DataFrame:
                      "max_abs_mean_over_sigma": float(np.max(np.abs(s["mean"]) / np.maximum(s["sigma_true"],
                                                                                               1e-300)))})
     return pd.DataFrame(rows).set_index("panel")
+
+
+def ratio_figure(ours: pd.DataFrame):
+    """Ours / thesis for every filter and quantity of Table 5.8, as a log2 colour map with the ratios.
+
+    Returns
+    -------
+    matplotlib Figure
+    """
+    import matplotlib.pyplot as plt
+
+    from enrs.report.display import fmt_num
+    from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, load_thesis_table
+
+    q = list(QUANTITIES)
+    thesis = load_thesis_table().loc[ours.index, q].astype(float)
+    ratio = ours[q].astype(float) / thesis
+    fig, ax = plt.subplots(figsize=(8, 0.32 * len(ratio) + 2.2), layout="constrained")
+    im = ax.imshow(np.log2(ratio.to_numpy()), cmap="RdBu_r", vmin=-3, vmax=3, aspect="auto")
+    ax.set_xticks(range(len(q)), [QUANTITY_LABELS[c] for c in q], rotation=35, ha="right")
+    ax.set_yticks(range(len(ratio)), ratio.index)
+    for i in range(ratio.shape[0]):
+        for j in range(ratio.shape[1]):
+            v = ratio.iat[i, j]
+            ax.text(j, i, fmt_num(v, 2), ha="center", va="center", fontsize=8,
+                    color="white" if np.isfinite(v) and abs(np.log2(v)) > 2 else "black")
+    cb = fig.colorbar(im, ax=ax, ticks=[-3, -2, -1, 0, 1, 2, 3])
+    cb.ax.set_yticklabels(["1/8", "1/4", "1/2", "1", "2", "4", "8"])
+    cb.set_label("ours / thesis")
+    ax.grid(False)
+    return fig
