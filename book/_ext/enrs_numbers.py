@@ -17,13 +17,20 @@ renumbers every enumerable object:
 The chapter of a page is its section number in the numbered part (``executed/05a_precision`` is in
 chapter 5) or, for an appendix, the letter in its name (``executed/appendix_d_128nrs`` is D). Two
 objects with the same number are reported as a warning (which fails the strict build).
+
+Plain-text mentions are linked as well: "Table 5.4", "Figure D.8" or "Fig. D.8" in any page's text
+(the reproduction notes, computed prose) becomes a link to that object when the book has it, so a
+reader can follow every such mention; ``{numref}`` references are links already.
 """
 
 from __future__ import annotations
 
 import re
 
+from docutils import nodes
+from sphinx import addnodes
 from sphinx.application import Sphinx
+from sphinx.transforms.post_transforms import SphinxPostTransform
 from sphinx.util import logging
 
 logger = logging.getLogger(__name__)
@@ -96,8 +103,69 @@ def renumber(app: Sphinx, env) -> list[str]:
     return list(env.all_docs) if env.enrs_fignumbers != previous else []
 
 
+#: A mention of a numbered figure or table in running text.
+MENTION = re.compile(r"\b(Figure|Fig\.|Table)(\s+|\u00a0)((?:\d+|[A-K])\.\d+)\b")
+#: Text inside these nodes is left as it is (links already, code, math). Headings are linked too:
+#: the tables of contents were collected when the pages were read, before this transform runs.
+NO_LINK = (nodes.reference, nodes.literal, nodes.literal_block, nodes.math, nodes.math_block, nodes.raw,
+           addnodes.pending_xref, nodes.target)
+
+
+def _skip(node) -> bool:
+    return any(isinstance(a, NO_LINK) for a in _ancestors(node))
+
+
+class LinkMentions(SphinxPostTransform):
+    """Turn "Table 5.4" / "Figure D.8" in text into links to the book's object of that number."""
+
+    default_priority = 900  # after references are resolved and numbers are final
+    formats = ("html",)
+
+    def run(self, **kwargs) -> None:
+        env = self.env
+        where = {}
+        for docname, figtypes in env.toc_fignumbers.items():
+            for figtype, numbers in figtypes.items():
+                word = {"figure": "Figure", "table": "Table"}.get(figtype)
+                if word:
+                    for object_id, number in numbers.items():
+                        where[(word, ".".join(map(str, number)))] = (docname, object_id)
+        here = env.docname
+        for text in list(self.document.findall(nodes.Text)):
+            parent = text.parent
+            if parent is None or not MENTION.search(text.astext()):
+                continue
+            if _skip(text):
+                continue
+            pieces, last, s = [], 0, text.astext()
+            for m in MENTION.finditer(s):
+                word = "Figure" if m.group(1).startswith("Fig") else "Table"
+                target = where.get((word, m.group(3)))
+                if target is None:
+                    continue
+                docname, object_id = target
+                uri = "" if docname == here else self.app.builder.get_relative_uri(here, docname)
+                pieces.append(nodes.Text(s[last:m.start()]))
+                ref = nodes.reference("", "", internal=True, refuri=f"{uri}#{object_id}",
+                                      classes=["enrs-mention"])
+                ref += nodes.Text(m.group(0))
+                pieces.append(ref)
+                last = m.end()
+            if pieces:
+                pieces.append(nodes.Text(s[last:]))
+                parent.replace(text, pieces)
+
+
+def _ancestors(node):
+    node = node.parent
+    while node is not None:
+        yield node
+        node = node.parent
+
+
 def setup(app: Sphinx) -> dict:
     app.add_config_value("enrs_thesis_last", {}, "env", types=[dict])
+    app.add_post_transform(LinkMentions)
     # after sphinx.environment.collectors.toctree (priority 500) has assigned its numbers
     app.connect("env-get-updated", renumber, priority=900)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

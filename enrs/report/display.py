@@ -277,9 +277,16 @@ def figure_directive(key: str, caption: str, alt: str) -> str:
                       _one_line(caption), ":::"])
 
 
-def show_table(df: pd.DataFrame, label: str, caption: str, **kwargs) -> None:
-    """Display :func:`myst_table` in a notebook (rendered by the book as a numbered table)."""
-    show_markdown(myst_table(df, label, caption, **kwargs))
+def show_table(df: pd.DataFrame, label: str, caption: str, collapsed: str | None = None, **kwargs) -> None:
+    """Display :func:`myst_table` in a notebook (rendered by the book as a numbered table).
+
+    ``collapsed``: the title of a closed drop-down that holds the table (a long reference table the
+    reader opens on demand); the table keeps its number and caption.
+    """
+    text = myst_table(df, label, caption, **kwargs)
+    if collapsed:
+        text = f"::::{{dropdown}} {_one_line(collapsed)}\n{text}\n::::"
+    show_markdown(text)
 
 
 def show_figure(fig, label: str, caption: str, alt: str, close: bool = True) -> None:

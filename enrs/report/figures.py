@@ -313,3 +313,197 @@ def ratio_figure(ours: pd.DataFrame):
     cb.set_label("ours / thesis")
     ax.grid(False)
     return fig
+
+
+#: Colours of the model blocks (INS, RRS, GPS, DGPS) in the composition figure.
+BLOCK_COLOURS = {"INS": "#4c72b0", "RRS": "#dd8452", "GPS": "#55a868", "DGPS": "#c44e52"}
+
+
+def model_blocks_figure(names, limit: int = 70):
+    """The truth and filter model of each configuration, block by block (state counts), beside the
+    ``limit`` on the filter's states.
+
+    Returns
+    -------
+    matplotlib Figure
+    """
+    import matplotlib.pyplot as plt
+
+    from enrs.report.chapters import block_states
+    from enrs.study.config import load_config
+
+    names = list(names)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.33 * len(names) + 1.4), sharey=True, layout="constrained")
+    for ax, side in zip(axes, ("truth", "filter"), strict=True):
+        for row, name in enumerate(names):
+            left = 0
+            for spec in getattr(load_config(name), side):
+                n = len(block_states(spec.block))
+                kind = spec.block.rstrip("0123456789")
+                ax.barh(row, n, left=left, color=BLOCK_COLOURS[kind], edgecolor="white", label=kind)
+                if n >= 10:
+                    ax.text(left + n / 2, row, str(n), ha="center", va="center", fontsize=8, color="white")
+                left += n
+            ax.text(left + 1.5, row, str(left), va="center", fontsize=9)
+        ax.set_title(f"{side} model", fontsize=11)
+        ax.set_xlabel("error states")
+        ax.set_xlim(0, 145)
+        ax.grid(axis="x", alpha=0.3)
+        ax.grid(axis="y", visible=False)
+    axes[1].axvline(limit, color="black", lw=0.8, ls="--")
+    axes[1].text(limit + 1.5, -0.7, f"{limit}-state limit", fontsize=9, va="bottom")
+    axes[0].set_yticks(range(len(names)), names)
+    axes[0].invert_yaxis()
+    handles, labels = axes[0].get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    fig.legend(unique.values(), unique.keys(), loc="outside lower center", ncol=len(unique), frameon=False)
+    return fig
+
+
+def reduction_figure(demo: dict):
+    """The order-reduction demonstration (:func:`enrs.report.chapters.reduction_demo`): sigma_true and
+    sigma_filter of the navigation error p over time, one panel per filter.
+
+    Returns
+    -------
+    matplotlib Figure
+    """
+    import matplotlib.pyplot as plt
+
+    labels = [k for k in demo if k != "times"]
+    t_min = np.asarray(demo["times"]) / 60.0
+    fig, axes = plt.subplots(1, len(labels), figsize=(10, 3.3), sharey=True, layout="constrained")
+    for ax, label in zip(np.atleast_1d(axes), labels, strict=True):
+        d = demo[label]
+        ax.plot(t_min, d["sigma_true"], color="black", lw=1.2, label=r"$\sigma_{true}$")
+        ax.plot(t_min, d["sigma_filter"], color="tab:red", lw=1.2, ls="--", label=r"$\sigma_{filter}$")
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("time (min)")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("error of p (ft)")
+    axes[0].set_ylim(0, None)
+    axes[0].legend()
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# Chapter III: the flight scenario
+# ---------------------------------------------------------------------------
+#: One colour per flight profile, on every scenario figure.
+PROFILE_COLOURS = {"fighter": "tab:blue", "straight": "tab:green", "racetrack": "tab:orange"}
+
+
+def profiles_figure(scenarios: dict):
+    """Latitude, longitude and altitude against time, one column per flight (the thesis' layout of
+    Figs. D.1, I.7 and J.8). ``scenarios``: name -> :class:`enrs.scenario.build.Scenario`."""
+    import matplotlib.pyplot as plt
+
+    n = len(scenarios)
+    fig, axes = plt.subplots(3, n, figsize=(2.6 * n + 0.6, 6.6), sharex=True, squeeze=False,
+                             layout="constrained")
+    for j, (name, sc) in enumerate(scenarios.items()):
+        tr = sc.traj
+        tmin = tr.t / 60.0
+        for i, y in enumerate((np.degrees(tr.lat), np.degrees(tr.lon), tr.h / 1000.0)):
+            axes[i, j].plot(tmin, y, color=PROFILE_COLOURS.get(name, "black"), lw=1.2)
+        axes[0, j].set_title(name)
+        axes[2, j].set_xlabel("time (min)")
+    for a in axes.ravel():
+        a.ticklabel_format(axis="y", useOffset=False)
+        a.grid(True, alpha=0.3)
+        lo, hi = a.get_ylim()
+        if hi - lo < 1e-3 * max(1.0, abs(hi)):  # a constant trace: give it a readable range
+            a.set_ylim(lo - 0.5, hi + 0.5)
+    axes[0, 0].set_ylabel("latitude (deg N)")
+    axes[1, 0].set_ylabel("longitude (deg E)")
+    axes[2, 0].set_ylabel("altitude (1000 ft)")
+    return fig
+
+
+def ground_track_figure(scenarios: dict):
+    """The ground tracks of the flights over the six transponder sites."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 7.0), layout="constrained")
+    for name, sc in scenarios.items():
+        tr = sc.traj
+        ax.plot(np.degrees(tr.lon), np.degrees(tr.lat), lw=1.0, color=PROFILE_COLOURS.get(name), label=name)
+    sites = next(iter(scenarios.values())).transponders.sites
+    for s in sites:
+        lon, lat = np.degrees(s.lon), np.degrees(s.lat)
+        ax.plot(lon, lat, "o", ms=8, mfc="white", mec="black", zorder=3)
+        # labels on the side away from the centre of the field, so they keep clear of each other
+        right = lon >= np.mean([np.degrees(x.lon) for x in sites])
+        ax.annotate(f"{s.id} {s.name}", (lon, lat), xytext=(8 if right else -8, 6),
+                    textcoords="offset points", ha="left" if right else "right", fontsize=9,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
+    ax.set_xlabel("longitude (deg E)")
+    ax.set_ylabel("latitude (deg N)")
+    ax.set_xlim(-107.1, -105.4)
+    ax.set_ylim(31.9, 33.9)
+    ax.set_xticks(np.arange(-107.0, -105.4, 0.5))
+    ax.set_aspect(1.0 / np.cos(np.radians(33.0)))
+    ax.ticklabel_format(useOffset=False)
+    ax.grid(True, alpha=0.3)
+    if "straight" in scenarios:
+        ax.annotate("straight: 30.5 N to 35.5 N", (-106.35, 33.85), xytext=(8, -4),
+                    textcoords="offset points", fontsize=9, color=PROFILE_COLOURS["straight"])
+    ax.legend(loc="lower left")
+    return fig
+
+
+def load_factor_figure(scenarios: dict):
+    """The normal load factor of each flight against time."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.0, 3.0), layout="constrained")
+    for name, sc in scenarios.items():
+        ax.plot(sc.traj.t / 60.0, sc.traj.load_factor, lw=0.9, color=PROFILE_COLOURS.get(name), label=name)
+    ax.set_xlabel("time (min)")
+    ax.set_ylabel("normal load factor (g)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right")
+    return fig
+
+
+def sky_figure(scenario, name: str = ""):
+    """The four tracked GPS channels in a sky plot, the visible count and the GDOP over the flight."""
+    import matplotlib.pyplot as plt
+
+    from enrs.scenario.constellation import elevation_azimuth
+
+    tr, sel = scenario.traj, scenario.selection
+    con = sel.constellation
+    r_all, _ = con.state(tr.t)
+    el, az = elevation_azimuth(tr.r_ecef, r_all)
+    fig = plt.figure(figsize=(9.0, 4.4), layout="constrained")
+    sub = fig.subfigures(1, 2, width_ratios=[1.0, 1.1])
+    ax = sub[0].add_subplot(1, 1, 1, projection="polar")
+    ax.set_theta_zero_location("N")
+    ax.set_theta_direction(-1)
+    for s in range(len(con.slots)):
+        m = el[:, s] > np.radians(sel.mask_deg)
+        if m.any():
+            ax.plot(az[m, s], 90 - np.degrees(el[m, s]), ".", ms=0.5, color="0.75")
+    idx = np.arange(len(tr))
+    el_c, az_c = el[idx[:, None], sel.slots], az[idx[:, None], sel.slots]
+    for c in range(sel.slots.shape[1]):
+        ax.plot(az_c[:, c], 90 - np.degrees(el_c[:, c]), ".", ms=1.2, label=f"channel {c}")
+    ax.set_rmax(90)
+    ax.set_rticks([30, 60, 90 - sel.mask_deg])
+    ax.set_yticklabels(["60", "30", f"{sel.mask_deg:g}"])
+    ax.set_title(f"{name}: tracked SVs" if name else "tracked SVs", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=2, markerscale=8, fontsize=8,
+              frameon=False)
+    ax2, ax3 = sub[1].subplots(2, 1, sharex=True)
+    ax2.plot(tr.t / 60, sel.n_visible, color="black", lw=1)
+    ax2.set_ylabel("visible SVs")
+    ax3.plot(tr.t / 60, sel.gdop, color="black", lw=1)
+    ax3.set_ylabel("GDOP (tracked 4)")
+    ax3.set_xlabel("time (min)")
+    for e in scenario.sv_events:
+        for a in (ax2, ax3):
+            a.axvline(e.t / 60, color="tab:red", lw=0.6, ls=":")
+    for a in (ax2, ax3):
+        a.grid(True, alpha=0.3)
+    return fig
