@@ -53,6 +53,8 @@ sphinx:
     enrs_numbers: _ext
     # Drops papermill's parameter cells (tags parameters, injected-parameters) from the pages.
     enrs_cells: _ext
+    # Re-reads the root page on every build: it pastes the findings glued by 06_conclusions.
+    enrs_pasted: _ext
   extra_extensions:
     # Bundles MathJax 3 into _static/mathjax and points mathjax_path at it (no CDN).
     - sphinx-mathjax-offline

@@ -176,14 +176,122 @@ def describe_claim(row) -> str:
         return ""
     if not np.isfinite(row["ours"]):
         return "not computable from the results at hand"
+    def value(v: float) -> str:
+        if check == "alike":
+            return f"{100 * v:.0f} %"
+        return f"{v:.3g}\u00d7" if check == "faster_than" else f"{v:.3g}"
+
     what = {
-        "better_than": f"smallest accuracy ratio {row['ours']:.3g} (needs >= {thr})",
-        "alike": f"largest relative difference {100 * row['ours']:.0f} % (needs <= {100 * float(thr):.0f} %)",
-        "best": f"runner-up / this filter, smallest over the quantities: {row['ours']:.3g} (needs >= 1)",
-        "faster_than": f"speed-up {row['ours']:.3g}x (needs >= {thr}x)",
+        "better_than": f"smallest accuracy ratio {value(row['ours'])} (needs \u2265 {thr})",
+        "alike": f"largest relative difference {value(row['ours'])} (needs \u2264 {100 * float(thr):.0f} %)",
+        "best": f"runner-up / this filter, smallest of the quantities {value(row['ours'])} (needs \u2265 1)",
+        "faster_than": f"speed-up {value(row['ours'])} (needs \u2265 {thr}\u00d7)",
     }[check]
     th = row["thesis"]
     if np.isfinite(th):
         ok = "holds" if row["thesis_holds"] else "fails"
-        what += f"; thesis' own table: {th:.3g} ({ok})"
+        what += f"; thesis' own table: {value(th)} ({ok})"
     return what
+
+
+# ---------------------------------------------------------------------------
+# The verdicts for readers: the Chapter VI table and the findings that open the book
+# ---------------------------------------------------------------------------
+#: Where the evidence of a judgment claim is (page, anchor, link text); computed claims point at
+#: the results table in which their filters first all appear (:func:`claim_evidence`).
+JUDGMENT_EVIDENCE = {
+    "C02": ("executed/appendix_c_ins_comparison", "", "Appendix C"),
+    "C04": ("executed/05a_precision", "", "the precision study"),
+    "C17": ("executed/05_results", "table-5-8", "Table 5.8"),
+}
+
+
+def claim_evidence(cid: str, claim) -> tuple[str, str, str] | None:
+    """(page, anchor, link text) of the evidence of a claim (a row of :func:`load_claims` or
+    :func:`claim_verdicts`); None when the book has none (C08, untested)."""
+    if cid in JUDGMENT_EVIDENCE:
+        return JUDGMENT_EVIDENCE[cid]
+    if claim["check"] == "judgment":
+        return None
+    if claim["check"] == "faster_than":
+        return ("executed/05_results", "table-results-time", "the run times")
+    first = load_thesis_table(printed=True)["first_table"]
+    spec = load_claims().loc[cid] if cid in load_claims().index else claim
+    names = [n for n in _split(spec.get("filters", "")) + _split(spec.get("reference", "")) if n != "CIRIS"]
+    table = max((first[n] for n in names), key=float) if names else "5.8"
+    return ("executed/05_results", f"table-{table.replace('.', '-')}", f"Table {table}")
+
+
+def verdict_text(verdict: str) -> str:
+    """A verdict as a MyST span the book colours: ``[not reproduced]{.verdict-not-reproduced}``."""
+    if verdict not in VERDICTS:
+        raise ValueError(f"unknown verdict {verdict!r} (known: {', '.join(VERDICTS)})")
+    return f"[{verdict}]{{.verdict-{verdict.replace(' ', '-')}}}"
+
+
+def final_verdicts(verdicts: pd.DataFrame, judged: dict) -> pd.Series:
+    """Every claim's verdict: computed ones from ``verdicts``, judgment ones from ``judged``."""
+    out = {}
+    for cid, r in verdicts.iterrows():
+        v = r["verdict"] if r["check"] != "judgment" else judged.get(cid, "")
+        if v not in VERDICTS:
+            raise ValueError(f"claim {cid}: no verdict (judged claims need one: {', '.join(VERDICTS)})")
+        out[cid] = v
+    return pd.Series(out, name="verdict")
+
+
+def evidence_link(target: tuple[str, str, str] | None) -> str:
+    """A MyST reference to (page, anchor, text) of :func:`claim_evidence` ("" for None)."""
+    if target is None:
+        return ""
+    page, anchor, text = target
+    if anchor and text.startswith(("Table ", "Figure ")):
+        return f"{{numref}}`{anchor}`"
+    if anchor:
+        return f"{{ref}}`{text} <{anchor}>`"
+    return f"{{doc}}`{text} </{page}>`"
+
+
+def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str) -> str:
+    """The book's opening summary of the verdicts, as HTML for the root page (links from there).
+
+    Parameters
+    ----------
+    verdicts : DataFrame
+        :func:`claim_verdicts`.
+    judged : dict
+        Claim id -> verdict of the judgment claims.
+    runs, span : str
+        The run counts and the simulated span behind the verdicts, in words.
+    """
+    from html import escape
+
+    final = final_verdicts(verdicts, judged)
+    groups = {v: [c for c in final.index if final[c] == v] for v in VERDICTS}
+    computed = [c for c in final.index if verdicts.loc[c, "check"] != "judgment"]
+    held = [c for c in computed if final[c] == "reproduced"]
+
+    def item(cid):
+        claim = escape(str(verdicts.loc[cid, "claim"]))
+        target = claim_evidence(cid, verdicts.loc[cid])
+        link = ""
+        if target is not None:
+            page, anchor, text = target
+            href = f"{page}.html" + (f"#{anchor}" if anchor else "")
+            link = f' (<a href="{escape(href)}">{escape(text)}</a>)'
+        return f"<li><b>{cid}</b> {claim}{link}</li>"
+
+    parts = [f'<div class="enrs-findings"><p>The thesis draws {len(final)} conclusions in Chapter VI. '
+             f"{len(computed)} of them can be tested on a table of results; on ours "
+             f"({escape(runs)} over {escape(span)}) <b>{len(held)} of the {len(computed)} hold</b>. "
+             'Every verdict, with its evidence, is in the <a href="executed/06_conclusions.html'
+             '#table-conclusions-claims">claims table of Chapter VI</a>.</p>']
+    titles = {"reproduced": "Reproduced", "not reproduced": "Not reproduced",
+              "explained": "Not reproduced, and explained", "not tested": "Not tested here"}
+    for v in VERDICTS:
+        if groups[v]:
+            parts.append(f'<p class="enrs-findings-head"><span class="verdict-{v.replace(" ", "-")}">'
+                         f"{titles[v]}</span> ({len(groups[v])})</p><ul>"
+                         + "".join(item(c) for c in groups[v]) + "</ul>")
+    parts.append("</div>")
+    return "".join(parts)

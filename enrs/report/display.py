@@ -39,6 +39,7 @@ __all__ = [
     "figure_directive",
     "show_table",
     "show_figure",
+    "glue_html",
     "show_markdown",
 ]
 
@@ -305,6 +306,14 @@ def show_figure(fig, label: str, caption: str, alt: str, close: bool = True) -> 
 
         plt.close(fig)
     show_markdown(directive)
+
+
+def glue_html(key: str, html: str) -> None:
+    """Glue HTML under ``key`` unshown, for another page to paste (``{glue:any}`` with ``:doc:``)."""
+    from IPython.display import HTML
+    from myst_nb import glue
+
+    glue(key, HTML(html), display=False)
 
 
 def show_markdown(text: str) -> None:

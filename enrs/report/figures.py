@@ -507,3 +507,59 @@ def sky_figure(scenario, name: str = ""):
     for a in (ax2, ax3):
         a.grid(True, alpha=0.3)
     return fig
+
+
+# ---------------------------------------------------------------------------
+# Section 5.1.1: single against double precision (enrs.study.precision)
+# ---------------------------------------------------------------------------
+def clock_bias_figure(study):
+    """The true receiver clock bias of each run against the float32 spacing at its size (Figure 5.1),
+    one panel per clock variance scale of a :func:`enrs.study.precision.precision_study`."""
+    import matplotlib.pyplot as plt
+
+    from enrs.study.precision import float32_spacing
+
+    minutes = study["time"].values / 60.0
+    scales = study["scale"].values
+    fig, axes = plt.subplots(1, len(scales), figsize=(9, 3.4), sharey=True, squeeze=False,
+                             layout="constrained")
+    for ax, scale in zip(axes[0], scales, strict=True):
+        tr = study["clock_truth"].sel(scale=scale).values
+        for r in range(tr.shape[0]):
+            ax.semilogy(minutes, np.abs(tr[r]), lw=0.8, color="tab:blue", alpha=0.6,
+                        label="true |clock bias|, one line per run" if r == 0 else None)
+        rms = np.sqrt(np.mean(tr**2, axis=0))
+        ax.semilogy(minutes, float32_spacing(rms), "k--", lw=1, label="float32 spacing at that size")
+        ax.set_title(f"clock variance scale {scale:g}", fontsize=10)
+        ax.set_xlabel("time (min)")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_ylabel("ft")
+    axes[0, 0].legend(loc="lower right", fontsize=8)
+    return fig
+
+
+def clock_sigma_figure(study):
+    """sigma_true and sigma_filter of the clock-bias error in the four precision / scale combinations."""
+    import matplotlib.pyplot as plt
+
+    minutes = study["time"].values / 60.0
+    precs, scales = study["precision"].values, study["scale"].values
+    fig, axes = plt.subplots(len(precs), len(scales), figsize=(9, 5.6), sharex=True, sharey=True,
+                             squeeze=False, layout="constrained")
+    top = 2 * float(study["clock_sigma_true"].isel(time=slice(1, None)).max())
+    for i, prec in enumerate(precs):
+        for j, scale in enumerate(scales):
+            ax = axes[i, j]
+            st = study["clock_sigma_true"].sel(precision=prec, scale=scale).values
+            sf = study["clock_sigma_filter"].sel(precision=prec, scale=scale).values
+            ax.semilogy(minutes[1:], st[1:], color="tab:blue", lw=1, label=r"$\sigma_{true}$ (D.2)")
+            ax.semilogy(minutes[1:], sf[1:], color="tab:red", ls="--", lw=1, label=r"$\sigma_{filter}$")
+            ax.set_title(f"{prec}, clock variance scale {scale:g}", fontsize=10)
+            ax.set_ylim(0.1, top)
+            ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (min)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("clock bias error (ft)")
+    axes[0, 0].legend(fontsize=8)
+    return fig
