@@ -38,9 +38,10 @@ def plot_panel(ax, t_s, mean_error, sigma_true, sigma_filter, ylabel: str = "", 
     minutes : bool
         Plot time in minutes (the thesis' axes).
     settle_s : float
-        The vertical scale is set by the traces after the first ``settle_s`` seconds, so that
-        the initial uncertainty (often 10-100 times the settled errors) does not flatten the
-        rest of the flight; the clipped start is still drawn. 0 scales to everything.
+        The vertical scale is set by the traces after the first ``settle_s`` seconds (their 95th
+        percentile), so that the initial uncertainty (often 10-100 times the settled errors), a
+        slower transient or a spike at the end does not flatten the rest of the flight; the
+        clipped parts are still drawn. 0 scales to everything.
     """
     t = np.asarray(t_s) / (60.0 if minutes else 1.0)
     m = np.asarray(mean_error)
@@ -57,7 +58,9 @@ def plot_panel(ax, t_s, mean_error, sigma_true, sigma_filter, ylabel: str = "", 
     ax.plot(t, -sf, **style)
     later = np.asarray(t_s) - np.asarray(t_s)[0] >= settle_s
     if settle_s > 0 and later.any():
-        env = np.nanmax(np.abs(np.concatenate([(m + st)[later], (m - st)[later], sf[later]])))
+        # the 95th percentile, not the maximum: a late transient (the azimuth of a filter that settles
+        # in ten minutes) or a spike at the end would otherwise set the scale for the whole flight
+        env = np.nanpercentile(np.abs(np.concatenate([(m + st)[later], (m - st)[later], sf[later]])), 95)
         if np.isfinite(env) and env > 0:
             ax.set_ylim(-1.25 * env, 1.25 * env)
     ax.set_xlabel("time (min)" if minutes else "time (s)")
@@ -191,7 +194,8 @@ def _legend(fig, ax) -> None:
     fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False, fontsize=9)
 
 
-def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2) -> list[tuple[str, object]]:
+def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2,
+                     title: bool = True) -> list[tuple[str, object]]:
     """The appendix figure set of one filter: one figure of three panels per thesis figure.
 
     Parameters
@@ -205,6 +209,8 @@ def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2) -> list[tup
         Appendix letter for the captions ("D"); empty for none.
     first : int
         Number of the first figure (the thesis' figure 1 of each appendix is the profile).
+    title : bool
+        Draw the caption above the panels as well (the book gives it a real caption instead).
 
     Returns
     -------
@@ -218,7 +224,7 @@ def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2) -> list[tup
     out = []
     for j, (_, panels) in enumerate(figure_plan(ds)):
         series = [panel_series(ds, panel) for panel in panels]
-        title = _join([s["title"] for s in series]) + " errors"
+        what = _join([s["title"] for s in series]) + " errors"
         fig, axes = plt.subplots(len(panels), 1, figsize=(7.0, 2.3 * len(panels) + 0.8), sharex=True,
                                  squeeze=False, layout="constrained")
         for ax, s in zip(axes[:, 0], series, strict=True):
@@ -227,14 +233,15 @@ def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2) -> list[tup
             if ax is not axes[-1, 0]:
                 ax.set_xlabel("")
         number = f"{letter}.{first + j}. " if letter else ""
-        caption = f"Figure {number}{name}{profile}: {title} ({runs} runs)"
-        fig.suptitle(caption, fontsize=10)
+        caption = f"Figure {number}{name}{profile}: {what} ({runs} runs)"
+        if title:
+            fig.suptitle(caption, fontsize=10)
         _legend(fig, axes[0, 0])
         out.append((caption, fig))
     return out
 
 
-def profile_figure(profile: str = "fighter", letter: str = "", number: int = 1):
+def profile_figure(profile: str = "fighter", letter: str = "", number: int = 1, title: bool = True):
     """The thesis' figure 1 of an appendix: latitude, longitude and altitude of the profile.
 
     Returns
@@ -260,27 +267,36 @@ def profile_figure(profile: str = "fighter", letter: str = "", number: int = 1):
     axes[-1].set_xlabel("time (min)")
     number_s = f"{letter}.{number}. " if letter else ""
     caption = f"Figure {number_s}2-hour {profile} flight profile: latitude, longitude and altitude"
-    fig.suptitle(caption, fontsize=10)
+    if title:
+        fig.suptitle(caption, fontsize=10)
     return caption, fig
 
 
-def consistency_table(ds, panels=None) -> pd.DataFrame:
-    """Per panel: temporal averages of sigma_true and sigma_filter and their ratio.
+def consistency_table(ds, panels=None, settle_s: float = 300.0) -> pd.DataFrame:
+    """Per panel: temporal averages of sigma_true and sigma_filter and their ratio, once settled.
 
     A ratio sigma_filter / sigma_true near or above 1 is a conservatively tuned filter, well
     below 1 an optimistic one (section 2.4: the filter should not claim more accuracy than it
-    has). ``panels`` default: every panel of :func:`figure_plan`.
+    has). ``panels`` default: every panel of :func:`figure_plan`. The averages (and the largest
+    mean error in sigma_true units) are over the times after the first ``settle_s`` seconds, the
+    window the panels are scaled to (:func:`plot_panel`): the start-up transient, where the
+    receiver clock's sigma is millions of feet, would otherwise dominate every average. 0 takes
+    every time.
     """
     if panels is None:
         panels = [p for _, ps in figure_plan(ds) for p in ps]
     rows = []
     for p in panels:
         s = panel_series(ds, p)
-        st, sf = float(np.mean(s["sigma_true"])), float(np.mean(s["sigma_filter"]))
+        t = np.asarray(s["t"], dtype=float)
+        keep = t - t[0] >= settle_s
+        if settle_s <= 0 or not keep.any():
+            keep = np.ones_like(t, dtype=bool)
+        true, filt, mean = s["sigma_true"][keep], s["sigma_filter"][keep], s["mean"][keep]
+        st, sf = float(np.mean(true)), float(np.mean(filt))
         rows.append({"panel": s["title"], "unit": s["unit"], "sigma_true": st, "sigma_filter": sf,
                      "filter_over_true": sf / st if st > 0 else np.nan,
-                     "max_abs_mean_over_sigma": float(np.max(np.abs(s["mean"]) / np.maximum(s["sigma_true"],
-                                                                                              1e-300)))})
+                     "max_abs_mean_over_sigma": float(np.max(np.abs(mean) / np.maximum(true, 1e-300)))})
     return pd.DataFrame(rows).set_index("panel")
 
 
@@ -563,3 +579,61 @@ def clock_sigma_figure(study):
         ax.set_ylabel("clock bias error (ft)")
     axes[0, 0].legend(fontsize=8)
     return fig
+
+
+def appendix_figure_set(ds, cfg, letter: str, first: int = 2) -> list[dict]:
+    """The figures of one filter's appendix (section) for the book: number, label, caption, alt text.
+
+    As :func:`appendix_figures` (the thesis' figures D.2 ... of the filter's states), without the
+    title drawn into the image: each item is a dict with ``number`` ("D.2"), ``label``
+    (``fig-d-2``, which gives the figure the thesis' number in the book), ``caption`` (MyST, the
+    thesis' wording: the filter, the flight, the (a), (b), (c) panels) and ``alt``, and ``figure``.
+    """
+    out = []
+    plan = figure_plan(ds)
+    runs = int(ds.sizes["run"])
+    figures = appendix_figures(ds, cfg, letter, first, title=False)
+    for j, ((_, panels), (_, fig)) in enumerate(zip(plan, figures, strict=True)):
+        n = first + j
+        titles = [panel_series(ds, p)["title"] for p in panels]
+        parts = [f"({'abc'[i]}) {t}" for i, t in enumerate(titles)]
+        what = _join(parts) + " errors"
+        caption = (f"{cfg.name}, {cfg.profile} flight, {runs} runs: {what}. Solid: mean error (eq. D.1); "
+                   "dotted: mean $\\pm\\,\\sigma_{true}$ (eq. D.2); dashed: $0 \\pm \\sigma_{filter}$.")
+        plain = _join([t.replace("$", "").replace("\\delta ", "delta ").replace("\\delta", "delta")
+                       for t in titles])
+        alt = (f"{len(panels)} stacked panels against time in minutes, the {plain} errors of {cfg.name}: the "
+               "mean error, the mean plus and minus sigma_true, and zero plus and minus sigma_filter.")
+        out.append({"number": f"{letter}.{n}", "label": f"fig-{letter.lower()}-{n}", "caption": caption,
+                    "alt": alt, "figure": fig})
+    return out
+
+
+def profile_figure_item(profile: str, letter: str, number: int = 1) -> dict:
+    """The profile figure (figure 1 of an appendix, I.7, J.8) as an item of :func:`appendix_figure_set`."""
+    _, fig = profile_figure(profile, letter, number, title=False)
+    return {"number": f"{letter}.{number}", "label": f"fig-{letter.lower()}-{number}",
+            "caption": f"2-hour {profile} flight profile: (a) latitude, (b) longitude and (c) altitude.",
+            "alt": f"Three stacked panels of the latitude, longitude and altitude of the {profile} flight "
+                   "against time in minutes.", "figure": fig}
+
+
+def appendix_items(ds, cfg, letter: str, first: int = 2) -> list[dict]:
+    """A filter's whole appendix section for the book: its flight profile (figure ``first - 1``, as
+    in the thesis: D.1, or I.7 for Section I.2) and :func:`appendix_figure_set` after it."""
+    return [profile_figure_item(cfg.profile, letter, first - 1)] + appendix_figure_set(ds, cfg, letter, first)
+
+
+def consistency_display(cons: pd.DataFrame) -> pd.DataFrame:
+    """:func:`consistency_table` for readers: typeset panel names and units, one header per column."""
+    from enrs.report.display import MyST
+
+    out = pd.DataFrame({
+        "Unit": [MyST(u) for u in cons["unit"]],
+        MyST("$\\sigma_{true}$"): cons["sigma_true"].to_numpy(),
+        MyST("$\\sigma_{filter}$"): cons["sigma_filter"].to_numpy(),
+        MyST("$\\sigma_{filter} / \\sigma_{true}$"): cons["filter_over_true"].to_numpy(),
+        MyST("Largest mean / $\\sigma_{true}$"): cons["max_abs_mean_over_sigma"].to_numpy(),
+    }, index=[MyST(p) for p in cons.index])
+    out.index.name = "Panel"
+    return out
