@@ -46,6 +46,7 @@ from enrs.report.claims import (
 from enrs.report.figures import (
     APPENDIX_FIGURES,
     PANEL_STYLE,
+    SWEEP_UNITS,
     appendix_figure_set,
     appendix_figures,
     appendix_items,
@@ -65,6 +66,8 @@ from enrs.report.figures import (
     ratio_figure,
     reduction_figure,
     sky_figure,
+    sweep_r_figure,
+    sweep_runs_figure,
 )
 from enrs.report.program import (
     RESULT_TABLES,
@@ -119,6 +122,9 @@ __all__ = [
     "appendix_items",
     "profile_figure_item",
     "consistency_display",
+    "sweep_r_figure",
+    "SWEEP_UNITS",
+    "sweep_runs_figure",
     "new_filters",
     "results_table",
     "summary_table",

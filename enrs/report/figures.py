@@ -637,3 +637,84 @@ def consistency_display(cons: pd.DataFrame) -> pd.DataFrame:
     }, index=[MyST(p) for p in cons.index])
     out.index.name = "Panel"
     return out
+
+
+# ---------------------------------------------------------------------------
+# The sweeps (enrs.study.sweep): pseudorange R and the number of runs
+# ---------------------------------------------------------------------------
+#: Units of the output quantities as the sweeps name them ("latitude", ...).
+SWEEP_UNITS = {"latitude": "ft", "longitude": "ft", "altitude": "ft", "east_velocity": "ft/s",
+                "north_velocity": "ft/s", "up_velocity": "ft/s", "east_tilt": "arcsec",
+                "north_tilt": "arcsec", "azimuth": "arcsec"}
+
+
+def _sweep_grid(quantities):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 3, figsize=(9.5, 7.8), sharex=True, layout="constrained")
+    axes = axes.ravel()
+    for ax, q in zip(axes, quantities, strict=False):
+        ax.set_title(f"{q.replace('_', ' ')} ({SWEEP_UNITS.get(q, '')})", fontsize=10)
+        ax.grid(True, alpha=0.3)
+    return fig, axes
+
+
+def sweep_r_figure(data, thesis_r: dict | None = None):
+    """sigma_true (with its 95 % interval) and sigma_filter against the filter's pseudorange R, per
+    configuration of an R sweep (:func:`enrs.study.sweep.collect`); dotted: the thesis' choice of R."""
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    quantities = [str(q) for q in data["quantity"].values]
+    fig, axes = _sweep_grid(quantities)
+    configs = sorted(set(data["config"].values.tolist()))
+    shift = np.linspace(-0.03, 0.03, len(configs)) if len(configs) > 1 else [0.0]  # keep the bars apart
+    colours = [f"C{i}" for i in range(len(configs))]
+    for c, colour, dx in zip(configs, colours, shift, strict=True):
+        d = data.where(data["config"] == c, drop=True).sortby("pr_variance_ft2")
+        r = d["pr_variance_ft2"].values.astype(float) * (1 + dx)
+        for ax, q in zip(axes, quantities, strict=False):
+            st = d["sigma_true"].sel(quantity=q).values
+            lo, hi = d["ci_low"].sel(quantity=q).values, d["ci_high"].sel(quantity=q).values
+            ax.errorbar(r, st, yerr=[st - lo, hi - st], color=colour, marker="o", ms=3, lw=1, capsize=2,
+                        label=f"{c} $\\sigma_{{true}}$")
+            ax.plot(r, d["sigma_filter"].sel(quantity=q).values, color=colour, ls="--", lw=1,
+                    label=f"{c} $\\sigma_{{filter}}$")
+            if thesis_r and c in thesis_r:
+                ax.axvline(thesis_r[c], color=colour, ls=":", lw=1)
+    ticks = sorted(set(data["pr_variance_ft2"].values.astype(float).tolist()))
+    for ax in axes[: len(quantities)]:
+        ax.set_xscale("log")
+        ax.set_xticks(ticks)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.tick_params(axis="x", labelrotation=45, labelsize=8)
+    for ax in axes[6:]:
+        ax.set_xlabel("filter pseudorange R (ft$^2$)")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
+def sweep_runs_figure(data):
+    """The table value (temporal average of sigma_true) and its 95 % interval against the number of
+    runs of a run-count sweep (:func:`enrs.study.sweep.collect`), with sigma_filter dashed."""
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    d = data.sortby("runs")
+    quantities = [str(q) for q in d["quantity"].values]
+    runs = d["runs"].values.astype(int)
+    fig, axes = _sweep_grid(quantities)
+    for ax, q in zip(axes, quantities, strict=False):
+        st = d["sigma_true"].sel(quantity=q).values
+        ax.fill_between(runs, d["ci_low"].sel(quantity=q).values, d["ci_high"].sel(quantity=q).values,
+                        color="tab:blue", alpha=0.2, lw=0, label="95 % interval")
+        ax.plot(runs, st, "o-", color="tab:blue", ms=3, lw=1, label=r"$\sigma_{true}$")
+        ax.plot(runs, d["sigma_filter"].sel(quantity=q).values, ls="--", color="tab:red", lw=1,
+                label=r"$\sigma_{filter}$")
+        ax.set_xscale("log")
+        ax.set_xticks(runs)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    for ax in axes[6:]:
+        ax.set_xlabel("Monte Carlo runs")
+    axes[0].legend(fontsize=7)
+    return fig
