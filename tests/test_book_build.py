@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import html
 import re
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
+import nbformat
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 BOOK = REPO / "book"
+sys.path.insert(0, str(BOOK / "_ext"))
+import enrs_numbers  # noqa: E402
 
 pytestmark = [pytest.mark.book, pytest.mark.xdist_group("book")]
 
@@ -118,13 +122,14 @@ def test_equations_are_numbered_and_references_resolve(built_book):
     refs: list[str] = []
     for page in sorted((built_book.html / "executed").glob("0*.html")):
         text = page.read_text()
-        found = re.findall(r'<span class="eqno">\(([\d.]+)\)', text)
+        # a number, or a range of the thesis' equations shown as one block: (2.14-2.17)
+        found = re.findall(r'<span class="eqno">\(([\d.]+(?:\u2013[\d.]+)?)\)', text)
         # Chapter-prefixed numbering as in the thesis ("(2.1)" in chapter 2): the part is numbered.
         chapter = str(int(page.name[:2]))
         assert all(n.split(".")[0] == chapter for n in found), (page.name, found)
         assert len(set(found)) == len(found), f"{page.name}: duplicate equation numbers {found}"
         numbers |= set(found)
-        refs += re.findall(r'href="[^"]*#equation-[^"]+">\(([\d.]+)\)</a>', text)
+        refs += re.findall(r'href="[^"]*#equation-[^"]+">\(([\d.]+(?:\u2013[\d.]+)?)\)</a>', text)
     assert len(numbers) >= 2, "the chapters have fewer than two numbered equations"
     # {eq} references render as links whose text is the referenced equation's number.
     assert refs and set(refs) <= numbers, (refs, sorted(numbers))
@@ -155,3 +160,41 @@ def test_reproduction_notes_render_every_fragment(built_book):
 def _plain(text: str) -> str:
     """Heading text without Markdown emphasis/code marks, typographic quotes or extra spaces."""
     return " ".join(re.sub(r"[`*_]", "", text.translate(SMART_QUOTES)).split())
+
+
+# ---- how the notebooks show their code, and how the book numbers its objects ---------------------
+#: The tags that say how a code cell appears in the book (myst-nb's, and the parameter cells that
+#: book/_ext/enrs_cells.py drops); a cell with none of them would show its source to the reader.
+SHOWN_AS = {"parameters", "remove-input", "remove-cell", "hide-input", "hide-cell", "show-input"}
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "notebooks").glob("*.ipynb")), ids=lambda p: p.stem)
+def test_every_code_cell_says_how_the_book_shows_it(path):
+    nb = nbformat.read(path, as_version=4)
+    untagged = [i for i, c in enumerate(nb.cells)
+                if c.cell_type == "code" and not SHOWN_AS & set(c.metadata.get("tags", []))]
+    assert not untagged, (f"{path.name}: code cells {untagged} have none of the tags {sorted(SHOWN_AS)} "
+                          "(remove-input for plumbing, hide-input where the code teaches something)")
+
+
+def test_thesis_labels_give_thesis_numbers():
+    assert enrs_numbers.thesis_number("table-5-4", "table") == ("5", "4")
+    assert enrs_numbers.thesis_number("fig-d-8", "figure") == ("D", "8")
+    assert enrs_numbers.thesis_number("equation-eq-2-14-17", "displaymath") == ("2", "14\u20132.17")
+    assert enrs_numbers.thesis_number("fig-d-8", "table") is None  # the kind must match
+    assert enrs_numbers.thesis_number("table-results-rank", "table") is None  # ours: numbered after
+
+
+def test_book_numbers_follow_the_thesis(built_book):
+    """Thesis objects keep the thesis' numbers; ours follow the thesis' last number of the chapter."""
+    numbers = {}
+    for page in built_book.html.rglob("*.html"):
+        for kind, number in re.findall(r'<span class="caption-number">(Figure|Table) ([^<\s]+) </span>',
+                                       page.read_text()):
+            numbers.setdefault((kind, number), []).append(page.name)
+    twice = {k: v for k, v in numbers.items() if len(v) > 1}
+    assert not twice, f"numbers used twice: {twice}"
+    for n in range(1, 14):
+        assert ("Table", f"5.{n}") in numbers
+    assert {("Table", "5.14"), ("Figure", "5.1"), ("Figure", "3.1"), ("Figure", "D.10"), ("Figure", "J.14"),
+            ("Table", "A.9"), ("Table", "B.10")} <= set(numbers)

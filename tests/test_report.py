@@ -258,3 +258,106 @@ def test_panel_scale_follows_the_settled_errors_not_the_initial_uncertainty():
     assert ax2.get_ylim()[1] > 50.0  # everything, when asked
     plt.close(fig)
     plt.close(fig2)
+
+
+# --- reader-ready display (enrs.report.display) and the book's table layouts -----------------------
+def test_numbers_for_readers():
+    from enrs.report.display import fmt_ci, fmt_num, fmt_unit
+
+    assert fmt_num(14.0) == "14.0" and fmt_num(0.015) == "0.0150" and fmt_num(2.4666) == "2.47"
+    assert fmt_num(14.0, keep_zeros=False) == "14"
+    assert fmt_num(1e-8) == "1.00 \u00d7 10\u207b\u2078" and fmt_num(234666.1039) == "2.35 \u00d7 10\u2075"
+    assert fmt_num(-0.5) == "\u22120.500"  # a true minus sign: never a Markdown list marker
+    assert fmt_num(9235) == "9,235" and fmt_num(25) == "25"
+    assert fmt_num(9.996) == "10.0" and fmt_num(99999.0) == "1.00 \u00d7 10\u2075"  # rounding carries
+    assert fmt_num(float("nan")) == "" and fmt_num(None) == "" and fmt_num(0.0) == "0"
+    assert fmt_ci(1.17, 83.5) == "1.17\u201383.5" and fmt_ci(1.0, float("nan")) == ""
+    assert fmt_unit("ft/s^2") == "ft/s\u00b2" and fmt_unit("rad^2/sec") == "rad\u00b2/s"
+    assert fmt_unit("deg/sqrt(hr)") == "deg/\u221ahr" and fmt_unit("1") == ""
+
+
+def test_markdown_escaping_keeps_text_as_text():
+    from enrs.report.display import md_escape
+
+    assert md_escape("dtheta_x") == "dtheta\\_x"
+    assert md_escape("$x$ | *y*") == "\\$x\\$ \\| \\*y\\*"
+    assert md_escape("-") == "\\-" and md_escape("1. item") == "1\\. item"  # not a list
+
+
+def test_myst_table_is_a_captioned_labelled_list_table():
+    from enrs.report.display import MyST, myst_table
+
+    df = pd.DataFrame({"runs": [10, 25], "sigma (ft)": [1.5, float("nan")], "name": ["a_b", MyST("$x$")]},
+                      index=pd.Index(["48-ENRS-P", "48-ENRS"], name="Filter"))
+    text = myst_table(df, "table-5-4", "A caption with {numref}`table-5-8`.", classes=["enrs-wide"])
+    lines = text.splitlines()
+    assert lines[0] == ":::{list-table} A caption with {numref}`table-5-8`."  # colon fence: roles allowed
+    assert ":name: table-5-4" in lines and ":header-rows: 1" in lines and ":stub-columns: 1" in lines
+    assert ":class: enrs-table enrs-wide" in lines and lines[-1] == ":::"
+    body = "\n".join(lines)
+    assert "* - Filter\n  - runs\n  - sigma (ft)\n  - name" in body
+    assert "* - 48-ENRS-P\n  - 10\n  - 1.50\n  - a\\_b" in body  # integers stay integers, text escaped
+    assert "  - $x$" in body  # MyST cells as they are
+    with pytest.raises(ValueError, match="label"):
+        myst_table(df, "Table 5.4", "x")
+    with pytest.raises(ValueError, match="flat"):
+        myst_table(pd.DataFrame([[1]], columns=pd.MultiIndex.from_tuples([("a", "b")])), "t", "x")
+
+
+def test_figure_directive_needs_alt_text():
+    from enrs.report.display import figure_directive
+
+    text = figure_directive("fig-d-8", "User clock bias and drift.", "Two panels of clock errors.")
+    assert text.splitlines()[:3] == [":::{glue:figure} fig-d-8", ":name: fig-d-8",
+                                     ":alt: Two panels of clock errors."]
+    with pytest.raises(ValueError, match="alt"):
+        figure_directive("fig-d-8", "caption", "  ")
+
+
+def test_results_tables_show_thesis_ours_and_interval(tiny):
+    _, ds = tiny
+    ours = report.our_table(ds)
+    assert report.new_filters("5.7") == ("46-CIRIS-P", "46-CIRIS-1", "46-CIRIS-2")
+    t = report.results_table(ours, "5.6", names=["22-DGPS-P"])
+    assert list(t.columns) == ["CIRIS specification", "22-DGPS-P"]
+    assert list(t.index) == [report.QUANTITY_LABELS[q] for q in report.QUANTITIES]
+    cell = str(t.loc["Latitude (ft)", "22-DGPS-P"])
+    thesis_line, ours_line, ci_line = cell.split("\\\n")
+    assert thesis_line.startswith("[1.95") and "{.thesis" in thesis_line  # as printed
+    assert ours_line.endswith("]{.ours}") and ci_line.endswith("]{.ci}") and "\u2013" in ci_line
+    outside = report.comparison_table(ours.loc[["22-DGPS-P"], list(report.QUANTITIES)], {"22-DGPS-P": 2})
+    marked = [report.OUTSIDE_MARK in str(t.loc[report.QUANTITY_LABELS[q], "22-DGPS-P"])
+              for q in outside["quantity"]]
+    assert marked == list(~outside["thesis_in_ci"])  # the mark is exactly where the thesis is outside our CI
+    s = report.summary_table(ours)
+    assert list(s.index) == ["CIRIS spec.", "22-DGPS-P", "46-CIRIS-P"] and s.shape[1] == 9
+    caption = report.results_caption("5.8", ours, 300.0)
+    assert "2 runs over the first 300 s of the flight" in caption and "of 18 entries" in caption
+    with pytest.raises(ValueError, match="5.1"):
+        report.results_table(ours, "5.1")
+
+
+def test_claim_evidence_and_verdict_spans():
+    claims = report.load_claims()
+    assert report.claim_evidence("C06", claims.loc["C06"]) == ("executed/05_results", "table-5-3",
+                                                                "Table 5.3")
+    assert report.claim_evidence("C14", claims.loc["C14"])[1] == "table-5-8"
+    assert report.claim_evidence("C08", claims.loc["C08"]) is None
+    link = report.evidence_link(report.claim_evidence("C02", claims.loc["C02"]))
+    assert link.startswith("{doc}`Appendix C")
+    assert report.verdict_text("not reproduced") == "[not reproduced]{.verdict-not-reproduced}"
+    with pytest.raises(ValueError, match="maybe"):
+        report.verdict_text("maybe")
+
+
+def test_consistency_table_leaves_out_the_start_up_transient():
+    from enrs.models import ln93
+
+    ds = _fake(list(ln93.INS20.names), n=60)  # 10 minutes at 10 s
+    e = ds["error"].values
+    e[:, :5, :] *= 1e6  # a huge start (the receiver clock's millions of feet)
+    ds["error"] = (("run", "time", "state"), e)
+    panels = ["dh_L", "dS3", "dh_B"]  # state panels (the quantity panels were not made huge)
+    settled = report.consistency_table(ds, panels)
+    everything = report.consistency_table(ds, panels, settle_s=0.0)
+    assert (settled["sigma_true"] < 10).all() and (everything["sigma_true"] > 1e3).all()
