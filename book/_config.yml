@@ -89,6 +89,8 @@ sphinx:
       use_download_button: false
       use_fullscreen_button: true
       search_bar_text: "Search this book..."
+      # one search box (the sidebar's), not a second one in the page header
+      navbar_persistent: []
     suppress_warnings:
       # myst-nb's notebook-to-document conversion emits this for every mime bundle it cannot show;
       # real problems (broken references, missing files, bad math) still fail the strict build.
