@@ -4,7 +4,9 @@
 #   make sweep  - run the papermill sweeps described in sweeps/*.yaml (enrs sweep FILE, each)
 #   make clean  - remove the executed notebooks and the book build (keeps .venv)
 # Incremental: a notebook is re-executed only when it, enrs/, data/, configs/ or its own entry of
-# book/params.yaml changed; Jupyter Book then rebuilds only the pages that changed.
+# book/params.yaml changed; Jupyter Book then rebuilds only the pages that changed. The sweep
+# summary page shows the sweeps of sweeps/*.yaml: `make book` runs them first (as `make sweep`
+# does: finished points are kept, so an interrupted or repeated run resumes).
 
 SHELL := bash
 .SHELLFLAGS := -euo pipefail -c
@@ -58,6 +60,18 @@ $(EXEC_DIR)/%.ipynb: notebooks/%.ipynb $(PARAMS_DIR)/%.yaml $(MODEL_INPUTS) $(ST
 	  -f $(PARAMS_DIR)/$*.yaml $< $(BOOK)/_build/tmp/$*.ipynb
 	mv $(BOOK)/_build/tmp/$*.ipynb $@
 
+# The sweeps feed the sweep summary page: run (resume) them before it is executed. Each point's
+# folder is keyed by the experiment notebook and the model version (enrs.study.sweep), so a code
+# change re-runs the points it affects and nothing else.
+SWEEPS := $(wildcard sweeps/*.yaml)
+SWEEP_STAMP := $(BOOK)/_build/sweeps.stamp
+$(SWEEP_STAMP): $(SWEEPS) notebooks/experiment.ipynb $(MODEL_INPUTS) $(STAMP)
+	@mkdir -p $(@D)
+	for f in $(SWEEPS); do $(BIN)/enrs sweep "$$f"; done
+	touch $@
+
+$(EXEC_DIR)/sweep_summary.ipynb: $(SWEEP_STAMP)
+
 notebooks: $(EXECUTED)
 
 # ---- book ------------------------------------------------------------------------------------
@@ -73,7 +87,6 @@ test: $(STAMP)
 	@bash scripts/ensure_chromium.sh
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-SWEEPS := $(wildcard sweeps/*.yaml)
 sweep: $(STAMP)
 	@test -n "$(SWEEPS)" || { echo "error: no sweep files sweeps/*.yaml" >&2; exit 1; }
 	for f in $(SWEEPS); do $(BIN)/enrs sweep "$$f"; done
