@@ -266,10 +266,12 @@ def test_numbers_for_readers():
 
     assert fmt_num(14.0) == "14.0" and fmt_num(0.015) == "0.0150" and fmt_num(2.4666) == "2.47"
     assert fmt_num(14.0, keep_zeros=False) == "14"
-    assert fmt_num(1e-8) == "1.00 \u00d7 10\u207b\u2078" and fmt_num(234666.1039) == "2.35 \u00d7 10\u2075"
+    assert fmt_num(1e-8) == "1.00\u00a0\u00d7\u00a010\u207b\u2078"  # no-break spaces: never split
+    assert fmt_num(234666.1039) == "2.35\u00a0\u00d7\u00a010\u2075"
     assert fmt_num(-0.5) == "\u22120.500"  # a true minus sign: never a Markdown list marker
     assert fmt_num(9235) == "9,235" and fmt_num(25) == "25"
-    assert fmt_num(9.996) == "10.0" and fmt_num(99999.0) == "1.00 \u00d7 10\u2075"  # rounding carries
+    assert fmt_num(9.996) == "10.0"  # rounding carries into the exponent
+    assert fmt_num(99999.0) == "1.00\u00a0\u00d7\u00a010\u2075"
     assert fmt_num(float("nan")) == "" and fmt_num(None) == "" and fmt_num(0.0) == "0"
     assert fmt_ci(1.17, 83.5) == "1.17\u201383.5" and fmt_ci(1.0, float("nan")) == ""
     assert fmt_unit("ft/s^2") == "ft/s\u00b2" and fmt_unit("rad^2/sec") == "rad\u00b2/s"
@@ -282,6 +284,7 @@ def test_markdown_escaping_keeps_text_as_text():
     assert md_escape("dtheta_x") == "dtheta\\_x"
     assert md_escape("$x$ | *y*") == "\\$x\\$ \\| \\*y\\*"
     assert md_escape("-") == "\\-" and md_escape("1. item") == "1\\. item"  # not a list
+    assert md_escape("2.00\u00a0\u00d7\u00a010\u207b\u2076") == "2.00\u00a0\u00d7\u00a010\u207b\u2076"
 
 
 def test_myst_table_is_a_captioned_labelled_list_table():
@@ -342,6 +345,7 @@ def test_claim_evidence_and_verdict_spans():
     assert report.claim_evidence("C06", claims.loc["C06"]) == ("executed/05_results", "table-5-3",
                                                                 "Table 5.3")
     assert report.claim_evidence("C14", claims.loc["C14"])[1] == "table-5-8"
+    assert report.claim_evidence("C10", claims.loc["C10"])[1] == "table-5-8"  # best of all filters
     assert report.claim_evidence("C08", claims.loc["C08"]) is None
     link = report.evidence_link(report.claim_evidence("C02", claims.loc["C02"]))
     assert link.startswith("{doc}`Appendix C")

@@ -215,6 +215,8 @@ def claim_evidence(cid: str, claim) -> tuple[str, str, str] | None:
         return None
     if claim["check"] == "faster_than":
         return ("executed/05_results", "table-results-time", "the run times")
+    if claim["check"] == "best":  # against every other filter: the summary table
+        return ("executed/05_results", "table-5-8", "Table 5.8")
     first = load_thesis_table(printed=True)["first_table"]
     spec = load_claims().loc[cid] if cid in load_claims().index else claim
     names = [n for n in _split(spec.get("filters", "")) + _split(spec.get("reference", "")) if n != "CIRIS"]

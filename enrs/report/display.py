@@ -62,7 +62,7 @@ def md_escape(text) -> MyST:
     # a cell or line that starts like a list item or a heading would become one
     s = re.sub(r"^(\s*)([-+])(\s|$)", r"\1\\\2\3", s)
     s = re.sub(r"^(\s*\d+)([.)])(\s|$)", r"\1\\\2\3", s)
-    return MyST(" ".join(s.split()))
+    return MyST(re.sub(r"[ \t\r\n]+", " ", s).strip())  # no-break spaces stay
 
 
 def tex(source: str) -> MyST:
@@ -120,7 +120,8 @@ def fmt_num(x, digits: int = 3, *, low: float = 1e-3, high: float = 1e5, integer
     m = f"{mant:.{digits - 1}f}"
     if not keep_zeros and "." in m:
         m = m.rstrip("0").rstrip(".")
-    return f"{sign}{m} {TIMES} 10{str(exp).translate(_SUPERSCRIPT)}"
+    # no-break spaces: a number never breaks across two lines of a table cell
+    return f"{sign}{m}\u00a0{TIMES}\u00a010{str(exp).translate(_SUPERSCRIPT)}"
 
 
 def fmt_ci(low, high, digits: int = 3) -> str:
