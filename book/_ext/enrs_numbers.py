@@ -68,10 +68,25 @@ def _toc_order(env) -> list[str]:
     return list(env.toc_fignumbers)
 
 
+def restore_sphinx_numbers(app: Sphinx, env) -> list[str]:
+    """Before Sphinx numbers again: give it back its own numbers of the last build to compare with.
+
+    Sphinx rewrites every page whose fresh numbers differ from the stored ones; the stored ones are
+    ours (:func:`renumber`), which always differ from Sphinx's, so without this every incremental
+    build would rewrite every page with a figure.
+    """
+    raw = getattr(env, "enrs_sphinx_fignumbers", None)
+    if raw is not None:
+        env.toc_fignumbers = {d: {k: dict(v) for k, v in n.items()} for d, n in raw.items()}
+    return []
+
+
 def renumber(app: Sphinx, env) -> list[str]:
     """Replace Sphinx's numbers by the thesis' (labelled objects) and ours (the others)."""
     if not app.config.numfig:
         return []
+    env.enrs_sphinx_fignumbers = {d: {k: dict(v) for k, v in n.items()}
+                                  for d, n in env.toc_fignumbers.items()}
     last = {
         (figtype, str(chapter).upper()): int(n)
         for figtype, chapters in (app.config.enrs_thesis_last or {}).items()
@@ -166,6 +181,7 @@ def _ancestors(node):
 def setup(app: Sphinx) -> dict:
     app.add_config_value("enrs_thesis_last", {}, "env", types=[dict])
     app.add_post_transform(LinkMentions)
-    # after sphinx.environment.collectors.toctree (priority 500) has assigned its numbers
+    # around sphinx.environment.collectors.toctree (priority 500), which assigns its numbers
+    app.connect("env-get-updated", restore_sphinx_numbers, priority=100)
     app.connect("env-get-updated", renumber, priority=900)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
