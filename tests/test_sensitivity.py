@@ -323,3 +323,17 @@ def test_sweep_points_resolve_and_a_covariance_point_runs(tmp_path, monkeypatch)
     ratio = d["sigma_true"].values / b["sigma_true"].values  # zero-mean errors, N = 10
     np.testing.assert_allclose(ratio, float(stats.expected_sigma_true(1.0, 0.0, 10, printed=True)), rtol=1e-9)
     assert len(list(tmp_path.glob("22-DGPS-P-covariance-*.nc"))) == 1  # statistics readings share it
+
+
+def test_report_cells_of_the_readings_section():
+    from enrs.report import readings as RR
+
+    assert RR.fmt_pct(4.94) == "+4.9" and RR.fmt_pct(-12.34) == "**\u221212.3**"
+    assert RR.fmt_pct(-0.01) == "0.0"
+    assert RR.fmt_pct(float("nan")) == ""
+    e = S.effect_table(_tables())
+    e.index = e.index.set_levels(["d2_form=printed"], level="case")
+    d = RR.effect_display(e, "d2_form")
+    assert list(d.index) == ["A"] and d.iloc[0, 0] == "**+50.0**"
+    r = RR.readings_display()
+    assert len(r) == len(READINGS) and all("`" in str(v) for v in r["baseline"])
