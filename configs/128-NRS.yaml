@@ -20,4 +20,7 @@ output_interval: 10.0
 notes:
   - The thesis ran this filter in single precision; use --precision float32 for that experiment.
   - Sec. 5.2.1 describes an added Q of about 1e-3 ft^2/s on the RRS and GPS bias states; the final
-    values of Tables 5.10-5.11 (the aiding models' filter tuning) are used instead.
+    values of Tables 5.10-5.11 (the aiding models' filter tuning) are the baseline, the text's
+    value the reading nrs_bias_q = sec_5_2_1 (docs/notes/readings.md).
+  - The pseudorange R is Stacey's 2 ft^2 (sec. 3.3.3.3); sec. 5.6's 9 ft^2 for every full-order filter
+    is the reading nrs128_pr_variance = sec_5_6.

@@ -19,3 +19,5 @@ dt: 2.0
 output_interval: 10.0
 notes:
   - The thesis ran this filter in single precision; use --precision float32 for that experiment.
+  - Sec. 5.2.2 gives its bias states 'increased dynamics equation noise similar to the 128-state filter';
+    Tables 5.10-5.11 are the baseline, the 1e-3 ft^2/s of sec. 5.2.1 the reading nrs_bias_q = sec_5_2_1.
