@@ -18,7 +18,15 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from enrs.engine import MeasurementSlot, Problem, TunedModel, prepare, run_monte_carlo, stats
+from enrs.engine import (
+    FilterHealthWarning,
+    MeasurementSlot,
+    Problem,
+    TunedModel,
+    prepare,
+    run_monte_carlo,
+    stats,
+)
 from enrs.engine.covariance_analysis import Source, _Jacobian, run_covariance_analysis
 from enrs.models.base import CompositeModel, ConstantModel
 from enrs.models.states import State, StateSet
@@ -318,7 +326,8 @@ def test_mixed_delta_range_bias_is_the_monte_carlo_mean():
     prep = prepare(problem.build_problem(cfg))
     ca = run_covariance_analysis(prep)
     N = 40
-    mc = run_monte_carlo(prep, runs=N, seed=5)
+    with pytest.warns(FilterHealthWarning, match="NEES far above"):  # the filter ignores a known bias
+        mc = run_monte_carlo(prep, runs=N, seed=5)
     assert np.all(np.abs(ca.q_mean_error / ca.q_sigma_true)[1:].max(axis=0) > 10)  # a bias of many sigma
     z = (stats.mean_error(mc.q_error) - ca.q_mean_error)[1:] / (ca.q_sigma_true[1:] / np.sqrt(N))
     assert np.mean(np.abs(z) < 3) > 0.95, np.mean(np.abs(z) < 3, axis=0)  # measured 0.99
