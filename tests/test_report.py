@@ -240,8 +240,13 @@ def test_appendix_figures_follow_the_states():
     ds = _fake(cases["ciris"][0])
     s = report.panel_series(ds, "rrs_T1_atm")
     e = ds["error"].sel(state="rrs_T1_atm").values
-    np.testing.assert_allclose(s["mean"], 1e6 * e.mean(axis=0))  # displayed in PPM
-    np.testing.assert_allclose(s["sigma_true"], 1e6 * e.std(axis=0, ddof=1))
+    np.testing.assert_allclose(s["mean"], e.mean(axis=0))  # eq. 3.18 as printed: ft
+    np.testing.assert_allclose(s["sigma_true"], e.std(axis=0, ddof=1))
+    assert s["unit"] == "ft"
+    ds.attrs["config"] = "name: x\nreadings: {rrs_atmosphere: fraction}\n"
+    s = report.panel_series(ds, "rrs_T1_atm")  # the fraction-of-range reading: shown in PPM
+    assert s["unit"] == "PPM"
+    np.testing.assert_allclose(s["mean"], 1e6 * e.mean(axis=0))
     with pytest.raises(ValueError, match="'gps_clk_b'"):
         report.panel_series(ds, "gps_clk_b")
 

@@ -98,7 +98,7 @@ _PANEL_LABELS = {
     "dh_B": ("Baro-altimeter", "ft", 1.0),
     "rrs_br": ("RRS range bias", "ft", 1.0),
     "rrs_bv": ("RRS velocity bias", "ft/s", 1.0),
-    "rrs_T1_atm": ("T1 atmosphere", "PPM", 1.0e6),  # dimensionless fraction of range -> PPM
+    "rrs_T1_atm": ("T1 atmosphere", "ft", 1.0),  # eq. 3.18 as printed; PPM under the fraction reading
     "rrs_T1_x": ("T1 x position", "ft", 1.0),
     "rrs_T1_y": ("T1 y position", "ft", 1.0),
     "rrs_T1_z": ("T1 z position", "ft", 1.0),
@@ -148,6 +148,17 @@ def figure_plan(ds) -> list[tuple[str, tuple[str, ...]]]:
     return plan
 
 
+def _atmosphere_reading(ds) -> str:
+    """The ``rrs_atmosphere`` reading of the result's configuration (baseline ``range_ft``)."""
+    import yaml
+
+    cfg = yaml.safe_load(ds.attrs.get("config", "") or "") or {}
+    readings = cfg.get("readings") or {}
+    if isinstance(readings, list):
+        readings = dict(readings)
+    return str(readings.get("rrs_atmosphere", "range_ft"))
+
+
 def panel_series(ds, panel: str) -> dict:
     """The three traces of one panel: time, mean error, sigma_true, sigma_filter, labels.
 
@@ -174,6 +185,9 @@ def panel_series(ds, panel: str) -> dict:
         e = ds["error"].values[:, :, i]
         sf = ds["sigma_filter"].values[:, :, i]
         title, unit, scale = _PANEL_LABELS.get(panel, (panel, "", 1.0))
+        fraction = _atmosphere_reading(ds).startswith("fraction")
+        if panel.startswith("rrs_") and panel.endswith("_atm") and fraction:
+            unit, scale = "PPM", 1.0e6  # the state is a dimensionless fraction of range
     return {
         "t": ds["time"].values,
         "mean": scale * mean_error(e),
