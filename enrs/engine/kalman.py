@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from enrs.engine.prepare import _BlockDisc
 
-
-def _propagate_cov(P: np.ndarray, disc: list[_BlockDisc], j: int, work: np.ndarray) -> None:
+def _propagate_cov(P: np.ndarray, disc: list, j: int, work: np.ndarray) -> None:
     """P <- Phi P Phi^T + Qd in place, block by block (Phi block diagonal)."""
     for b in disc:
         phi, _ = b.at(j)
@@ -39,7 +37,7 @@ def _propagate_cov(P: np.ndarray, disc: list[_BlockDisc], j: int, work: np.ndarr
     np.multiply(work, 0.5, out=P)
 
 
-def _propagate_x(x: np.ndarray, disc: list[_BlockDisc], j: int) -> np.ndarray:
+def _propagate_x(x: np.ndarray, disc: list, j: int) -> np.ndarray:
     out = np.empty_like(x)
     for b in disc:
         phi, _ = b.at(j)
@@ -50,7 +48,7 @@ def _propagate_x(x: np.ndarray, disc: list[_BlockDisc], j: int) -> np.ndarray:
     return out
 
 
-def _truth_step(x: np.ndarray, disc: list[_BlockDisc], j: int, normals: np.ndarray) -> np.ndarray:
+def _truth_step(x: np.ndarray, disc: list, j: int, normals: np.ndarray) -> np.ndarray:
     out = np.empty_like(x)
     for b in disc:
         phi, s = b.at(j)
@@ -136,3 +134,266 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
             return np.full(1, np.nan)
         return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
     return np.matmul(en[:, None, :], sol)[:, 0, 0]
+
+
+# ---------------------------------------------------------------------------
+# Propagation between the steps where the filter is looked at
+# ---------------------------------------------------------------------------
+def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool):
+    """Phi_c = Phi_{s+L-1} ... Phi_s and Qd_c = sum Phi.. Qd Phi..^T over each interval (s, L).
+
+    ``phi_at(t)``, ``q_at(t)``: the step matrices (or diagonals) at the steps ``t`` (array). An
+    interval of one step gets the step's own matrices, bitwise; longer ones the recursion
+    Phi_c <- Phi_t Phi_c, Qd_c <- Phi_t Qd_c Phi_t^T + Qd_t, vectorized over the intervals.
+    """
+    Phi = np.array(phi_at(starts))
+    Q = np.array(q_at(starts))
+    for r in range(1, int(lengths.max(initial=1))):
+        m = np.flatnonzero(lengths > r)
+        t = starts[m] + r
+        ph, qd = phi_at(t), q_at(t)
+        if diag:
+            Phi[m] = ph * Phi[m]
+            Q[m] = ph * Q[m] * ph + qd
+        else:
+            Phi[m] = np.matmul(ph, Phi[m])
+            Qm = np.matmul(np.matmul(ph, Q[m]), np.swapaxes(ph, 1, 2)) + qd
+            Q[m] = 0.5 * (Qm + np.swapaxes(Qm, 1, 2))
+    return Phi, Q
+
+
+class _Composite:
+    """One block's composite Phi and Qd over the intervals: ``mats[idx[i]]`` is interval i's."""
+
+    def __init__(self, b, starts: np.ndarray, lengths: np.ndarray):
+        nb = b.sl.stop - b.sl.start
+        if b.varying:
+            st, ln, self.idx = starts, lengths, np.arange(len(starts))
+
+            def phi_at(t):
+                return b.phi[t].astype(np.float64)
+
+            def q_at(t):
+                return b.q[t].astype(np.float64)
+        else:  # one composite per distinct interval length
+            ln, self.idx = np.unique(lengths, return_inverse=True)
+            st = np.zeros(ln.size, dtype=np.intp)
+            phi0, q0 = b.phi.astype(np.float64), b.q.astype(np.float64)
+
+            def phi_at(t):
+                return np.broadcast_to(phi0, (len(t), nb, nb))
+
+            def q_at(t):
+                return np.broadcast_to(q0, (len(t), nb, nb))
+        # composites in double (one-step intervals stay bitwise the step's), used in the filter's precision
+        if b.diag:
+            phi, q = _composite(lambda t: np.diagonal(phi_at(t), axis1=1, axis2=2),
+                                lambda t: np.diagonal(q_at(t), axis1=1, axis2=2), st, ln, True)
+            eye = np.eye(nb)
+            self.phi, self.q = phi[:, :, None] * eye, q[:, :, None] * eye
+        else:
+            self.phi, self.q = _composite(phi_at, q_at, st, ln, False)
+        self.phi = self.phi.astype(b.phi.dtype)
+        self.q = self.q.astype(b.phi.dtype)
+
+    def full(self, a: np.ndarray) -> np.ndarray:
+        """``a`` (per stored composite) expanded to one entry per interval."""
+        return a[self.idx]
+
+
+class PropagationPlan:
+    """How the filter goes from one *needed* step to the next: composite Phi and Qd per interval.
+
+    The filter's estimate and covariance are looked at only at the steps with a measurement
+    epoch, an output or an event reset (``needed``); between two of them the step transitions
+    are multiplied out once per configuration (they depend on no run), so a run does one
+    propagation per interval instead of one per step.
+
+    Phi is block diagonal, and within the INS block only the leading core rows couple states:
+    every other row of Phi (the Markov, bias and random-walk states) is diagonal. The covariance
+    is therefore kept in a permuted state order (:attr:`perm`): the ``g`` *dense* rows first
+    (S), then the diagonal rows (D), those feeding a dense row first (D1), then the rest (D2).
+    With ``c = |S| + |D1|`` and phi the diagonal of Phi on D,
+
+    * ``W = Phi[S, :c] P[:c, :]`` (g, n), the only matrix products;
+    * ``P[S, S] = W[:, :c] Phi[S, :c]^T`` (symmetrized, g x g), ``P[S, D] = W[:, D] phi``,
+      ``P[D, S] = P[S, D]^T``;
+    * ``P[D, D] *= phi phi^T`` elementwise (one stored outer product per distinct phi);
+    * plus the composite Qd, whose D x D part is diagonal (independent noises of uncoupled states).
+
+    The result is exactly symmetric, and for the 128-state filter the matrix products cover 14
+    of 128 rows. A composite keeps the structure (a product of such matrices has diagonal rows
+    where its factors do).
+
+    Attributes
+    ----------
+    needed : ndarray of int
+        The needed steps, increasing (interval i ends at ``needed[i]``).
+    perm, iperm : ndarray of int
+        Internal state order (``P_int = P[perm][:, perm]``) and its inverse.
+    g, c : int
+        Dense rows, and dense rows plus the diagonal rows that feed them.
+    flops : ndarray (n_intervals,)
+        Floating-point operations of one run's P propagation over each interval (products:
+        2 per multiply-add; elementwise: one per entry).
+    """
+
+    def __init__(self, disc, n: int, needed: np.ndarray):
+        self.n = n
+        self.needed = np.asarray(needed, dtype=np.intp)
+        ends = self.needed
+        starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
+        lengths = ends - starts
+        N = len(ends)
+        self.interval = {int(j): i for i, j in enumerate(ends)}
+        comps = [(b, _Composite(b, starts, lengths)) for b in disc]
+        dtype = disc[0].phi.dtype if disc else np.float64
+        # dense rows (off-diagonal entries at some interval) and the columns they read
+        dense = np.zeros(n, dtype=bool)
+        feeds = np.zeros(n, dtype=bool)
+        for b, cp in comps:
+            nb = b.sl.stop - b.sl.start
+            off = cp.phi * (1 - np.eye(nb, dtype=cp.phi.dtype)) != 0
+            rows = off.any(axis=(0, 2))
+            dense[b.sl] = rows
+            feeds[b.sl] = (cp.phi[:, rows, :] != 0).any(axis=(0, 1)) & ~rows
+        S, D1, D2 = np.flatnonzero(dense), np.flatnonzero(feeds), np.flatnonzero(~dense & ~feeds)
+        self.perm = np.concatenate([S, D1, D2]).astype(np.intp)
+        self.iperm = np.argsort(self.perm).astype(np.intp)
+        g, c = len(S), len(S) + len(D1)
+        self.g, self.c = g, c
+        # the dense rows' Phi over the permuted columns :c, and the diagonal of Phi on D, per interval
+        self.phi_S = np.zeros((N, g, c), dtype=dtype)
+        phi_D = np.empty((N, n - g), dtype=np.float64)
+        self.q_SS = np.zeros((N, g, g), dtype=dtype)
+        q_SD = np.zeros((N, g, n - g), dtype=dtype)
+        self.q_D = np.zeros((N, n - g), dtype=dtype)
+        for b, cp in comps:
+            idx = np.arange(b.sl.start, b.sl.stop)
+            pos = self.iperm[idx]
+            rs = pos < g  # the block's dense rows, at permuted rows pos[rs]
+            phi, q = cp.full(cp.phi), cp.full(cp.q)
+            if rs.any():
+                keep = pos < c
+                self.phi_S[:, pos[rs][:, None], pos[keep][None, :]] = phi[:, rs][:, :, keep]
+                self.q_SS[:, pos[rs][:, None], pos[rs][None, :]] = q[:, rs][:, :, rs]
+                q_SD[:, pos[rs][:, None], pos[~rs][None, :] - g] = q[:, rs][:, :, ~rs]
+            qdd = q[:, ~rs][:, :, ~rs]
+            if np.any(qdd * (1 - np.eye(qdd.shape[1])) != 0):
+                raise ValueError("Qd couples two diagonal states of Phi: the propagation plan cannot")
+            phi_D[:, pos[~rs] - g] = np.diagonal(phi[:, ~rs][:, :, ~rs], axis1=1, axis2=2)
+            self.q_D[:, pos[~rs] - g] = np.diagonal(qdd, axis1=1, axis2=2)
+        # Q[S, D] is nonzero only on the first qd columns of D (noisy states that feed the core)
+        nzc = np.flatnonzero((q_SD != 0).any(axis=(0, 1)))
+        self.qd = int(nzc[-1]) + 1 if nzc.size else 0
+        self.q_SD = np.ascontiguousarray(q_SD[:, :, :self.qd])
+        uniq, self.idx_D = np.unique(phi_D, axis=0, return_inverse=True)
+        self.idx_D = self.idx_D.reshape(-1)
+        self.phi_D = uniq.astype(dtype)[self.idx_D] if N else np.zeros((0, n - g), dtype)
+        self.outer_D = np.einsum("ui,uj->uij", uniq, uniq).astype(dtype)  # phi_i phi_j == phi_j phi_i
+        # x in the original order: Phi restricted to what x needs, per interval (dense rows, diagonal)
+        self.flops = np.full(N, 2.0 * g * c * n + 2.0 * g * c * g + g * (n - g) + (n - g) ** 2)
+
+    def to_internal(self, P: np.ndarray) -> np.ndarray:
+        """P (B, n, n) in the state order -> the internal order (a new C-ordered array)."""
+        return np.take(np.take(P, self.perm, axis=1), self.perm, axis=2)
+
+    def to_states(self, P: np.ndarray) -> np.ndarray:
+        """The internal P back in the state order (a new array)."""
+        return np.take(np.take(P, self.iperm, axis=1), self.iperm, axis=2)
+
+    def propagate(self, P: np.ndarray, x: np.ndarray, i: int, W: np.ndarray, SS: np.ndarray) -> None:
+        """x <- Phi_c x (state order) and P <- Phi_c P Phi_c^T + Qd_c (internal order) over interval ``i``.
+
+        In place; P stays exactly symmetric. ``W`` (B, g, n) and ``SS`` (B, g, g) are scratch.
+        Stacks of per-run products and elementwise operations only (see the module docstring).
+        """
+        g, c = self.g, self.c
+        phS, phD = self.phi_S[i], self.phi_D[i]
+        xp = np.take(x, self.perm, axis=1)
+        xn = np.empty_like(xp)
+        if g:
+            np.matmul(phS, P[:, :c, :], out=W)
+            np.matmul(W[:, :, :c], phS.T, out=SS)
+            np.add(SS, np.swapaxes(SS, 1, 2), out=P[:, :g, :g])
+            np.multiply(P[:, :g, :g], 0.5, out=P[:, :g, :g])
+            P[:, :g, :g] += self.q_SS[i]
+            np.multiply(W[:, :, g:], phD, out=P[:, :g, g:])
+            if self.qd:
+                P[:, :g, g:g + self.qd] += self.q_SD[i]
+            np.copyto(P[:, g:, :g], np.swapaxes(P[:, :g, g:], 1, 2))
+            xn[:, :g] = np.matmul(phS, xp[:, :c, None])[..., 0]
+        np.multiply(P[:, g:, g:], self.outer_D[self.idx_D[i]], out=P[:, g:, g:])
+        _diagonal_view(P, g, self.n)[...] += self.q_D[i]
+        np.multiply(xp[:, g:], phD, out=xn[:, g:])
+        x[...] = np.take(xn, self.iperm, axis=1)
+
+
+def _diagonal_view(P: np.ndarray, a: int, b: int) -> np.ndarray:
+    """A writable (B, b - a) view of the diagonal entries a..b-1 of every P[r]."""
+    sub = P[:, a:b, a:b]
+    return np.lib.stride_tricks.as_strided(sub, shape=(P.shape[0], b - a),
+                                           strides=(P.strides[0], P.strides[1] + P.strides[2]))
+
+
+def symmetrize(P: np.ndarray, work: np.ndarray) -> None:
+    """P <- (P + P^T) / 2 in place (P keeps its C layout): a rank-2 update is not bitwise symmetric."""
+    np.copyto(work, np.swapaxes(P, 1, 2))
+    np.add(P, work, out=P)
+    np.multiply(P, 0.5, out=P)
+
+
+# ---------------------------------------------------------------------------
+# Scalar updates on the columns a measurement touches
+# ---------------------------------------------------------------------------
+class ScalarUpdater:
+    """Sequential scalar Joseph updates (:func:`joseph_scalar_update`) with H given on its columns.
+
+    ``update(x, P, cols, h, r, R)`` takes H as its values ``h`` (B, m) on the state columns
+    ``cols`` (the structural nonzeros a measurement reports, the same in every run), so no
+    scan of a full H row and no batch-wide choice of columns is needed. Buffers for the
+    rank-2 factors are allocated once per block. Each update is applied to P at once: an
+    update deferred over the epoch (P_0 + sum of rank-2 terms) would leave the large prior
+    entries (a 3e5-ft clock prior) in every later product, and its round-off on the small
+    posterior entries was measured 500 times that of the sequential form.
+    """
+
+    def __init__(self, B: int, n: int, dtype):
+        self.left = np.empty((B, n, 2), dtype=dtype)
+        self.right = np.empty((B, 2, n), dtype=dtype)
+
+    def update(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
+               R: float, work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
+        """One scalar update in place (x, P); H nonzero on ``cols`` only, h = H[:, cols]; returns s.
+
+        With ``iperm``, P is in a permuted order (``cols`` its positions; see :func:`_joseph_cols`).
+        """
+        return _joseph_cols(x, P, cols, h, r, R, work, self.left, self.right, iperm)
+
+    def update_runs(self, x: np.ndarray, P: np.ndarray, groups, r: np.ndarray, R: float,
+                    work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`update` run by run: ``groups`` of (run slice, cols, h), for H patterns that differ."""
+        s = np.empty(x.shape[0], dtype=P.dtype)
+        for sl, cols, h in groups:
+            s[sl] = _joseph_cols(x[sl], P[sl], cols, h, r[sl], R, work[sl], self.left[sl], self.right[sl],
+                                 iperm)
+        return s
+
+
+def _joseph_cols(x, P, cols, h, r, R, work, left, right, iperm=None):
+    """The update of :func:`joseph_scalar_update` over the columns ``cols`` (per-run products).
+
+    ``P`` may be in a permuted order: ``cols`` are then its (permuted) positions, and ``iperm``
+    maps the gain back to the state order of ``x``.
+    """
+    u = np.matmul(h[:, None, :], np.take(P, cols, axis=1))[:, 0, :]  # h^T P = (P h)^T, P symmetric
+    s = np.matmul(np.take(u, cols, axis=1)[:, None, :], h[:, :, None])[:, 0, 0] + P.dtype.type(R)
+    k = u / s[:, None]
+    x += (k if iperm is None else np.take(k, iperm, axis=1)) * r[:, None]
+    np.negative(k, out=left[:, :, 0])
+    np.subtract(k * s[:, None], u, out=left[:, :, 1])
+    right[:, 0] = u
+    right[:, 1] = k
+    np.matmul(left, right, out=work)
+    P += work
+    return s

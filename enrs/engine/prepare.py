@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from enrs.engine.discretize import discretize, discretize_along, step_indices
+from enrs.engine.kalman import PropagationPlan
 from enrs.engine.problem import Problem, _check_psd, psd_sqrt
 from enrs.engine.threads import blas_threads
 
@@ -207,20 +208,117 @@ class Prepared:
                 _Reset(tidx, psd_sqrt(P0t[np.ix_(tidx, tidx)]), fidx,
                        P0f[np.ix_(fidx, fidx)].astype(self.fdtype), ch)
             )
-        # Output matrices at the stored times.
+        # Output matrices at the stored times (in one call when output_fn has a stacked form).
         self.output_names = tuple(p.output_names)
         if p.output_fn is not None:
             ks = self.k_grid[self.out_steps]
-            self.M_f = np.stack([np.asarray(p.output_fn(traj, int(k), p.filt.states), float) for k in ks])
-            self.M_t = np.stack([np.asarray(p.output_fn(traj, int(k), p.truth.states), float) for k in ks])
+            stacked = getattr(p.output_fn, "stacked", None)
+            if stacked is not None:
+                self.M_f = np.asarray(stacked(traj, ks, p.filt.states), float)
+                self.M_t = np.asarray(stacked(traj, ks, p.truth.states), float)
+            else:
+                self.M_f = np.stack([np.asarray(p.output_fn(traj, int(k), p.filt.states), float)
+                                     for k in ks])
+                self.M_t = np.stack([np.asarray(p.output_fn(traj, int(k), p.truth.states), float)
+                                     for k in ks])
             if not self.output_names:
                 self.output_names = tuple(f"q{i}" for i in range(self.M_f.shape[1]))
         else:
             self.M_f = self.M_t = None
+        # Measurement maps of every (sample, channel) of the schedule, built in bulk (optional part
+        # of the Measurement contract): the same for all runs and for truth and filter.
+        for m, slot in enumerate(p.measurements):
+            fn = getattr(slot.meas, "precompute", None)
+            if fn is None:
+                continue
+            pairs = [(e.k, c) for lst in self.schedule.values() for e in lst if e.slot == m
+                     for c in e.channels]
+            if pairs:
+                fn(np.array([k for k, _ in pairs]), np.array([c for _, c in pairs]))
+        self._plan: RunPlan | None = None
+
+    @property
+    def plan(self) -> RunPlan:
+        """The run plan (:class:`RunPlan`), built on first use (before the workers fork)."""
+        if self._plan is None:
+            with blas_threads(1):
+                self._plan = RunPlan(self)
+        return self._plan
 
     @property
     def n_updates(self) -> int:
         return sum(len(e.channels) for lst in self.schedule.values() for e in lst)
+
+
+@dataclass
+class _Update:
+    """The scalar updates of one measurement epoch that are made (channels in order)."""
+
+    ep: _Epoch
+    channels: tuple[int, ...]
+    prev_step: int | None  # step of this measurement's previous epoch (None: first epoch)
+
+
+class RunPlan:
+    """What every run of a problem does, step by step, decided once (it depends on no run).
+
+    Attributes
+    ----------
+    updates : dict
+        step -> list of :class:`_Update` in processing order: the epochs of the schedule with
+        the channels actually updated (a measurement that needs its previous epoch skips a
+        channel without one, or reset since, exactly as the per-step logic did).
+    max_updates : int
+        Largest number of scalar updates at one step.
+    needed : ndarray of int
+        Steps where the filter's estimate and covariance are looked at: epochs, outputs,
+        resets, and the last step.
+    snapshots : ndarray of int
+        Steps whose truth state the filter phase needs (epochs and outputs).
+    prop : PropagationPlan
+        Composite Phi and Qd between needed steps.
+    first_update : int
+        First step with a scalar update (n_steps + 1 if none): until then P is the same in
+        every run.
+    """
+
+    def __init__(self, prep: Prepared):
+        p = prep.problem
+        n_meas = len(p.measurements)
+        needs_prev = [bool(getattr(s.meas, "needs_previous", False)) for s in p.measurements]
+        last_step: list[int | None] = [None] * n_meas
+        prev_chans: list[set] = [set() for _ in range(n_meas)]
+        stale: list[set] = [set() for _ in range(n_meas)]
+        self.updates: dict[int, list[_Update]] = {}
+        steps = sorted(set(prep.schedule) | set(prep.resets))
+        for j in steps:
+            for rs in prep.resets.get(j, ()):
+                for m in range(n_meas):
+                    stale[m].add(rs.channel)
+            epochs = prep.schedule.get(j)
+            if not epochs:
+                continue
+            lst = []
+            for ep in epochs:
+                m = ep.slot
+                chans = tuple(ch for ch in ep.channels if not (
+                    needs_prev[m] and (last_step[m] is None or ch not in prev_chans[m] or ch in stale[m])))
+                lst.append(_Update(ep, chans, last_step[m]))
+            self.updates[j] = lst
+            for ep in epochs:
+                last_step[ep.slot] = j
+                prev_chans[ep.slot] = set(ep.channels)
+                stale[ep.slot] = set()
+        counts = {j: sum(len(u.channels) for u in lst) for j, lst in self.updates.items()}
+        self.max_updates = max(counts.values(), default=0)
+        with_updates = [j for j, c in counts.items() if c]
+        self.first_update = min(with_updates, default=prep.n_steps + 1)
+        n = prep.n_steps
+        needed = set(prep.schedule) | set(prep.resets) | {int(j) for j in prep.out_steps} | {n}
+        self.needed = np.array(sorted(j for j in needed if 1 <= j <= n), dtype=np.intp)
+        outs = {int(j) for j in prep.out_steps}
+        self.snapshots = np.array(sorted(set(prep.schedule) | outs), dtype=np.intp)
+        self.prop = PropagationPlan(prep.filt_disc, prep.n_f, self.needed) if n else None
 
 
 def prepare(problem: Problem) -> Prepared:

@@ -1,4 +1,19 @@
 """Simulation of a block of runs: truth propagation, EKF, recording (thesis ch. II, eqs 2.14-2.22).
+
+A block is simulated in chunks of steps, each in three phases that give the numbers of the
+step-by-step order (the truth never depends on the filter):
+
+1. truth: the truth states are propagated step by step (process noise, event resets) and kept
+   at the steps the filter needs (measurement epochs, outputs);
+2. measurements: the chunk's truth measurements, in one call per measurement when it offers
+   ``synthesize_many`` (else one call per epoch and channel), plus their noise;
+3. filter: from one needed step to the next (:class:`~enrs.engine.prepare.RunPlan`) by the
+   composite transitions of :class:`~enrs.engine.kalman.PropagationPlan`, the sequential
+   scalar updates on the columns each measurement touches (:class:`~enrs.engine.kalman.ScalarUpdater`),
+   recording at the output steps.
+
+Until the first scalar update the filter covariance is the same in every run; it is propagated
+once (as a batch of one, the same per-run products) and shared.
 """
 
 from __future__ import annotations
@@ -8,13 +23,15 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from enrs.engine.kalman import _nees, _propagate_cov, _propagate_x, _truth_step, joseph_scalar_update
+from enrs.engine.kalman import ScalarUpdater, _nees, _truth_step, symmetrize
 from enrs.engine.prepare import Prepared
 from enrs.engine.seeds import _STREAM_EVENTS, _STREAM_MEAS, _STREAM_PROCESS, _STREAM_X0, run_seed_sequence
 
 #: Process-noise normals are drawn in chunks of this many steps (the stream is
 #: sequential, so the chunk size does not change the numbers).
 _NOISE_CHUNK = 256
+#: Steps simulated per chunk (truth, then measurements, then filter); the numbers do not depend on it.
+_STEP_CHUNK = 128
 
 
 class Recorder:
@@ -24,8 +41,12 @@ class Recorder:
     keep x_hat and P before and after each update and the step's Phi.
     """
 
-    def __init__(self, prep: Prepared, B: int):
+    def __init__(self, prep: Prepared, B: int, perm: np.ndarray | None = None):
         n_out = len(prep.out_steps)
+        # P arrives in the internal order perm (P_int = P[perm][:, perm]); x in the state order
+        self.perm = np.arange(prep.n_f) if perm is None else np.asarray(perm, dtype=np.intp)
+        self.iperm = np.argsort(self.perm)
+        self.M_f = None if prep.M_f is None else np.take(prep.M_f, self.perm, axis=2)
         self.error = np.empty((B, n_out, prep.n_f))
         self.truth = np.empty((B, n_out, prep.n_f))
         self.sigma = np.empty((B, n_out, prep.n_f))
@@ -38,30 +59,40 @@ class Recorder:
         self.prep = prep
 
     def record(self, i: int, x_true: np.ndarray, x_hat: np.ndarray, P: np.ndarray) -> None:
+        """Store output ``i``; ``P`` is (B, n, n), or (1, n, n) when it is the same in every run.
+
+        ``P`` is in the internal order (``perm``); every quantity recorded is in the state order.
+        """
         prep = self.prep
-        xt = x_true[:, prep.map]
-        xh = x_hat.astype(np.float64, order="C")
-        Pd = P.astype(np.float64, order="C")
+        B = x_true.shape[0]
+        xt = np.take(x_true, prep.map, axis=1)
+        xh = np.asarray(x_hat, dtype=np.float64)
+        Pd = np.ascontiguousarray(P, dtype=np.float64)
         e = xh - xt
         self.error[:, i] = e
         self.truth[:, i] = xt
         diag = np.diagonal(Pd, axis1=1, axis2=2)
-        self.sigma[:, i] = np.sqrt(np.clip(diag, 0.0, None))
+        self.sigma[:, i] = np.sqrt(np.clip(np.take(diag, self.iperm, axis=1), 0.0, None))
         self.asym[:, i] = np.abs(Pd - np.swapaxes(Pd, 1, 2)).max(axis=(1, 2))
-        self.nees[:, i] = _nees(Pd, diag, e)
+        # A shared P (1, n, n) broadcast over the runs: every per-run product sees the same matrix.
+        Pb = np.broadcast_to(Pd, (B,) + Pd.shape[1:]) if Pd.shape[0] != B else Pd
+        ep = np.take(e, self.perm, axis=1)
+        self.nees[:, i] = _nees(Pb, np.broadcast_to(diag, ep.shape), ep)
         if prep.problem.check_psd:
             d = np.sqrt(np.where(diag > 0, diag, 1.0))
             C = Pd / d[:, :, None] / d[:, None, :]
             finite = np.isfinite(C).all(axis=(1, 2))  # eigvalsh raises on NaN: a diverged run gets NaN
+            me = np.full(C.shape[0], np.nan)
             if finite.all():
-                self.min_eig[:, i] = np.linalg.eigvalsh(C)[:, 0]
+                me = np.linalg.eigvalsh(C)[:, 0]
             elif finite.any():
-                self.min_eig[finite, i] = np.linalg.eigvalsh(C[finite])[:, 0]
+                me[finite] = np.linalg.eigvalsh(C[finite])[:, 0]
+            self.min_eig[:, i] = me
         if prep.M_f is not None:
-            Mf, Mt = prep.M_f[i], prep.M_t[i]
+            Mf, Mt, Mfp = prep.M_f[i], prep.M_t[i], self.M_f[i]
             # Stacked per-run products: a run's numbers never depend on the batch it is in.
             self.q_error[:, i] = (np.matmul(Mf, xh[:, :, None]) - np.matmul(Mt, x_true[:, :, None]))[..., 0]
-            MPM = np.matmul(np.matmul(Mf, Pd), Mf.T)  # (B, q, q), per run
+            MPM = np.matmul(np.matmul(Mfp, Pd), Mfp.T)  # (B, q, q) or (1, q, q), per run
             self.q_sigma[:, i] = np.sqrt(np.clip(np.diagonal(MPM, axis1=1, axis2=2), 0.0, None))
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -70,7 +101,6 @@ class Recorder:
             "min_eig": self.min_eig, "asymmetry": self.asym,
             "q_error": self.q_error, "q_sigma_filter": self.q_sigma,
         }
-
 
 
 def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
@@ -85,12 +115,13 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
         Root seed; run i's streams derive from ``SeedSequence(seed, spawn_key=(i, stream))``.
     runs : sequence of int
     progress : callable(n_steps_done) or None
-        Called every few steps with the number of steps just done (times the batch size).
+        Called after every chunk of steps with the number of steps just done (times the batch size).
     trace : callable(dict) or None
         Called at every scalar update with step, measurement, channel, z, z_hat,
         H and x/P before and after (copies); for tests and debugging.
     """
     p = prep.problem
+    plan = prep.plan
     runs = [int(r) for r in runs]
     B = len(runs)
     fdt = prep.fdtype
@@ -105,80 +136,152 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
               for ne, nc in zip(prep.n_epochs, prep.n_channels, strict=True)]
     x_true = np.stack([prep.sqrtP0_truth @ g.standard_normal(n_t) for g in rng_x0])
     x_hat = np.zeros((B, n_f), dtype=fdt)
-    # C order, run-major: astype of the broadcast P0 would put the run axis innermost, and the
-    # per-run strides (so BLAS's code path, so the rounding) would depend on B.
-    P = np.empty((B, n_f, n_f), dtype=fdt)
-    P[...] = prep.P0_filt
-    work = np.empty_like(P, order="C")
-    rec = Recorder(prep, B)
-    prev_truth: list[np.ndarray | None] = [None] * len(p.measurements)
-    prev_filt: list[np.ndarray | None] = [None] * len(p.measurements)
-    prev_chans: list[set] = [set() for _ in p.measurements]
-    stale: list[set] = [set() for _ in p.measurements]  # channels reset since their last epoch
-    needs_prev = [bool(getattr(s.meas, "needs_previous", False)) for s in p.measurements]
+    # The covariance is the same in every run until the first update: one (1, n, n) copy till then.
+    # C order, run-major: the per-run strides (so BLAS's code path, so the rounding) never depend on B.
+    shared = B > 1 and plan.first_update > 1
+    prop = plan.prop
+    perm, iperm = prop.perm, prop.iperm  # P is kept in the propagation plan's state order
+    P = np.empty((1 if shared else B, n_f, n_f), dtype=fdt)
+    P[...] = prep.P0_filt[np.ix_(perm, perm)]
+    work = np.empty_like(P)
+    W = np.empty((P.shape[0], prop.g, n_f), dtype=fdt)
+    SS = np.empty((P.shape[0], prop.g, prop.g), dtype=fdt)
+    upd = ScalarUpdater(B, n_f, fdt)
+    rec = Recorder(prep, B, perm)
+    resets = {j: [(rs, np.take(iperm, rs.filt_idx)) for rs in lst] for j, lst in prep.resets.items()}
     rec.record(0, x_true, x_hat, P)
+    slots = p.measurements
+    prev_filt: list[np.ndarray | None] = [None] * len(slots)
+    sparse = [getattr(s.meas, "predict_sparse", None) for s in slots]
+    many = [getattr(s.meas, "synthesize_many", None) for s in slots]
+    sd = [math.sqrt(s.R_truth) for s in slots]
+    snap: dict[int, np.ndarray] = {}  # step -> truth state (B, n_t) at the steps the filter needs
+    want = set(plan.snapshots.tolist())
+    last_epoch: dict[int, int] = {}  # measurement -> step of its latest epoch (a delayed one's previous)
     normals = None
-    tick = 0
-    for j in range(1, prep.n_steps + 1):
-        c = (j - 1) % _NOISE_CHUNK
-        if c == 0:
-            nchunk = min(_NOISE_CHUNK, prep.n_steps - (j - 1))
-            normals = np.stack([g.standard_normal((nchunk, n_t)) for g in rng_w], axis=1)
-        x_true = _truth_step(x_true, prep.truth_disc, j - 1, normals[c])
-        x_hat = _propagate_x(x_hat, prep.filt_disc, j - 1)
-        _propagate_cov(P, prep.filt_disc, j - 1, work)
-        for rs in prep.resets.get(j, ()):
-            z = np.stack([g.standard_normal(len(rs.truth_idx)) for g in rng_e])
-            x_true[:, rs.truth_idx] = np.matmul(rs.truth_sqrtP0, z[:, :, None])[..., 0]  # per run
-            if rs.filt_idx.size:
-                x_hat[:, rs.filt_idx] = 0
-                P[:, rs.filt_idx, :] = 0
-                P[:, :, rs.filt_idx] = 0
-                P[:, rs.filt_idx[:, None], rs.filt_idx[None, :]] = rs.filt_P0
-            for m in range(len(p.measurements)):
-                stale[m].add(rs.channel)
-        epochs = prep.schedule.get(j)
-        if epochs:
-            for ep in epochs:
-                _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_filt,
-                              prev_chans, stale, needs_prev, j, trace)
-            np.add(P, np.swapaxes(P, 1, 2), out=work)  # in place: P keeps its C layout
-            np.multiply(work, 0.5, out=P)
-            for ep in epochs:
-                prev_truth[ep.slot] = x_true.copy()
-                prev_filt[ep.slot] = x_hat.copy()
-                prev_chans[ep.slot] = set(ep.channels)
-                stale[ep.slot] = set()
-        i = prep.out_index.get(j)
-        if i is not None:
-            rec.record(i, x_true, x_hat, P)
-        tick += 1
-        if progress is not None and (tick == 25 or j == prep.n_steps):
-            progress(tick * B)
-            tick = 0
+    j_done = 0  # last step simulated
+    needed = plan.needed
+    ni = 0
+    while j_done < prep.n_steps:
+        j1 = min(j_done + _STEP_CHUNK, prep.n_steps)
+        # 1. truth
+        for j in range(j_done + 1, j1 + 1):
+            c = (j - 1) % _NOISE_CHUNK
+            if c == 0:
+                nchunk = min(_NOISE_CHUNK, prep.n_steps - (j - 1))
+                normals = np.stack([g.standard_normal((nchunk, n_t)) for g in rng_w], axis=1)
+            x_true = _truth_step(x_true, prep.truth_disc, j - 1, normals[c])
+            for rs in prep.resets.get(j, ()):
+                z = np.stack([g.standard_normal(len(rs.truth_idx)) for g in rng_e])
+                x_true[:, rs.truth_idx] = np.matmul(rs.truth_sqrtP0, z[:, :, None])[..., 0]  # per run
+            if j in want:
+                snap[j] = x_true  # _truth_step returns a new array: no copy needed
+        # 2. truth measurements of the chunk, with noise
+        zs = _measurements(prep, plan, snap, j_done, j1, many, sd, vnoise)
+        # 3. filter
+        while ni < len(needed) and needed[ni] <= j1:
+            j = int(needed[ni])
+            if shared and j >= plan.first_update:
+                P = np.broadcast_to(P, (B, n_f, n_f)).copy()
+                work = np.empty_like(P)
+                W = np.empty((B, prop.g, n_f), dtype=fdt)
+                SS = np.empty((B, prop.g, prop.g), dtype=fdt)
+                shared = False
+            prop.propagate(P, x_hat, ni, W, SS)  # exactly symmetric
+            for rs, q in resets.get(j, ()):
+                if q.size:
+                    x_hat[:, rs.filt_idx] = 0
+                    P[:, q, :] = 0
+                    P[:, :, q] = 0
+                    P[:, q[:, None], q[None, :]] = rs.filt_P0
+            ups = plan.updates.get(j)
+            if ups:
+                for u in ups:
+                    for ch in u.channels:
+                        _update(prep, u, ch, zs[(j, u.ep.slot, ch)], x_hat, P, work, upd, prev_filt,
+                                sparse, j, trace, prop)
+                symmetrize(P, work)
+                for u in ups:
+                    prev_filt[u.ep.slot] = x_hat.copy()
+                    last_epoch[u.ep.slot] = j
+            i = prep.out_index.get(j)
+            if i is not None:
+                rec.record(i, snap[j], x_hat, P)
+            ni += 1
+        keep = set(last_epoch.values())
+        snap = {j: x for j, x in snap.items() if j in keep}
+        if progress is not None:
+            progress((j1 - j_done) * B)
+        j_done = j1
     return rec.arrays()
 
 
-def _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_filt, prev_chans, stale,
-                  needs_prev, j, trace) -> None:
-    slot = prep.problem.measurements[ep.slot]
-    meas = slot.meas
+def _measurements(prep, plan, snap, j0, j1, many, sd, vnoise) -> dict:
+    """Noisy truth measurements z (B,) of the updates at steps j0 < j <= j1, by (step, slot, channel)."""
+    slots = prep.problem.measurements
+    per_slot: dict[int, list] = {}
+    for j in range(j0 + 1, j1 + 1):
+        for u in plan.updates.get(j, ()):
+            for ch in u.channels:
+                per_slot.setdefault(u.ep.slot, []).append((j, u, ch))
+    out = {}
+    for m, items in per_slot.items():
+        meas = slots[m].meas
+        prev = [u.prev_step for _, u, _ in items]
+        if many[m] is not None:
+            # the truth at each epoch (and previous epoch) once, pairs pointing into it
+            steps = sorted({j for j, _, _ in items} | {q for q in prev if q is not None})
+            at = {q: i for i, q in enumerate(steps)}
+            X = np.stack([snap[q] for q in steps])
+            ks = np.array([u.ep.k for _, u, _ in items])
+            chs = np.array([ch for _, _, ch in items])
+            xi = np.array([at[j] for j, _, _ in items])
+            xpi = None if any(q is None for q in prev) else np.array([at[q] for q in prev])
+            zt = many[m](ks, chs, X, xi, None if xpi is None else X, xpi)
+        else:
+            zt = [np.asarray(meas.synthesize(u.ep.k, ch, snap[j], None if q is None else snap[q]), float)
+                  for (j, u, ch), q in zip(items, prev, strict=True)]
+        for e, (j, u, ch) in enumerate(items):
+            out[(j, m, ch)] = np.asarray(zt[e], dtype=np.float64) + sd[m] * vnoise[m][:, u.ep.epoch, ch]
+    return out
+
+
+def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, prop) -> None:
+    """One scalar update of measurement ``u.ep.slot``, channel ``ch`` (see :class:`ScalarUpdater`).
+
+    ``P`` is in the order of ``prop`` (:class:`~enrs.engine.kalman.PropagationPlan`), ``x_hat``
+    in the state order.
+    """
+    m = u.ep.slot
+    slot = prep.problem.measurements[m]
     fdt = prep.fdtype
-    sd = math.sqrt(slot.R_truth)
-    for ch in ep.channels:
-        if needs_prev[ep.slot] and (prev_truth[ep.slot] is None or ch not in prev_chans[ep.slot]
-                                    or ch in stale[ep.slot]):
-            continue  # a delayed measurement needs this channel at the previous epoch
-        zt = np.asarray(meas.synthesize(ep.k, ch, x_true, prev_truth[ep.slot]), dtype=np.float64)
-        z = zt + sd * vnoise[ep.slot][:, ep.epoch, ch]
-        z_hat, H = meas.predict(ep.k, ch, x_hat, prev_filt[ep.slot])
-        r = (np.asarray(z, dtype=fdt) - np.asarray(z_hat, dtype=fdt)).astype(fdt)
+    if sparse[m] is not None:
+        z_hat, cols, Hc = sparse[m](u.ep.k, ch, x_hat, prev_filt[m])
+        groups = [(slice(None), np.asarray(cols, dtype=np.intp), np.asarray(Hc, dtype=fdt))]
+    else:
+        z_hat, H = slot.meas.predict(u.ep.k, ch, x_hat, prev_filt[m])
         H = np.asarray(H, dtype=fdt)
-        if trace is not None:
-            info = {"step": j, "slot": ep.slot, "name": meas.name, "channel": ch, "z": z.copy(),
-                    "z_hat": np.asarray(z_hat, float).copy(), "H": H.copy(), "x_prior": x_hat.copy(),
-                    "P_prior": P.copy()}
-        joseph_scalar_update(x_hat, P, H, r, slot.R_filter, work)
-        if trace is not None:
-            info.update(x_post=x_hat.copy(), P_post=P.copy())
-            trace(info)
+        nonzero = H != 0
+        nz = np.flatnonzero(np.any(nonzero, axis=0))  # H rows are sparse: a few position/aiding states
+        if x_hat.shape[0] > 1 and not nonzero[:, nz].all():
+            # The runs' H have different zero patterns: each run over its own columns, as alone.
+            groups = [(slice(b, b + 1), np.flatnonzero(nonzero[b])) for b in range(x_hat.shape[0])]
+            groups = [(sl, c, np.take(H[sl], c, axis=1)) for sl, c in groups]
+        else:
+            groups = [(slice(None), nz, np.take(H, nz, axis=1))]
+    r = (np.asarray(z, dtype=fdt) - np.asarray(z_hat, dtype=fdt)).astype(fdt)
+    if trace is not None:
+        Hfull = np.zeros(x_hat.shape, dtype=fdt)
+        for sl, c, h in groups:
+            Hfull[sl, c] = h
+        info = {"step": j, "slot": m, "name": slot.meas.name, "channel": ch, "z": np.array(z, float),
+                "z_hat": np.asarray(z_hat, float).copy(), "H": Hfull, "x_prior": x_hat.copy(),
+                "P_prior": prop.to_states(P)}
+    groups = [(sl, np.take(prop.iperm, c), h) for sl, c, h in groups]  # columns of the internal P
+    if len(groups) == 1:
+        upd.update(x_hat, P, groups[0][1], groups[0][2], r, slot.R_filter, work, prop.iperm)
+    else:
+        upd.update_runs(x_hat, P, groups, r, slot.R_filter, work, prop.iperm)
+    if trace is not None:
+        info.update(x_post=x_hat.copy(), P_post=prop.to_states(P))
+        trace(info)

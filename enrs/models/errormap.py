@@ -33,7 +33,7 @@ import numpy as np
 
 from enrs.models.states import StateSet
 from enrs.scenario import earth
-from enrs.scenario.frames import C_nt, skew
+from enrs.scenario.frames import skew
 
 __all__ = [
     "INS_STATES",
@@ -43,9 +43,12 @@ __all__ = [
     "OUTPUT_NAMES",
     "OUTPUT_UNITS",
     "local_maps",
+    "local_maps_many",
     "user_error_maps",
+    "user_error_maps_many",
     "ecef_error_matrices",
     "output_matrix",
+    "output_matrices",
 ]
 
 #: The INS error states the maps use (names of the LN-93 registry, Table A.1 #1-10).
@@ -71,13 +74,91 @@ OUTPUT_UNITS = ("ft", "ft", "ft", "ft/s", "ft/s", "ft/s", "arcsec", "arcsec", "a
 _I = {n: i for i, n in enumerate(INS_STATES)}
 
 
-def _at(traj, k: int):
+def _samples(traj, ks) -> np.ndarray:
+    n = len(traj.t)
+    ks = np.asarray(ks)
+    if ks.dtype == bool or not np.issubdtype(ks.dtype, np.integer) or ks.ndim != 1:
+        raise IndexError(f"trajectory samples {ks!r} are not a 1-D array of integers")
+    if ks.size and not (-n <= ks.min() and ks.max() < n):
+        raise IndexError(f"trajectory sample outside 0..{n - 1}")
+    return ks.astype(np.intp)
+
+
+def _check_k(traj, k) -> int:
     n = len(traj.t)
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not -n <= int(k) < n:
         raise IndexError(f"trajectory sample {k!r} outside 0..{n - 1}")
-    k = int(k)
-    return (float(traj.lat[k]), float(traj.h[k]), float(traj.alpha[k]), np.asarray(traj.v_t[k], float),
-            np.asarray(traj.C_te[k], float))  # fmt: skip
+    return int(k)
+
+
+def _mul3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Stacked (K, 3, 3) @ (K, 3, m) as three elementwise products summed in a fixed order.
+
+    Elementwise, so sample k's numbers never depend on how many samples are computed together
+    (a stacked BLAS product may take another code path with the stack's layout).
+    """
+    return (A[:, :, 0, None] * B[:, None, 0, :] + A[:, :, 1, None] * B[:, None, 1, :]
+            + A[:, :, 2, None] * B[:, None, 2, :])
+
+
+def local_maps_many(traj, ks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`local_maps` at every sample of ``ks``: P (K, 3, 10), V (K, 3, 10), O (K, 9, 10).
+
+    Every sample's maps are computed elementwise over the stack, so they are bitwise those of
+    :func:`local_maps` at that sample alone.
+    """
+    ks = _samples(traj, ks)
+    K = ks.size
+    lat = np.asarray(traj.lat, float)[ks]
+    h = np.asarray(traj.h, float)[ks]
+    alpha = np.asarray(traj.alpha, float)[ks]
+    v_t = np.asarray(traj.v_t, float)[ks]
+    c_te = np.asarray(traj.C_te, float)[ks]
+    rn, re = earth.radii(lat)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    zero, one = np.zeros(K), np.ones(K)
+    # C_t^n = C_nt(alpha)^T (true -> ENU); C_n^e = C_t^e C_n^t (ENU -> ECEF)
+    c_tn = np.stack([np.stack([ca, -sa, zero], -1), np.stack([sa, ca, zero], -1),
+                     np.stack([zero, zero, one], -1)], -2)  # fmt: skip
+    c_ne = _mul3(c_te, np.swapaxes(c_tn, 1, 2))
+    dth = [_I["dtheta_x"], _I["dtheta_y"], _I["dtheta_z"]]
+    dv = [_I["dV_x"], _I["dV_y"], _I["dV_z"]]
+    phi = [_I["phi_x"], _I["phi_y"], _I["phi_z"]]
+
+    # dtheta resolved in ENU: rows E, N, U of C_t^n acting on (dtheta_x, dtheta_y, dtheta_z)
+    th_n = np.zeros((K, 3, 10))
+    th_n[:, :, dth] = c_tn
+    # ENU position error [(R_E+h) dtheta_N, -(R_N+h) dtheta_E, dh]
+    p_n = np.zeros((K, 3, 10))
+    p_n[:, 0] = (re + h)[:, None] * th_n[:, 1]
+    p_n[:, 1] = -(rn + h)[:, None] * th_n[:, 0]
+    p_n[:, 2, _I["dh"]] = 1.0
+    P = _mul3(c_ne, p_n)
+
+    # ECEF velocity error C_t^e (dV + dtheta x V) = C_t^e (dV - [V x] dtheta)
+    v_loc = np.zeros((K, 3, 10))
+    v_loc[:, :, dv] = np.eye(3)
+    v_loc[:, :, dth] = -skew(v_t)
+    V = _mul3(c_te, v_loc)
+
+    # wander-angle error: dtheta_U = dlon sin(lat) + dalpha and dlon cos(lat) = dtheta_N
+    dalpha = th_n[:, 2] - np.tan(lat)[:, None] * th_n[:, 1]
+    O = np.zeros((K, 9, 10))
+    O[:, 0] = p_n[:, 1]  # latitude error (R_N+h) dlat
+    O[:, 1] = p_n[:, 0]  # longitude error (R_E+h) cos(lat) dlon
+    O[:, 2] = p_n[:, 2]  # altitude error
+    # indicated ENU velocity C_t^n(alpha + dalpha) (V + dV): error C_t^n (dV + dalpha e_z x V)
+    ez_x_v = np.stack([-v_t[:, 1], v_t[:, 0], zero], -1)
+    v_n = np.zeros((K, 3, 10))
+    v_n[:, :, dv] = c_tn
+    v_n += _mul3(c_tn, ez_x_v[:, :, None])[:, :, 0, None] * dalpha[:, None, :]
+    O[:, 3:6] = v_n
+    # attitude error: C_b^n(indicated) = (I - [eps x]) C_b^n, eps = C_t^n phi - dalpha e_up
+    eps = np.zeros((K, 3, 10))
+    eps[:, :, phi] = c_tn
+    eps[:, 2] -= dalpha
+    O[:, 6:9] = eps * earth.ARCSEC_PER_RAD
+    return P, V, O
 
 
 def local_maps(traj, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,48 +173,15 @@ def local_maps(traj, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     O : ndarray (9, 10)
         INS error states -> the output quantities :data:`OUTPUT_NAMES` (see :func:`output_matrix`).
     """
-    lat, h, alpha, v_t, c_te = _at(traj, k)
-    rn, re = earth.radii(lat)
-    c_tn = C_nt(alpha).T  # true -> ENU
-    c_ne = c_te @ C_nt(alpha)  # ENU -> ECEF
-    dth = [_I["dtheta_x"], _I["dtheta_y"], _I["dtheta_z"]]
-    dv = [_I["dV_x"], _I["dV_y"], _I["dV_z"]]
-    phi = [_I["phi_x"], _I["phi_y"], _I["phi_z"]]
+    P, V, O = local_maps_many(traj, np.array([_check_k(traj, k)]))
+    return P[0], V[0], O[0]
 
-    # dtheta resolved in ENU: rows E, N, U of C_t^n acting on (dtheta_x, dtheta_y, dtheta_z)
-    th_n = np.zeros((3, 10))
-    th_n[:, dth] = c_tn
-    # ENU position error [(R_E+h) dtheta_N, -(R_N+h) dtheta_E, dh]
-    p_n = np.zeros((3, 10))
-    p_n[0] = (re + h) * th_n[1]
-    p_n[1] = -(rn + h) * th_n[0]
-    p_n[2, _I["dh"]] = 1.0
-    P = c_ne @ p_n
 
-    # ECEF velocity error C_t^e (dV + dtheta x V) = C_t^e (dV - [V x] dtheta)
-    v_loc = np.zeros((3, 10))
-    v_loc[:, dv] = np.eye(3)
-    v_loc[:, dth] = -skew(v_t)
-    V = c_te @ v_loc
-
-    # wander-angle error: dtheta_U = dlon sin(lat) + dalpha and dlon cos(lat) = dtheta_N
-    dalpha = th_n[2] - np.tan(lat) * th_n[1]
-    O = np.zeros((9, 10))
-    O[0] = p_n[1]  # latitude error (R_N+h) dlat
-    O[1] = p_n[0]  # longitude error (R_E+h) cos(lat) dlon
-    O[2] = p_n[2]  # altitude error
-    # indicated ENU velocity C_t^n(alpha + dalpha) (V + dV): error C_t^n (dV + dalpha e_z x V)
-    ez_x_v = np.array([-v_t[1], v_t[0], 0.0])
-    v_n = np.zeros((3, 10))
-    v_n[:, dv] = c_tn
-    v_n += np.outer(c_tn @ ez_x_v, dalpha)
-    O[3:6] = v_n
-    # attitude error: C_b^n(indicated) = (I - [eps x]) C_b^n, eps = C_t^n phi - dalpha e_up
-    eps = np.zeros((3, 10))
-    eps[:, phi] = c_tn
-    eps[2] -= dalpha
-    O[6:9] = eps * earth.ARCSEC_PER_RAD
-    return P, V, O
+def user_error_maps_many(traj, ks) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`user_error_maps` at every sample of ``ks``: (K, 3, 7) each."""
+    P, V, _ = local_maps_many(traj, ks)
+    src = [_I[n] for n in USER_STATES]
+    return P[:, :, src], V[:, :, src]
 
 
 def user_error_maps(traj, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +223,15 @@ def ecef_error_matrices(traj, k: int, states: StateSet) -> tuple[np.ndarray, np.
     return Mp, Mv
 
 
+def output_matrices(traj, ks, states: StateSet) -> np.ndarray:
+    """:func:`output_matrix` at every sample of ``ks``: (K, 9, n), bitwise the same per sample."""
+    _, _, O = local_maps_many(traj, ks)
+    cols = _columns(states, INS_STATES, "output_matrix")
+    out = np.zeros((O.shape[0], 9, len(states)))
+    out[:, :, cols] = O
+    return out
+
+
 def output_matrix(traj, k: int, states: StateSet) -> np.ndarray:
     """The nine output quantities as linear functions of the error vector over ``states``.
 
@@ -210,8 +267,9 @@ def output_matrix(traj, k: int, states: StateSet) -> np.ndarray:
     -------
     ndarray (9, n)
     """
-    _, _, O = local_maps(traj, k)
-    cols = _columns(states, INS_STATES, "output_matrix")
-    out = np.zeros((9, len(states)))
-    out[:, cols] = O
-    return out
+    return output_matrices(traj, np.array([_check_k(traj, k)]), states)[0]
+
+
+#: The stacked form, found by duck typing (``output_fn.stacked(traj, ks, states) -> (K, q, n)``):
+#: :func:`enrs.engine.prepare` builds all the output matrices of a run in one call.
+output_matrix.stacked = output_matrices

@@ -66,7 +66,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from enrs.models.errormap import USER_STATES, user_error_maps
+from enrs.models.errormap import USER_STATES, user_error_maps_many
 from enrs.models.states import StateSet
 
 __all__ = [
@@ -150,8 +150,25 @@ class ScenarioGeometry:
         """(Mp, Mv), each (3, 7) over :data:`enrs.models.errormap.USER_STATES`, cached per sample."""
         m = self._maps.get(k)
         if m is None:
-            m = self._maps[k] = user_error_maps(self.traj, k)
+            self.maps_many(np.array([k]))
+            m = self._maps[k]
         return m
+
+    def maps_many(self, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Mp, Mv) at the samples ``ks``, (K, 3, 7) each; computes the missing ones in one call.
+
+        A sample's maps are bitwise the same whether computed alone or with others
+        (:func:`enrs.models.errormap.user_error_maps_many` is elementwise over samples).
+        """
+        ks = [int(k) for k in ks]
+        missing = sorted({k for k in ks if k not in self._maps})
+        if missing:
+            Mp, Mv = user_error_maps_many(self.traj, np.array(missing))
+            for i, k in enumerate(missing):
+                self._maps[k] = (Mp[i], Mv[i])
+        if not ks:
+            return np.zeros((0, 3, len(USER_STATES))), np.zeros((0, 3, len(USER_STATES)))
+        return np.stack([self._maps[k][0] for k in ks]), np.stack([self._maps[k][1] for k in ks])
 
     # --- SVs ------------------------------------------------------------
     def sv(self, k: int, channel: int) -> tuple[np.ndarray, np.ndarray]:
@@ -165,6 +182,18 @@ class ScenarioGeometry:
             r, v = fn(k, channel)
             s = self._sv[key] = (np.asarray(r, float).reshape(3), np.asarray(v, float).reshape(3))
         return s
+
+    def sv_many(self, ks: np.ndarray, channel: int) -> tuple[np.ndarray, np.ndarray]:
+        """ECEF positions and velocities (K, 3) of the SV on ``channel`` at the samples ``ks``."""
+        sel = getattr(self.scenario, "selection", None)
+        r_sv, v_sv = getattr(sel, "r_sv", None), getattr(sel, "v_sv", None)
+        if r_sv is not None and v_sv is not None and hasattr(self.scenario, "sv_state"):
+            ks = np.asarray(ks, dtype=np.intp)
+            return np.asarray(r_sv, float)[ks, channel], np.asarray(v_sv, float)[ks, channel]
+        if len(ks) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        rv = [self.sv(int(k), channel) for k in ks]
+        return np.stack([r for r, _ in rv]), np.stack([v for _, v in rv])
 
     def same_sv(self, k0: int, k1: int, channel: int) -> bool:
         """Whether ``channel`` tracks one SV over samples k0..k1 (True when unknown)."""
@@ -260,8 +289,18 @@ def _as_runs(x, n: int, who: str) -> np.ndarray:
 
 
 def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of (runs, 3) with (runs, 3) or (3,), elementwise (per run, fixed order)."""
-    return a[:, 0] * b[..., 0] + a[:, 1] * b[..., 1] + a[:, 2] * b[..., 2]
+    """Row-wise dot product over the last axis (length 3), elementwise (per run, fixed order)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+class _MapTable:
+    """Linear maps of one (channel, layout) at a set of samples, stacked (see ``_build_maps``)."""
+
+    __slots__ = ("cols", "d", "w", "R0", "rdot0", "A", "B", "c", "L", "J")
+
+    def __init__(self, cols, d, w, R0, rdot0, A, B, c, L, J):
+        self.cols, self.d, self.w, self.R0, self.rdot0 = cols, d, w, R0, rdot0
+        self.A, self.B, self.c, self.L, self.J = A, B, c, L, J
 
 
 # ---------------------------------------------------------------------------
@@ -298,7 +337,7 @@ class _Measurement:
                 )
             self._sites = sites
         self._geo_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._lin_cache: dict[tuple[int, int, int], tuple] = {}
+        self._lin_cache: dict[tuple[int, int], dict[int, tuple[_MapTable, int]]] = {}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(R={self.R}, interval_s={self.interval_s})"
@@ -333,79 +372,160 @@ class _Measurement:
         return [ch for ch in range(self.n_channels) if vis(k, ch)]
 
     # --- the nonlinear function and its Jacobian ------------------------
-    def _linear_maps(self, k: int, ch: int, lay: _Layout):
-        """Per-(sample, channel, layout) linear maps over the columns the measurement uses, cached.
+    def _build_maps(self, ks: np.ndarray, ch: int, lay: _Layout) -> None:
+        """The linear maps of (``ks``, ``ch``, ``lay``), stacked over the samples, into the cache.
 
-        ``cols``: the state columns involved; ``A``: x[cols] -> e = dr_U - dX_site (3, m);
-        ``B``: x[cols] -> eps = dv_U (3, m); ``c``: x[cols] -> the sum of the scalar error terms,
-        so that h = f(d + A x, w + B x) - c x.
+        For each sample: ``cols``, the state columns involved (the same at every sample);
+        ``A``: x[cols] -> e = dr_U - dX_site (3, m); ``B``: x[cols] -> eps = dv_U (3, m);
+        ``c``: x[cols] -> the sum of the scalar error terms, so that
+        h = f(d + A x, w + B x) - c x; and the stacked forms ``L`` = [A^T, B^T, c] (m, 7) and
+        ``J`` = [A; B] (6, m) for per-run products. Everything is elementwise over the samples,
+        so a sample's maps are bitwise the same whether built alone or with others.
         """
-        key = (k, ch, id(lay))
-        m = self._lin_cache.get(key)
+        ks = np.asarray(ks, dtype=np.intp)
+        K = ks.size
+        Mp, Mv = self.geometry.maps_many(ks)
+        r_u = np.asarray(self.geometry.traj.r_ecef, float)[ks]
+        v_u = np.asarray(self.geometry.traj.v_ecef, float)[ks]
+        if self.kind == "transponder":
+            d, w = r_u - self._sites[ch], v_u - np.zeros(3)
+        else:
+            r_s, v_s = self.geometry.sv_many(ks, ch)
+            d, w = r_u - r_s, v_u - v_s
+        R0 = np.sqrt(_dot3(d, d))
+        rdot0 = _dot3(d, w) / R0
+        pos = [int(c) for c in lay.pos[ch]]
+        cols = list(dict.fromkeys([int(c) for c in lay.ins] + [c for c in pos if c >= 0]
+                                  + [c for c, _ in lay.terms[ch]]))  # fmt: skip
+        where = {c: i for i, c in enumerate(cols)}
+        n = len(cols)
+        A = np.zeros((K, 3, n))
+        B = np.zeros((K, 3, n))
+        c_vec = np.zeros((K, n))
+        ins = [where[int(c)] for c in lay.ins]
+        A[:, :, ins] = Mp
+        B[:, :, ins] = Mv
+        for axis, col in enumerate(pos):
+            if col >= 0:
+                A[:, axis, where[col]] -= 1.0
+        for col, kind in lay.terms[ch]:
+            c_vec[:, where[col]] += R0 if kind == "range" else 1.0
+        L = np.concatenate([np.swapaxes(A, 1, 2), np.swapaxes(B, 1, 2), c_vec[:, :, None]], axis=2)
+        J = np.ascontiguousarray(np.concatenate([A, B], axis=1))
+        table = _MapTable(np.array(cols, dtype=np.intp), d, w, R0, rdot0, A, B, c_vec, L, J)
+        cache = self._lin_cache.setdefault((ch, id(lay)), {})
+        for i, k in enumerate(ks.tolist()):
+            cache[k] = (table, i)
+
+    def _linear_maps(self, k: int, ch: int, lay: _Layout) -> tuple[_MapTable, int]:
+        """The cached maps of (``k``, ``ch``, ``lay``) as (table, row); built on first use."""
+        cache = self._lin_cache.get((ch, id(lay)))
+        m = None if cache is None else cache.get(k)
         if m is None:
-            d, w = self.relative(k, ch)
-            Mp, Mv = self.geometry.maps(k)
-            R0 = float(np.sqrt(d @ d))
-            pos = [int(c) for c in lay.pos[ch]]
-            cols = list(dict.fromkeys([int(c) for c in lay.ins] + [c for c in pos if c >= 0]
-                                      + [c for c, _ in lay.terms[ch]]))  # fmt: skip
-            where = {c: i for i, c in enumerate(cols)}
-            n = len(cols)
-            A = np.zeros((3, n))
-            B = np.zeros((3, n))
-            c_vec = np.zeros(n)
-            ins = [where[int(c)] for c in lay.ins]
-            A[:, ins] = Mp
-            B[:, ins] = Mv
-            for axis, col in enumerate(pos):
-                if col >= 0:
-                    A[axis, where[col]] -= 1.0
-            for col, kind in lay.terms[ch]:
-                c_vec[where[col]] += R0 if kind == "range" else 1.0
-            # Stacked forms for per-run products: x[cols] -> (e, eps, c.x), (g_e, g_eps) -> H[cols].
-            L = np.ascontiguousarray(np.hstack([A.T, B.T, c_vec[:, None]]))
-            J = np.ascontiguousarray(np.vstack([A, B]))
-            m = self._lin_cache[key] = (np.array(cols), d, w, R0, float(d @ w) / R0, A, B, c_vec, L, J)
+            self._build_maps(np.array([k]), ch, lay)
+            m = self._lin_cache[(ch, id(lay))][k]
         return m
 
-    def _evaluate(
-        self, k: int, ch: int, x: np.ndarray, lay: _Layout, jacobian: bool, rate: bool | None = None
-    ):
-        """h_k(x) (runs,) and, with ``jacobian``, H (runs, n) at the states ``x`` (runs, n).
+    def precompute(self, ks, channels) -> None:
+        """Build the linear maps of the (sample, channel) pairs a run will evaluate, in bulk.
+
+        Optional part of the Measurement contract (the engine calls it once per
+        configuration): the maps are the same for every run and for truth and filter, and
+        the same numbers as built on first use, one sample at a time.
+
+        Parameters
+        ----------
+        ks, channels : sequence of int
+            Trajectory samples and channel ids, pairwise.
+        """
+        ks = np.asarray(ks, dtype=np.intp)
+        channels = np.asarray(channels, dtype=np.intp)
+        for ch in np.unique(channels).tolist():
+            for lay in (self._truth, self._filt):
+                cache = self._lin_cache.get((ch, id(lay)), {})
+                todo = np.unique(ks[channels == ch])
+                todo = todo[[int(k) not in cache for k in todo]]
+                if todo.size:
+                    self._build_maps(todo, ch, lay)
+
+    def _nonlinear(self, lin, d, w, R0, rdot0, rate, jacobian, J, c):
+        """h and its Jacobian over ``cols`` from ``lin`` = x[cols] L, per run (shape (..., 7)).
 
         Every product is per run (a stack of vector-matrix products, or elementwise over the
         three ECEF axes), never a 2-D matrix product over the runs: BLAS rounds a 2-D product
         differently with the number of rows, and a run's numbers must not depend on its batch.
         """
-        rate = self.rate if rate is None else rate
-        cols, d, w, R0, rdot0, A, B, c, L, J = self._linear_maps(k, ch, lay)
-        # np.take, not x[:, cols]: fancy indexing lays the result out batch-innermost, so the
-        # per-run strides (and BLAS's code path) would depend on the number of runs.
-        lin = np.matmul(np.take(x, cols, axis=1)[:, None, :], L)[:, 0, :]
-        e = lin[:, 0:3]  # user position error minus site/SV position error, ECEF
-        xc = lin[:, 6]  # the scalar error terms (sign +)
+        e = lin[..., 0:3]  # user position error minus site/SV position error, ECEF
+        xc = lin[..., 6]  # the scalar error terms (sign +)
         de = d + e
         rho = np.sqrt(_dot3(de, de))
+        Hs = None
         if rate:
-            we = w + lin[:, 3:6]
+            we = w + lin[..., 3:6]
             S = _dot3(de, we)
             z = S / rho - rdot0 - xc
             if jacobian:
                 # d(S/R)/d(position) = (w + eps)/R - S (d + e)/R^3 (eqs. 4.19, 4.29 print R^(-3/2))
-                g = np.empty((x.shape[0], 1, 6))
-                g[:, 0, 0:3] = we / rho[:, None] - (S / rho**3)[:, None] * de
-                g[:, 0, 3:6] = de / rho[:, None]
-                Hs = np.matmul(g, J)[:, 0, :] - c
+                g = np.empty(lin.shape[:-1] + (1, 6))
+                g[..., 0, 0:3] = we / rho[..., None] - (S / rho**3)[..., None] * de
+                g[..., 0, 3:6] = de / rho[..., None]
+                Hs = np.matmul(g, J)[..., 0, :] - c
         else:
             # |d + e| - |d| written without cancellation: (2 d.e + e.e) / (|d + e| + |d|)
             z = (2.0 * _dot3(e, d) + _dot3(e, e)) / (rho + R0) - xc
             if jacobian:
-                Hs = np.matmul((de / rho[:, None])[:, None, :], A)[:, 0, :] - c
+                Hs = np.matmul((de / rho[..., None])[..., None, :], J[..., 0:3, :])[..., 0, :] - c
+        return z, Hs
+
+    def _evaluate(
+        self, k: int, ch: int, x: np.ndarray, lay: _Layout, jacobian: bool, rate: bool | None = None,
+        sparse: bool = False,
+    ):
+        """h_k(x) (runs,) and, with ``jacobian``, H (runs, n) at the states ``x`` (runs, n).
+
+        With ``sparse``, returns (z, cols, H[:, cols]) instead of (z, H).
+        """
+        rate = self.rate if rate is None else rate
+        t, i = self._linear_maps(k, ch, lay)
+        # np.take, not x[:, cols]: fancy indexing lays the result out batch-innermost, so the
+        # per-run strides (and BLAS's code path) would depend on the number of runs.
+        lin = np.matmul(np.take(x, t.cols, axis=1)[:, None, :], t.L[i])[:, 0, :]
+        z, Hs = self._nonlinear(lin, t.d[i], t.w[i], t.R0[i], t.rdot0[i], rate, jacobian, t.J[i], t.c[i])
         if not jacobian:
             return z, None
+        if sparse:
+            return z, t.cols, Hs
         H = np.zeros((x.shape[0], lay.n))
-        H[:, cols] = Hs
+        H[:, t.cols] = Hs
         return z, H
+
+    def _evaluate_many(self, ks: np.ndarray, ch: int, X: np.ndarray, lay: _Layout,
+                       rate: bool | None = None) -> np.ndarray:
+        """h at (``ks[e]``, ``ch``) for the states ``X[0][X[1][e]]`` ((S, runs, n), (E,)): (E, runs).
+
+        Pair e and run b get the numbers of ``_evaluate(ks[e], ch, X[e][b:b+1], ...)`` up to the
+        BLAS kernel of the per-pair product: each (e, b) is its own vector-matrix product.
+        """
+        rate = self.rate if rate is None else rate
+        cache = self._lin_cache.get((ch, id(lay)), {})
+        ks = np.asarray(ks, dtype=np.intp)
+        if not all(int(k) in cache for k in ks):
+            self.precompute(ks, np.full(ks.size, ch))
+            cache = self._lin_cache[(ch, id(lay))]
+        rows = [cache[int(k)] for k in ks]
+        t0 = rows[0][0]
+        if all(t is t0 for t, _ in rows):
+            idx = np.array([i for _, i in rows], dtype=np.intp)
+            L, d, w, R0, rdot0 = t0.L[idx], t0.d[idx], t0.w[idx], t0.R0[idx], t0.rdot0[idx]
+        else:
+            L, d, w, R0, rdot0 = (np.stack([getattr(t, a)[i] for t, i in rows])
+                                  for a in ("L", "d", "w", "R0", "rdot0"))  # fmt: skip
+        X, index = X
+        xs = np.take(np.take(X, t0.cols, axis=2), index, axis=0)
+        lin = np.matmul(xs[:, :, None, :], L[:, None, :, :])[:, :, 0, :]
+        z, _ = self._nonlinear(lin, d[:, None, :], w[:, None, :], R0[:, None], rdot0[:, None], rate, False,
+                               None, None)  # fmt: skip
+        return z
 
     @staticmethod
     def _term_sum(lay: _Layout, ch: int, x: np.ndarray, R0: float) -> np.ndarray:
@@ -429,6 +549,40 @@ class _Measurement:
         ch = self._check_channel(ch)
         x = _as_runs(x_filt, self._filt.n, self.name)
         return self._evaluate(k, ch, x, self._filt, jacobian=True)
+
+    def predict_sparse(self, k: int, ch: int, x_filt, x_filt_prev=None):
+        """:meth:`predict` with H over its structural columns: (z_hat (runs,), cols (m,), H[:, cols]).
+
+        Optional part of the Measurement contract: the engine's update then works on the few
+        columns a measurement touches; ``cols`` depends on the channel only, never on the values.
+        """
+        k = self.geometry.check_k(k)
+        ch = self._check_channel(ch)
+        x = _as_runs(x_filt, self._filt.n, self.name)
+        return self._evaluate(k, ch, x, self._filt, jacobian=True, sparse=True)
+
+    def synthesize_many(self, ks, channels, X, index, X_prev=None, index_prev=None) -> np.ndarray:
+        """:meth:`synthesize` for many (sample, channel) pairs at once: (E, runs).
+
+        Optional part of the Measurement contract. Pair e is sample ``ks[e]``, channel
+        ``channels[e]`` at the truth states ``X[index[e]]`` ((S, runs, n_truth); ``X_prev[index_prev[e]]``
+        at the previous epoch, for delta-range). Every pair and run is its own product, so a
+        run's numbers do not depend on the batch or on the other pairs.
+        """
+        ks = np.asarray(ks, dtype=np.intp)
+        channels = np.asarray(channels, dtype=np.intp)
+        index = np.asarray(index, dtype=np.intp)
+        X = np.asarray(X, dtype=np.float64)
+        out = np.empty((ks.size, X.shape[1]))
+        for ch in np.unique(channels).tolist():
+            e = np.flatnonzero(channels == ch)
+            xp = None if X_prev is None else (np.asarray(X_prev, dtype=np.float64),
+                                              np.asarray(index_prev, dtype=np.intp)[e])  # fmt: skip
+            out[e] = self._synthesize_channel(ks[e], self._check_channel(ch), (X, index[e]), xp)
+        return out
+
+    def _synthesize_channel(self, ks, ch, X, X_prev):
+        return self._evaluate_many(ks, ch, X, self._truth)
 
     def function(self, k: int, ch: int, x, which: str = "filter") -> np.ndarray:
         """The nonlinear function h_k(x) over the ``"filter"`` or ``"truth"`` states (for tests)."""
@@ -560,6 +714,31 @@ class DGPSDeltaRange(_Measurement):
         if kp < 0 or kp >= k:
             raise ValueError(f"{self.name}: no previous epoch before sample {k} (t = {traj.t[k]!r} s)")
         return kp
+
+    def precompute(self, ks, channels) -> None:
+        """As :meth:`_Measurement.precompute`, with the truth pseudorange at both epochs."""
+        super().precompute(ks, channels)
+        if self.needs_previous:
+            ks = np.asarray(ks, dtype=np.intp)
+            prev = np.array([self.previous_sample(int(k)) if k > 0 else 0 for k in ks], dtype=np.intp)
+            self._pr.precompute(np.concatenate([ks, prev]), np.concatenate([channels, channels]))
+
+    def _synthesize_channel(self, ks, ch, X, X_prev):
+        if self.delta_range_model == "instantaneous":
+            return super()._synthesize_channel(ks, ch, X, X_prev)
+        if X_prev is None:
+            raise ValueError(
+                f"{self.name} ({self.delta_range_model} model) needs the truth states at the previous epoch"
+            )
+        if self.delta_range_model == "mixed":
+            return np.stack([self.synthesize(int(k), ch, X[0][X[1][e]], X_prev[0][X_prev[1][e]])
+                             for e, k in enumerate(ks)])
+        t = np.asarray(self.geometry.traj.t, float)
+        kp = np.array([self.previous_sample(int(k)) for k in ks], dtype=np.intp)
+        T = (t[ks] - t[kp])[:, None]
+        g_now = self._pr._evaluate_many(ks, ch, X, self._pr._truth)
+        g_prev = self._pr._evaluate_many(kp, ch, X_prev, self._pr._truth)
+        return (g_now - g_prev) / T
 
     def synthesize(self, k: int, ch: int, x_truth, x_truth_prev=None) -> np.ndarray:
         if self.delta_range_model == "instantaneous":
