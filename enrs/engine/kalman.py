@@ -124,9 +124,15 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
     if B > 1 and np.count_nonzero(positive) != B * keep.size:
         # Runs disagree on which states have variance: each run over its own states, as alone.
         return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
-    d = np.sqrt(np.take(diag, keep, axis=1))
-    C = np.take(np.take(P, keep, axis=1), keep, axis=2) / d[:, :, None] / d[:, None, :]
-    en = np.take(e, keep, axis=1) / d
+    if keep.size == P.shape[-1]:  # every state: no gathers
+        d = np.sqrt(diag)
+        C = P / d[:, :, None]
+        en = e / d
+    else:
+        d = np.sqrt(np.take(diag, keep, axis=1))
+        C = np.take(np.take(P, keep, axis=1), keep, axis=2) / d[:, :, None]
+        en = np.take(e, keep, axis=1) / d
+    C /= d[:, None, :]
     try:
         sol = np.linalg.solve(C, en[:, :, None])
     except np.linalg.LinAlgError:
@@ -248,16 +254,24 @@ class PropagationPlan:
         self.interval = {int(j): i for i, j in enumerate(ends)}
         comps = [(b, _Composite(b, starts, lengths)) for b in disc]
         dtype = disc[0].phi.dtype if disc else np.float64
-        # dense rows (off-diagonal entries at some interval) and the columns they read
+        # dense rows (off-diagonal entries at some interval), the columns they read, correlated noise
         dense = np.zeros(n, dtype=bool)
         feeds = np.zeros(n, dtype=bool)
+        qcoupled = np.zeros(n, dtype=bool)
         for b, cp in comps:
             nb = b.sl.stop - b.sl.start
             off = cp.phi * (1 - np.eye(nb, dtype=cp.phi.dtype)) != 0
             rows = off.any(axis=(0, 2))
             dense[b.sl] = rows
             feeds[b.sl] = (cp.phi[:, rows, :] != 0).any(axis=(0, 1)) & ~rows
-        S, D1, D2 = np.flatnonzero(dense), np.flatnonzero(feeds), np.flatnonzero(~dense & ~feeds)
+            qcoupled[b.sl] = (cp.q * (1 - np.eye(nb, dtype=cp.q.dtype)) != 0).any(axis=(0, 2))
+        diag = ~dense
+        # D1 (feeding S) right after S; within D1 and D2 the states with correlated noise first,
+        # so that Qd's off-diagonal part on D is one leading square block
+        S = np.flatnonzero(dense)
+        D1 = np.concatenate([np.flatnonzero(feeds & qcoupled), np.flatnonzero(feeds & ~qcoupled)])
+        rest = diag & ~feeds
+        D2 = np.concatenate([np.flatnonzero(rest & qcoupled), np.flatnonzero(rest & ~qcoupled)])
         self.perm = np.concatenate([S, D1, D2]).astype(np.intp)
         self.iperm = np.argsort(self.perm).astype(np.intp)
         g, c = len(S), len(S) + len(D1)
@@ -268,6 +282,7 @@ class PropagationPlan:
         self.q_SS = np.zeros((N, g, g), dtype=dtype)
         q_SD = np.zeros((N, g, n - g), dtype=dtype)
         self.q_D = np.zeros((N, n - g), dtype=dtype)
+        q_DD = np.zeros((N, n - g, n - g), dtype=dtype) if qcoupled[diag].any() else None
         for b, cp in comps:
             idx = np.arange(b.sl.start, b.sl.stop)
             pos = self.iperm[idx]
@@ -279,10 +294,18 @@ class PropagationPlan:
                 self.q_SS[:, pos[rs][:, None], pos[rs][None, :]] = q[:, rs][:, :, rs]
                 q_SD[:, pos[rs][:, None], pos[~rs][None, :] - g] = q[:, rs][:, :, ~rs]
             qdd = q[:, ~rs][:, :, ~rs]
-            if np.any(qdd * (1 - np.eye(qdd.shape[1])) != 0):
-                raise ValueError("Qd couples two diagonal states of Phi: the propagation plan cannot")
+            if q_DD is not None:
+                q_DD[:, (pos[~rs] - g)[:, None], (pos[~rs] - g)[None, :]] = qdd
             phi_D[:, pos[~rs] - g] = np.diagonal(phi[:, ~rs][:, :, ~rs], axis1=1, axis2=2)
             self.q_D[:, pos[~rs] - g] = np.diagonal(qdd, axis1=1, axis2=2)
+        # Qd on D: a dense leading block where noises correlate (van Loan leaves round-off-sized
+        # terms between uncoupled noisy states too), the diagonal elsewhere
+        self.qdd = 0
+        if q_DD is not None:
+            nzd = np.flatnonzero((q_DD * (1 - np.eye(n - g, dtype=dtype)) != 0).any(axis=(0, 1)))
+            self.qdd = int(nzd[-1]) + 1 if nzd.size else 0
+            self.q_DD = np.ascontiguousarray(q_DD[:, :self.qdd, :self.qdd])
+            self.q_D[:, :self.qdd] = 0.0
         # Q[S, D] is nonzero only on the first qd columns of D (noisy states that feed the core)
         nzc = np.flatnonzero((q_SD != 0).any(axis=(0, 1)))
         self.qd = int(nzc[-1]) + 1 if nzc.size else 0
@@ -293,6 +316,8 @@ class PropagationPlan:
         self.outer_D = np.einsum("ui,uj->uij", uniq, uniq).astype(dtype)  # phi_i phi_j == phi_j phi_i
         # x in the original order: Phi restricted to what x needs, per interval (dense rows, diagonal)
         self.flops = np.full(N, 2.0 * g * c * n + 2.0 * g * c * g + g * (n - g) + (n - g) ** 2)
+        #: id(cols) -> (cols, internal positions): the columns a measurement reports, mapped once
+        self.positions: dict[int, tuple] = {}
 
     def to_internal(self, P: np.ndarray) -> np.ndarray:
         """P (B, n, n) in the state order -> the internal order (a new C-ordered array)."""
@@ -324,7 +349,9 @@ class PropagationPlan:
             np.copyto(P[:, g:, :g], np.swapaxes(P[:, :g, g:], 1, 2))
             xn[:, :g] = np.matmul(phS, xp[:, :c, None])[..., 0]
         np.multiply(P[:, g:, g:], self.outer_D[self.idx_D[i]], out=P[:, g:, g:])
-        _diagonal_view(P, g, self.n)[...] += self.q_D[i]
+        if self.qdd:
+            P[:, g:g + self.qdd, g:g + self.qdd] += self.q_DD[i]
+        _diagonal_view(P, g + self.qdd, self.n)[...] += self.q_D[i, self.qdd:]
         np.multiply(xp[:, g:], phD, out=xn[:, g:])
         x[...] = np.take(xn, self.iperm, axis=1)
 
@@ -350,12 +377,12 @@ class ScalarUpdater:
     """Sequential scalar Joseph updates (:func:`joseph_scalar_update`) with H given on its columns.
 
     ``update(x, P, cols, h, r, R)`` takes H as its values ``h`` (B, m) on the state columns
-    ``cols`` (the structural nonzeros a measurement reports, the same in every run), so no
-    scan of a full H row and no batch-wide choice of columns is needed. Buffers for the
-    rank-2 factors are allocated once per block. Each update is applied to P at once: an
-    update deferred over the epoch (P_0 + sum of rank-2 terms) would leave the large prior
-    entries (a 3e5-ft clock prior) in every later product, and its round-off on the small
-    posterior entries was measured 500 times that of the sequential form.
+    ``cols`` (the structural nonzeros a measurement reports, the same in every run), so no scan
+    of a full H row and no batch-wide choice of columns is needed; buffers for the rank-2
+    factors are allocated once per block. Each update is applied to P at once. Deferring a
+    step's updates (P_0 + sum of rank-2 factors, one pass over P per step) was tried: no faster
+    at 25 runs of 48 states, and 100 times the round-off where a huge prior (the 3e5-ft clock
+    bias sigma) is cut at the first epoch.
     """
 
     def __init__(self, B: int, n: int, dtype):
@@ -384,16 +411,18 @@ def _joseph_cols(x, P, cols, h, r, R, work, left, right, iperm=None):
     """The update of :func:`joseph_scalar_update` over the columns ``cols`` (per-run products).
 
     ``P`` may be in a permuted order: ``cols`` are then its (permuted) positions, and ``iperm``
-    maps the gain back to the state order of ``x``.
+    maps the gain back to the state order of ``x``. Written as P+ = P - [k, u - k s] [u; k^T]
+    with u and k computed straight into the right factor.
     """
-    u = np.matmul(h[:, None, :], np.take(P, cols, axis=1))[:, 0, :]  # h^T P = (P h)^T, P symmetric
-    s = np.matmul(np.take(u, cols, axis=1)[:, None, :], h[:, :, None])[:, 0, 0] + P.dtype.type(R)
-    k = u / s[:, None]
+    u = right[:, 0:1, :]
+    k = right[:, 1, :]
+    np.matmul(h[:, None, :], np.take(P, cols, axis=1), out=u)  # h^T P = (P h)^T, P symmetric
+    s = np.matmul(np.take(u, cols, axis=2), h[:, :, None])[:, 0, 0] + P.dtype.type(R)
+    np.divide(u[:, 0, :], s[:, None], out=k)
     x += (k if iperm is None else np.take(k, iperm, axis=1)) * r[:, None]
-    np.negative(k, out=left[:, :, 0])
-    np.subtract(k * s[:, None], u, out=left[:, :, 1])
-    right[:, 0] = u
-    right[:, 1] = k
+    np.copyto(left[:, :, 0], k)
+    np.multiply(k, s[:, None], out=left[:, :, 1])
+    np.subtract(u[:, 0, :], left[:, :, 1], out=left[:, :, 1])
     np.matmul(left, right, out=work)
-    P += work
+    P -= work
     return s

@@ -257,6 +257,14 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
     fdt = prep.fdtype
     if sparse[m] is not None:
         z_hat, cols, Hc = sparse[m](u.ep.k, ch, x_hat, prev_filt[m])
+        if trace is None:
+            # the common path: H on the measurement's own columns, their internal positions cached
+            pos = prop.positions.get(id(cols))
+            if pos is None or pos[0] is not cols:
+                pos = prop.positions[id(cols)] = (cols, np.take(prop.iperm, np.asarray(cols, dtype=np.intp)))
+            r = z - z_hat if fdt is np.float64 else (np.asarray(z, fdt) - np.asarray(z_hat, fdt)).astype(fdt)
+            upd.update(x_hat, P, pos[1], np.asarray(Hc, dtype=fdt), r, slot.R_filter, work, prop.iperm)
+            return
         groups = [(slice(None), np.asarray(cols, dtype=np.intp), np.asarray(Hc, dtype=fdt))]
     else:
         z_hat, H = slot.meas.predict(u.ep.k, ch, x_hat, prev_filt[m])

@@ -288,6 +288,11 @@ def _as_runs(x, n: int, who: str) -> np.ndarray:
     return x
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-run dot product over the last axis: a stack of (1, 3) by (3, 1) products (one BLAS dot each)."""
+    return np.matmul(a[..., None, :], b[..., :, None])[..., 0, 0]
+
+
 def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise dot product over the last axis (length 3), elementwise (per run, fixed order)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
@@ -458,21 +463,22 @@ class _Measurement:
         e = lin[..., 0:3]  # user position error minus site/SV position error, ECEF
         xc = lin[..., 6]  # the scalar error terms (sign +)
         de = d + e
-        rho = np.sqrt(_dot3(de, de))
+        rho = np.sqrt(_dot(de, de))
         Hs = None
         if rate:
             we = w + lin[..., 3:6]
-            S = _dot3(de, we)
+            S = _dot(de, we)
             z = S / rho - rdot0 - xc
             if jacobian:
                 # d(S/R)/d(position) = (w + eps)/R - S (d + e)/R^3 (eqs. 4.19, 4.29 print R^(-3/2))
                 g = np.empty(lin.shape[:-1] + (1, 6))
-                g[..., 0, 0:3] = we / rho[..., None] - (S / rho**3)[..., None] * de
-                g[..., 0, 3:6] = de / rho[..., None]
+                np.divide(de, rho[..., None], out=g[..., 0, 3:6])
+                np.subtract(we, (S / rho)[..., None] * g[..., 0, 3:6], out=g[..., 0, 0:3])
+                g[..., 0, 0:3] /= rho[..., None]
                 Hs = np.matmul(g, J)[..., 0, :] - c
         else:
-            # |d + e| - |d| written without cancellation: (2 d.e + e.e) / (|d + e| + |d|)
-            z = (2.0 * _dot3(e, d) + _dot3(e, e)) / (rho + R0) - xc
+            # |d + e| - |d| written without cancellation: e.(2 d + e) / (|d + e| + |d|)
+            z = _dot(e, de + d) / (rho + R0) - xc
             if jacobian:
                 Hs = np.matmul((de / rho[..., None])[..., None, :], J[..., 0:3, :])[..., 0, :] - c
         return z, Hs
