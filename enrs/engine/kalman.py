@@ -169,10 +169,14 @@ def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool
 
 
 class _Composite:
-    """One block's composite Phi and Qd over the intervals: ``mats[idx[i]]`` is interval i's."""
+    """One block's composite Phi and Qd over the intervals: entry ``idx[i]`` is interval i's.
+
+    A diagonal block keeps vectors ``phi``, ``q`` (U, nb); the others matrices (U, nb, nb).
+    """
 
     def __init__(self, b, starts: np.ndarray, lengths: np.ndarray):
         nb = b.sl.stop - b.sl.start
+        self.diag = bool(b.diag)
         if b.varying:
             st, ln, self.idx = starts, lengths, np.arange(len(starts))
 
@@ -183,6 +187,7 @@ class _Composite:
                 return b.q[t].astype(np.float64)
         else:  # one composite per distinct interval length
             ln, self.idx = np.unique(lengths, return_inverse=True)
+            self.idx = self.idx.reshape(-1)
             st = np.zeros(ln.size, dtype=np.intp)
             phi0, q0 = b.phi.astype(np.float64), b.q.astype(np.float64)
 
@@ -192,19 +197,26 @@ class _Composite:
             def q_at(t):
                 return np.broadcast_to(q0, (len(t), nb, nb))
         # composites in double (one-step intervals stay bitwise the step's), used in the filter's precision
-        if b.diag:
-            phi, q = _composite(lambda t: np.diagonal(phi_at(t), axis1=1, axis2=2),
-                                lambda t: np.diagonal(q_at(t), axis1=1, axis2=2), st, ln, True)
-            eye = np.eye(nb)
-            self.phi, self.q = phi[:, :, None] * eye, q[:, :, None] * eye
+        if self.diag:
+            self.phi, self.q = _composite(lambda t: np.diagonal(phi_at(t), axis1=1, axis2=2),
+                                          lambda t: np.diagonal(q_at(t), axis1=1, axis2=2), st, ln, True)
         else:
             self.phi, self.q = _composite(phi_at, q_at, st, ln, False)
         self.phi = self.phi.astype(b.phi.dtype)
         self.q = self.q.astype(b.phi.dtype)
+        if self.diag:
+            self.rows = self.feeds = self.qcoupled = np.zeros(nb, dtype=bool)
+        else:
+            off = ~np.eye(nb, dtype=bool)
+            self.rows = (self.phi[:, off].reshape(-1, nb, nb - 1) != 0).any(axis=(0, 2))
+            self.feeds = (self.phi[:, self.rows, :] != 0).any(axis=(0, 1)) & ~self.rows
+            self.qcoupled = (self.q[:, off].reshape(-1, nb, nb - 1) != 0).any(axis=(0, 2))
 
-    def full(self, a: np.ndarray) -> np.ndarray:
-        """``a`` (per stored composite) expanded to one entry per interval."""
-        return a[self.idx]
+    def diagonals(self) -> tuple[np.ndarray, np.ndarray]:
+        """The diagonals of Phi and Qd (U, nb)."""
+        if self.diag:
+            return self.phi, self.q
+        return np.diagonal(self.phi, axis1=1, axis2=2), np.diagonal(self.q, axis1=1, axis2=2)
 
 
 class PropagationPlan:
@@ -225,7 +237,8 @@ class PropagationPlan:
     * ``P[S, S] = W[:, :c] Phi[S, :c]^T`` (symmetrized, g x g), ``P[S, D] = W[:, D] phi``,
       ``P[D, S] = P[S, D]^T``;
     * ``P[D, D] *= phi phi^T`` elementwise (one stored outer product per distinct phi);
-    * plus the composite Qd, whose D x D part is diagonal (independent noises of uncoupled states).
+    * plus the composite Qd: dense on S and S x D, diagonal on D but for a leading block of
+      correlated noises (``qdd`` states).
 
     The result is exactly symmetric, and for the 128-state filter the matrix products cover 14
     of 128 rows. A composite keeps the structure (a product of such matrices has diagonal rows
@@ -259,53 +272,48 @@ class PropagationPlan:
         feeds = np.zeros(n, dtype=bool)
         qcoupled = np.zeros(n, dtype=bool)
         for b, cp in comps:
-            nb = b.sl.stop - b.sl.start
-            off = cp.phi * (1 - np.eye(nb, dtype=cp.phi.dtype)) != 0
-            rows = off.any(axis=(0, 2))
-            dense[b.sl] = rows
-            feeds[b.sl] = (cp.phi[:, rows, :] != 0).any(axis=(0, 1)) & ~rows
-            qcoupled[b.sl] = (cp.q * (1 - np.eye(nb, dtype=cp.q.dtype)) != 0).any(axis=(0, 2))
-        diag = ~dense
+            dense[b.sl], feeds[b.sl], qcoupled[b.sl] = cp.rows, cp.feeds, cp.qcoupled & ~cp.rows
         # D1 (feeding S) right after S; within D1 and D2 the states with correlated noise first,
         # so that Qd's off-diagonal part on D is one leading square block
+        rest = ~dense & ~feeds
         S = np.flatnonzero(dense)
         D1 = np.concatenate([np.flatnonzero(feeds & qcoupled), np.flatnonzero(feeds & ~qcoupled)])
-        rest = diag & ~feeds
         D2 = np.concatenate([np.flatnonzero(rest & qcoupled), np.flatnonzero(rest & ~qcoupled)])
         self.perm = np.concatenate([S, D1, D2]).astype(np.intp)
         self.iperm = np.argsort(self.perm).astype(np.intp)
         g, c = len(S), len(S) + len(D1)
         self.g, self.c = g, c
-        # the dense rows' Phi over the permuted columns :c, and the diagonal of Phi on D, per interval
+        qc_pos = self.iperm[np.flatnonzero(qcoupled)] - g
+        self.qdd = int(qc_pos.max()) + 1 if qc_pos.size else 0
+        # the dense rows' Phi over the permuted columns :c, the diagonal of Phi on D, and Qd, per interval
         self.phi_S = np.zeros((N, g, c), dtype=dtype)
         phi_D = np.empty((N, n - g), dtype=np.float64)
         self.q_SS = np.zeros((N, g, g), dtype=dtype)
         q_SD = np.zeros((N, g, n - g), dtype=dtype)
         self.q_D = np.zeros((N, n - g), dtype=dtype)
-        q_DD = np.zeros((N, n - g, n - g), dtype=dtype) if qcoupled[diag].any() else None
+        self.q_DD = np.zeros((N, self.qdd, self.qdd), dtype=dtype)
         for b, cp in comps:
-            idx = np.arange(b.sl.start, b.sl.stop)
-            pos = self.iperm[idx]
-            rs = pos < g  # the block's dense rows, at permuted rows pos[rs]
-            phi, q = cp.full(cp.phi), cp.full(cp.q)
+            pos = self.iperm[np.arange(b.sl.start, b.sl.stop)]
+            rs = pos < g  # the block's dense rows, at internal rows pos[rs]
+            ds = ~rs
+            pd = pos[ds] - g  # the block's diagonal rows, at internal D positions pd
+            dphi, dq = cp.diagonals()
+            phi_D[:, pd] = dphi[:, ds][cp.idx]
+            self.q_D[:, pd] = dq[:, ds][cp.idx]
+            if cp.diag:
+                continue
+            keep = pos < c
             if rs.any():
-                keep = pos < c
-                self.phi_S[:, pos[rs][:, None], pos[keep][None, :]] = phi[:, rs][:, :, keep]
-                self.q_SS[:, pos[rs][:, None], pos[rs][None, :]] = q[:, rs][:, :, rs]
-                q_SD[:, pos[rs][:, None], pos[~rs][None, :] - g] = q[:, rs][:, :, ~rs]
-            qdd = q[:, ~rs][:, :, ~rs]
-            if q_DD is not None:
-                q_DD[:, (pos[~rs] - g)[:, None], (pos[~rs] - g)[None, :]] = qdd
-            phi_D[:, pos[~rs] - g] = np.diagonal(phi[:, ~rs][:, :, ~rs], axis1=1, axis2=2)
-            self.q_D[:, pos[~rs] - g] = np.diagonal(qdd, axis1=1, axis2=2)
-        # Qd on D: a dense leading block where noises correlate (van Loan leaves round-off-sized
-        # terms between uncoupled noisy states too), the diagonal elsewhere
-        self.qdd = 0
-        if q_DD is not None:
-            nzd = np.flatnonzero((q_DD * (1 - np.eye(n - g, dtype=dtype)) != 0).any(axis=(0, 1)))
-            self.qdd = int(nzd[-1]) + 1 if nzd.size else 0
-            self.q_DD = np.ascontiguousarray(q_DD[:, :self.qdd, :self.qdd])
-            self.q_D[:, :self.qdd] = 0.0
+                self.phi_S[:, pos[rs][:, None], pos[keep][None, :]] = cp.phi[:, rs][:, :, keep][cp.idx]
+                self.q_SS[:, pos[rs][:, None], pos[rs][None, :]] = cp.q[:, rs][:, :, rs][cp.idx]
+                q_SD[:, pos[rs][:, None], pd[None, :]] = cp.q[:, rs][:, :, ds][cp.idx]
+            inq = pd < self.qdd
+            if inq.any():
+                sel = np.flatnonzero(ds)[inq]
+                self.q_DD[:, pd[inq][:, None], pd[inq][None, :]] = cp.q[:, sel][:, :, sel][cp.idx]
+        # Qd on D: the leading qdd x qdd block dense (van Loan also leaves round-off-sized terms
+        # between uncoupled noisy states), the diagonal elsewhere
+        self.q_D[:, :self.qdd] = 0.0
         # Q[S, D] is nonzero only on the first qd columns of D (noisy states that feed the core)
         nzc = np.flatnonzero((q_SD != 0).any(axis=(0, 1)))
         self.qd = int(nzc[-1]) + 1 if nzc.size else 0
@@ -314,7 +322,6 @@ class PropagationPlan:
         self.idx_D = self.idx_D.reshape(-1)
         self.phi_D = uniq.astype(dtype)[self.idx_D] if N else np.zeros((0, n - g), dtype)
         self.outer_D = np.einsum("ui,uj->uij", uniq, uniq).astype(dtype)  # phi_i phi_j == phi_j phi_i
-        # x in the original order: Phi restricted to what x needs, per interval (dense rows, diagonal)
         self.flops = np.full(N, 2.0 * g * c * n + 2.0 * g * c * g + g * (n - g) + (n - g) ** 2)
         #: id(cols) -> (cols, internal positions): the columns a measurement reports, mapped once
         self.positions: dict[int, tuple] = {}
