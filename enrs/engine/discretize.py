@@ -13,6 +13,12 @@ keeps a Markov state's stationary variance q / (2 beta) independent of dt.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import weakref
+from collections import OrderedDict
+from pathlib import Path
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -76,10 +82,98 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np
 # Along a trajectory: Phi_k, Qd_k for every propagation step (added for the LN-93 model)
 # ---------------------------------------------------------------------------
 
-__all__ += ["van_loan_batch", "step_indices", "discretize_along", "clear_cache"]
+__all__ += ["van_loan_batch", "step_indices", "discretize_along", "clear_cache", "set_disk_cache",
+            "disk_cache", "cached_array"]
 
-_CACHE: dict = {}
-_CACHE_MAX = 4  # (Phi, Qd) of a 93-state model at 1 s over 2 h is about 1 GB: keep few
+#: In-memory cache: key -> (model, Phi, Qd), least recently used first, within a byte budget
+#: ((Phi, Qd) of the 41-state INS over 2 h at 2 s is 97 MB, of the 93-state 500 MB).
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_BYTES = 2_000_000_000
+_DISK: dict = {"dir": None, "salt": None}
+_TRAJ_DIGEST: dict = {}
+
+
+def set_disk_cache(directory, salt: str | None) -> None:
+    """Keep discretizations on disk under ``directory``, keyed by ``salt`` and their inputs.
+
+    ``salt`` must change whenever the code or data that computes a model's F and Qc changes
+    (the study layer passes the digest of the result-computing code,
+    ``enrs.study.version.MODEL_VERSION``); the rest of the key comes from the inputs
+    themselves: the model's ``cache_key()``, the trajectory's arrays, the step, the hold and
+    this module's source. ``directory=None`` turns the disk cache off (the default). Files are
+    written atomically, read memory-mapped (read-only, shared by forked workers).
+    """
+    _DISK["dir"] = None if directory is None else Path(directory)
+    _DISK["salt"] = None if directory is None else str(salt)
+
+
+def disk_cache() -> tuple[Path | None, str | None]:
+    """The disk cache directory and salt of :func:`set_disk_cache` (None, None when off)."""
+    return _DISK["dir"], _DISK["salt"]
+
+
+def _traj_digest(traj) -> str:
+    """Digest of every array of a trajectory (computed once per object)."""
+    hit = _TRAJ_DIGEST.get(id(traj))
+    if hit is not None and hit[0]() is traj:
+        return hit[1]
+    h = hashlib.sha256()
+    fields = vars(traj) if hasattr(traj, "__dict__") else {}
+    for name in sorted(fields):
+        v = fields[name]
+        if isinstance(v, np.ndarray):
+            h.update(name.encode())
+            h.update(str(v.dtype).encode() + str(v.shape).encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+        elif isinstance(v, (str, int, float)):
+            h.update(f"{name}={v!r}".encode())
+    digest = h.hexdigest()
+    try:
+        _TRAJ_DIGEST[id(traj)] = (weakref.ref(traj), digest)
+    except TypeError:  # not weak-referenceable: no memo
+        pass
+    return digest
+
+
+def _disk_key(key) -> str | None:
+    """The file-name key of an in-memory key (None when the disk cache is off)."""
+    directory, salt = _DISK["dir"], _DISK["salt"]
+    if directory is None or key[0][0] == "id":
+        return None
+    h = hashlib.sha256()
+    h.update(salt.encode())
+    h.update(Path(__file__).read_bytes())
+    h.update(repr(key).encode())
+    return h.hexdigest()[:32]
+
+
+def cached_array(name: str, key: str | None, compute):
+    """``compute()`` (a dict of arrays), kept on disk as ``<dir>/<key>/<name>.npy`` when ``key``.
+
+    Returns the dict with read-only arrays (memory-mapped when read from disk).
+    """
+    directory = _DISK["dir"]
+    if key is None or directory is None:
+        return compute()
+    base = directory / key
+    files = {n: base / f"{name}.{n}.npy" for n in ("phi", "qd", "sqrt")}
+    done = base / f"{name}.done"
+    if done.exists():
+        try:
+            return {n: np.load(f, mmap_mode="r") for n, f in files.items() if f.exists()}
+        except (OSError, ValueError):
+            pass  # unreadable: recompute
+    out = compute()
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        for n, a in out.items():
+            tmp = base / f".{name}.{n}.{os.getpid()}.tmp.npy"
+            np.save(tmp, np.asarray(a))
+            os.replace(tmp, files[n])
+        done.touch()
+    except OSError:
+        pass  # a read-only or full disk only costs the cache
+    return out
 
 
 def van_loan_batch(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -216,7 +310,7 @@ def _step_means(model, traj, ks, stride):
 
 
 def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: int = 512,
-                     hold: str = "mean", blas_threads: int | None = 1):
+                     hold: str = "mean", blas_threads: int | None = 1, workers: int = 1):
     """Phi and Qd of ``model`` for every ``dt_step`` propagation step along ``traj``.
 
     Computed once per (model, trajectory, step) and cached (read-only arrays), so every
@@ -244,6 +338,13 @@ def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: 
         How F and Qc are held constant over a step (see above).
     blas_threads : int or None
         OpenBLAS threads while computing (restored afterwards); ``None`` leaves them alone.
+    workers : int
+        Forked processes sharing the chunks (the numbers do not depend on it).
+
+    Notes
+    -----
+    Cached in memory (least recently used dropped beyond 2 GB) and, after
+    :func:`set_disk_cache`, on disk.
 
     Returns
     -------
@@ -259,30 +360,134 @@ def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: 
     t = np.asarray(traj.t)
     key = (mkey, getattr(traj, "name", ""), len(t), float(t[0]), float(t[-1]), float(dt_step), hold)
     if cache and key in _CACHE and (mkey[0] != "id" or _CACHE[key][0] is model):
+        _CACHE.move_to_end(key)
         return _CACHE[key][1:]
-    n = len(model.states)
-    Phi = np.empty((len(ks), n, n))
-    Qd = np.empty((len(ks), n, n))
     if hold == "mean":  # bound the samples held at once to about 4 * chunk
         chunk = max(1, min(chunk, (4 * chunk) // (stride + 1)))
-    with _blas_threads(blas_threads):
-        for s in range(0, len(ks), chunk):
-            sl = slice(s, min(len(ks), s + chunk))
-            if hold == "start":
-                F, Q = _histories(model, traj, ks[sl])
-            else:
-                F, Q = _step_means(model, traj, ks[sl], stride)
-            Phi[sl], Qd[sl] = _discretize_chunk(F, Q, dt_step)
+
+    def compute():
+        n = len(model.states)
+        Phi = np.empty((len(ks), n, n))
+        Qd = np.empty((len(ks), n, n))
+        starts = list(range(0, len(ks), chunk))
+        with _blas_threads(blas_threads):
+            for s0, (ph, qd) in zip(starts, _map_chunks(model, traj, ks, stride, chunk, hold, dt_step, starts,
+                                                        workers), strict=True):
+                Phi[s0:s0 + len(ph)], Qd[s0:s0 + len(ph)] = ph, qd
+        return {"phi": Phi, "qd": Qd}
+
+    dkey = _disk_key(key + (_traj_digest(traj),)) if cache else None
+    out = cached_array("disc", dkey, compute)
+    Phi, Qd = out["phi"], out["qd"]
     Phi.setflags(write=False)
     Qd.setflags(write=False)
+    _DKEYS[id(Qd)] = (weakref.ref(Qd) if Qd.base is None else (lambda q=Qd: q), dkey)
     if cache:
-        while len(_CACHE) >= _CACHE_MAX:
-            _CACHE.pop(next(iter(_CACHE)))
         # the model itself is kept so that an id()-keyed entry can never match a new object
         _CACHE[key] = (model, Phi, Qd)
+        _CACHE.move_to_end(key)
+        while len(_CACHE) > 1 and sum(a.nbytes for _, *arrs in _CACHE.values() for a in arrs) > _CACHE_BYTES:
+            _CACHE.popitem(last=False)
     return Phi, Qd
 
 
+def _chunk(model, traj, ks, stride, chunk, hold, dt_step, s0):
+    sl = slice(s0, min(len(ks), s0 + chunk))
+    if hold == "start":
+        F, Q = _histories(model, traj, ks[sl])
+    else:
+        F, Q = _step_means(model, traj, ks[sl], stride)
+    return _discretize_chunk(F, Q, dt_step)
+
+
+_WORK: dict = {}
+_DKEYS: dict = {}  # id(Qd) -> (reference, disk key) of the stacks discretize_along returned
+_SQRT: OrderedDict = OrderedDict()
+
+
+def sqrt_along(Qd: np.ndarray, first: int, count: int, workers: int = 1) -> np.ndarray:
+    """``psd_sqrt(Qd[first:first + count])`` of a stack from :func:`discretize_along`, cached.
+
+    In memory (a few entries) and, with the disk cache on, beside the discretization. The
+    square root draws the truth's process noise, so it is always the same computation:
+    :func:`enrs.engine.problem.psd_sqrt` matrix by matrix (an eigendecomposition each), split
+    over ``workers`` forked processes without changing a number.
+    """
+    from enrs.engine.problem import psd_sqrt
+
+    ref = _DKEYS.get(id(Qd))
+    dkey = ref[1] if ref is not None and ref[0]() is Qd else None
+    mkey = (id(Qd), int(first), int(count))
+    hit = _SQRT.get(mkey)
+    if hit is not None and hit[0] is Qd:
+        _SQRT.move_to_end(mkey)
+        return hit[1]
+    part = Qd[first:first + count]
+
+    def compute():
+        if workers <= 1 or count < 2:
+            with _blas_threads(1):
+                return {"sqrt": psd_sqrt(part)}
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        bounds = np.linspace(0, count, workers + 1).astype(int)
+        _WORK["sqrt"] = part
+        try:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as ex:
+                pieces = list(ex.map(_sqrt_worker, zip(bounds[:-1], bounds[1:], strict=True)))
+        finally:
+            _WORK.clear()
+        return {"sqrt": np.concatenate(pieces)}
+
+    S = cached_array(f"sqrt-{first}-{count}", dkey, compute)["sqrt"]
+    S.setflags(write=False)
+    _SQRT[mkey] = (Qd, S)
+    while len(_SQRT) > 3:
+        _SQRT.popitem(last=False)
+    return S
+
+
+def _sqrt_worker(bounds):
+    from enrs.engine.problem import psd_sqrt
+
+    a, b = bounds
+    with _blas_threads(1):
+        return psd_sqrt(_WORK["sqrt"][a:b])
+
+
+def _chunk_worker(starts):
+    with _blas_threads(1):
+        return [_chunk(*_WORK["args"], s0) for s0 in starts]
+
+
+def _map_chunks(model, traj, ks, stride, chunk, hold, dt_step, starts, workers):
+    """The chunks' (Phi, Qd), in order; over ``workers`` forked processes when > 1.
+
+    Every matrix is computed alone (per-matrix exponentials), so the split changes no number.
+    """
+    args = (model, traj, ks, stride, chunk, hold, dt_step)
+    if workers is None or workers <= 1 or len(starts) < 2:
+        for s0 in starts:
+            yield _chunk(*args, s0)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    parts = [starts[i::workers] for i in range(workers)]
+    _WORK["args"] = args
+    try:
+        with ProcessPoolExecutor(max_workers=len(parts), mp_context=mp.get_context("fork")) as ex:
+            results = list(ex.map(_chunk_worker, parts))
+    finally:
+        _WORK.clear()
+    by_start = {s0: r for part, res in zip(parts, results, strict=True)
+                for s0, r in zip(part, res, strict=True)}
+    for s0 in starts:
+        yield by_start[s0]
+
+
 def clear_cache() -> None:
-    """Drop every cached (Phi, Qd)."""
+    """Drop every (Phi, Qd) cached in memory (the disk cache stays)."""
     _CACHE.clear()
+    _SQRT.clear()

@@ -236,7 +236,8 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
 
 def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCarloResult:
     t_start = _time.perf_counter()
-    prep = problem if isinstance(problem, Prepared) else prepare(problem)
+    prep = problem if isinstance(problem, Prepared) else prepare(problem, workers=workers)
+    _ = prep.plan  # built once here, inherited by the forked workers
     t_prep = _time.perf_counter() - t_start
     ids = list(range(int(runs))) if run_ids is None else [int(r) for r in run_ids]
     workers = max(1, min(int(workers), len(ids)))

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from enrs.engine.discretize import discretize, discretize_along, step_indices
+from enrs.engine.discretize import discretize, discretize_along, sqrt_along, step_indices
 from enrs.engine.kalman import PropagationPlan
 from enrs.engine.problem import Problem, _check_psd, psd_sqrt
 from enrs.engine.threads import blas_threads
@@ -58,7 +58,8 @@ def _blocks(model) -> list[tuple[slice, Any]]:
     return [(slice(0, len(model.states)), model)]
 
 
-def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtype) -> list[_BlockDisc]:
+def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtype,
+                      workers: int = 1) -> list[_BlockDisc]:
     """Phi and Qd (or sqrt Qd) of each diagonal block of ``model`` over the propagation grid.
 
     Time-invariant blocks are discretized once; time-varying ones (the INS) for every step
@@ -74,13 +75,17 @@ def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtyp
             F0 = np.asarray(block.F(traj, k0), float)
             phi, qd = discretize(F0, np.asarray(block.Qc(traj, k0), float), dt)
         else:
-            Phi_all, Qd_all = discretize_along(block, traj, dt)  # cached per model, profile, step
+            # cached per model, profile and step (and on disk after discretize.set_disk_cache)
+            Phi_all, Qd_all = discretize_along(block, traj, dt, workers=workers)
             first = int(np.searchsorted(step_indices(traj, dt), k0))
             if first + len(ks) > len(Phi_all):
                 raise ValueError(f"{block.states.label}: the trajectory is too short for {len(ks)} steps "
                                  f"of {dt} s")
             phi, qd = Phi_all[first:first + len(ks)], Qd_all[first:first + len(ks)]
-        q = psd_sqrt(qd) if sqrt_q else qd
+            if sqrt_q:
+                q = sqrt_along(Qd_all, first, len(ks), workers)
+        if not (sqrt_q and not block.time_invariant):
+            q = psd_sqrt(qd) if sqrt_q else qd
         nb = phi.shape[-1]
         eye = np.eye(nb, dtype=bool)
         diag = not (phi[..., ~eye].any() or q[..., ~eye].any())
@@ -140,7 +145,7 @@ class _Reset:
 class Prepared:
     """Everything shared by the runs of one problem (built once, read-only)."""
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem, workers: int = 1):
         p = problem
         self.problem = p
         traj = p.traj
@@ -155,8 +160,8 @@ class Prepared:
         self.fdtype = np.float32 if p.precision == "float32" else np.float64
         # Discretization: truth keeps sqrt(Qd) for sampling; filter keeps Qd (its own F and tuned Qc).
         ks = self.k_grid[:-1] if self.n_steps else self.k_grid[:1]
-        self.truth_disc = _discretize_model(p.truth, traj, ks, p.dt, True, np.float64)
-        self.filt_disc = _discretize_model(p.filt, traj, ks, p.dt, False, self.fdtype)
+        self.truth_disc = _discretize_model(p.truth, traj, ks, p.dt, True, np.float64, workers)
+        self.filt_disc = _discretize_model(p.filt, traj, ks, p.dt, False, self.fdtype, workers)
         self.n_t = len(p.truth.states)
         self.n_f = len(p.filt.states)
         self.map = p.truth.states.map_to(p.filt.states)
@@ -321,7 +326,10 @@ class RunPlan:
         self.prop = PropagationPlan(prep.filt_disc, prep.n_f, self.needed) if n else None
 
 
-def prepare(problem: Problem) -> Prepared:
-    """Discretize and schedule ``problem`` once (see :class:`Prepared`)."""
+def prepare(problem: Problem, workers: int = 1) -> Prepared:
+    """Discretize and schedule ``problem`` once (see :class:`Prepared`).
+
+    ``workers`` forked processes share the discretization (the numbers do not depend on it).
+    """
     with blas_threads(1):
-        return Prepared(problem)
+        return Prepared(problem, workers)
