@@ -4,12 +4,22 @@
 sample k: the aircraft state (``scenario.traj``), the ECEF state of the SV on each of the 4
 channels (``sv_state``), which slot a channel tracks (``slot``), the SV-change events, and
 the transponder positions and visibility.
+
+A build takes a few seconds (the profile's integration, the SV selection at every sample), so
+it is cached in the process and on disk: ``data/cache/scenarios/<key>.pickle``, the key a
+digest of everything the build reads (the profile name and step, this package's source, the
+profile, constellation and transponder files, the NumPy version). Set ``ENRS_CACHE_DIR`` to
+put the cache elsewhere, or to ``off`` to build every time.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import os
+import pickle
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -17,7 +27,7 @@ from enrs.scenario.constellation import SelectionHistory, SVEvent, load_constell
 from enrs.scenario.profiles import Trajectory, build_profile
 from enrs.scenario.transponders import Transponders, load_transponders
 
-__all__ = ["Scenario", "build_scenario"]
+__all__ = ["Scenario", "build_scenario", "cache_dir"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,9 +89,56 @@ def build_scenario(profile_name: str, dt: float = 0.1) -> Scenario:
     return _build_scenario_cached(str(profile_name), float(dt))
 
 
+_ROOT = Path(__file__).resolve().parents[2]
+
+
+def cache_dir() -> Path | None:
+    """The on-disk scenario cache (``$ENRS_CACHE_DIR/scenarios``, default ``data/cache/scenarios``)."""
+    env = os.environ.get("ENRS_CACHE_DIR")
+    if env is not None and env.strip().lower() in ("", "0", "off", "none"):
+        return None
+    return (Path(env) if env else _ROOT / "data" / "cache") / "scenarios"
+
+
+def _key(profile_name: str, dt: float) -> str:
+    """Digest of every input of a build: the arguments, the package's source and its data files."""
+    h = hashlib.sha256(f"{profile_name}|{dt!r}|numpy {np.__version__}".encode())
+    data = _ROOT / "data"
+    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
+    files += sorted((data / "profiles").glob("*.yaml"))
+    files += [data / "gps_constellation.csv", data / "transponders.csv"]
+    for f in files:
+        h.update(f.name.encode())
+        h.update(f.read_bytes() if f.exists() else b"")
+    return h.hexdigest()[:32]
+
+
 @functools.lru_cache(maxsize=8)
 def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
+    directory = cache_dir()
+    path = None if directory is None else directory / f"{profile_name}-{_key(profile_name, dt)}.pickle"
+    if path is not None and path.exists():
+        try:
+            with open(path, "rb") as fh:
+                sc = pickle.load(fh)
+            sc.transponder_visible.setflags(write=False)
+            return sc
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError):
+            pass  # unreadable or from other code: build again
     traj = build_profile(profile_name, dt)
     sel = select(traj, load_constellation())
     tp = load_transponders()
-    return Scenario(profile_name, traj, sel, tp, tp.visible(traj.r_ecef))
+    sc = Scenario(profile_name, traj, sel, tp, tp.visible(traj.r_ecef))
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as fh:
+                pickle.dump(sc, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the whole new one
+            for old in path.parent.glob(f"{profile_name}-*.pickle"):  # builds of older code
+                if old != path:
+                    old.unlink(missing_ok=True)
+        except OSError:
+            pass  # a read-only or full disk only costs the cache
+    return sc
