@@ -15,7 +15,7 @@ import os
 import time as _time
 import warnings
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -182,6 +182,19 @@ def filter_health(arrays: dict, times: np.ndarray, precision: str = "float64",
 
 _SHARED: dict[str, Any] = {}
 
+#: A block's covariance stack and its scratch copy should stay in a core's L2 cache (2 MB here):
+#: every scalar update sweeps them. Larger batches only amortize Python overhead further.
+_BLOCK_BYTES = 1_000_000
+_BLOCK_RUNS = (8, 64)
+
+
+def _blocks(ids: list[int], n_f: int, workers: int) -> list[list[int]]:
+    """The runs in blocks: at most ``_BLOCK_RUNS[1]`` and about ``_BLOCK_BYTES`` of P each, and
+    at least one block per worker. A run's numbers do not depend on its block."""
+    size = int(np.clip(_BLOCK_BYTES // (16 * max(n_f, 1) ** 2), *_BLOCK_RUNS))
+    n_blocks = max(workers, -(-len(ids) // size))
+    return [list(a) for a in np.array_split(np.asarray(ids, dtype=int), n_blocks) if len(a)]
+
 
 def _worker(seed: int, runs: list[int]) -> dict[str, np.ndarray]:
     prep = _SHARED["prep"]
@@ -247,31 +260,43 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
         from tqdm.auto import tqdm
 
         bar = tqdm(total=total, desc=prep.problem.name, unit="run-step", leave=False)
+    blocks = _blocks(ids, prep.n_f, workers)
+    arrays: dict[str, np.ndarray] = {}
+
+    def store(lo: int, out: dict) -> None:
+        for k, a in out.items():
+            if k not in arrays:
+                arrays[k] = np.empty((len(ids),) + a.shape[1:], dtype=a.dtype)
+            arrays[k][lo:lo + len(a)] = a
+
+    starts = np.cumsum([0] + [len(b) for b in blocks])
     if workers == 1:
-        out = simulate_block(prep, seed, ids, progress=(bar.update if bar is not None else None))
-        blocks = [out]
+        tick = bar.update if bar is not None else None
+        for lo, block in zip(starts, blocks, strict=False):
+            store(int(lo), simulate_block(prep, seed, block, progress=tick))
     else:
         ctx = mp.get_context("fork")
         counter = ctx.Value("q", 0)
         _SHARED["prep"] = prep
         _SHARED["counter"] = counter
-        parts = [list(a) for a in np.array_split(np.asarray(ids), workers) if len(a)]
         try:
-            with ProcessPoolExecutor(max_workers=len(parts), mp_context=ctx) as ex:
-                futs = [ex.submit(_worker, int(seed), part) for part in parts]
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+                futs = {ex.submit(_worker, int(seed), block): int(lo)
+                        for lo, block in zip(starts, blocks, strict=False)}
+                pending = set(futs)
                 done_shown = 0
-                while not all(f.done() for f in futs):
-                    _time.sleep(0.2)
+                while pending:
+                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        store(futs[f], f.result())  # gathered as they finish: one block in flight each
                     if bar is not None:
                         v = counter.value
                         bar.update(v - done_shown)
                         done_shown = v
-                blocks = [f.result() for f in futs]
         finally:
             _SHARED.clear()
     if bar is not None:
         bar.close()
-    arrays = {k: np.concatenate([b[k] for b in blocks], axis=0) for k in blocks[0]}
     p = prep.problem
     health, messages = filter_health(arrays, prep.out_times, p.precision, p.name)
     for msg in messages:

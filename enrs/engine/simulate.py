@@ -162,6 +162,7 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     j_done = 0  # last step simulated
     needed = plan.needed
     ni = 0
+    asym = False  # P updated since it was last made symmetric
     while j_done < prep.n_steps:
         j1 = min(j_done + _STEP_CHUNK, prep.n_steps)
         # 1. truth
@@ -200,12 +201,18 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                     for ch in u.channels:
                         _update(prep, u, ch, zs[(j, u.ep.slot, ch)], x_hat, P, work, upd, prev_filt,
                                 sparse, j, trace, prop)
-                symmetrize(P, work)
+                asym = True
                 for u in ups:
                     prev_filt[u.ep.slot] = x_hat.copy()
                     last_epoch[u.ep.slot] = j
             i = prep.out_index.get(j)
             if i is not None:
+                if asym:
+                    # A rank-2 update is not bitwise symmetric. The next propagation rebuilds the
+                    # S rows and columns symmetric from P's rows, so P is made exactly symmetric
+                    # only where it is recorded (the asymmetry in between stays at round-off).
+                    symmetrize(P, work)
+                    asym = False
                 rec.record(i, snap[j], x_hat, P)
             ni += 1
         keep = set(last_epoch.values())
