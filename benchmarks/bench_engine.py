@@ -1,18 +1,33 @@
-"""Engine benchmark: seconds per configuration, and the speed ratio against filterpy.
+"""Engine benchmark: the five speed targets of issue 12, each printed with its measured value.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_engine.py                     # all twelve, thesis run counts
-    .venv/bin/python benchmarks/bench_engine.py --runs 2 --configs 22-DGPS-P 48-ENRS
-    .venv/bin/python benchmarks/bench_engine.py --workers 2 --json bench.json
+    .venv/bin/python benchmarks/bench_engine.py              # everything (about 10 min on 2 cores)
+    .venv/bin/python benchmarks/bench_engine.py --quick      # a smoke test: short spans, few runs
+    .venv/bin/python benchmarks/bench_engine.py --only 3 4   # the filterpy ratio and the propagation rate
+    .venv/bin/python benchmarks/bench_engine.py --json bench.json
 
-For each configuration: scenario build (cached per profile and process), problem build,
-preparation (discretization of the truth and filter models along the profile, schedule),
-and the Monte Carlo itself. Then the Appendix C comparison (10 free-inertial runs of the
-93- and of the 41-state INS), and, in the same process, one run of the 48-state filter
-(48-ENRS) through a loop built on filterpy's ``ExtendedKalmanFilter`` (same Phi, Qd, the
-same measurement objects, truth simulated alongside) against the engine's per-run time
-on the same problem: the ratio, not the absolute speed, is the portable number.
+Targets (each measured here, never in a timed test; the machine's load average is printed
+beside them, since absolute times on a shared machine are only as good as its idleness):
+
+1. The whole thesis program: the twelve configurations at the thesis' run counts over their
+   2-hour profiles, plus Appendix C (10 free-inertial runs each of the 93- and the 41-state
+   INS), two worker processes, in a fresh process: *cold* (empty scenario and
+   discretization caches) <= 30 s, *warm* (caches filled by the cold pass) <= 15 s. Every
+   Monte Carlo is computed (the results store is not used); a table row is formed for each.
+2. A 1,000-run Monte Carlo of 48-ENRS over the 2-hour profile on two workers <= 60 s, peak
+   memory < 4 GB (this process plus its workers' peaks).
+3. Per run >= 20 times faster than a loop on filterpy's ``ExtendedKalmanFilter`` (same Phi, Qd,
+   measurement objects, truth simulated alongside) on 48-ENRS, the engine simulating the
+   thesis' 25 runs as one batch; both timed in this process, alternately, best of three.
+4. Covariance propagation within 2x of the dense matmul rate for its block sizes: the
+   propagation over the whole run (the engine's composite transitions in its dense-first state
+   order, :class:`enrs.engine.kalman.PropagationPlan`) timed alone, its work counted as the
+   dense block products of the per-step form (4 nb^2 n per non-diagonal block of size nb, per
+   step) and set beside the rate np.matmul reaches on stacks of those very products.
+5. Rebuild costs the caches remove (``make book`` and ``make test`` themselves are not run
+   here): a scenario built vs loaded from its on-disk cache, a configuration's discretization
+   computed vs loaded, in fresh processes.
 """
 
 from __future__ import annotations
@@ -20,38 +35,176 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from enrs import engine
-from enrs.engine import stats
-from enrs.study import config, problem, results
+ROOT = Path(__file__).resolve().parents[1]
+TARGETS = {
+    1: "thesis program cold <= 30 s, warm <= 15 s (2 cores)",
+    2: "1,000 runs of 48-ENRS <= 60 s, peak memory < 4 GB (2 cores)",
+    3: "per run >= 20x faster than the filterpy EKF loop (48-ENRS)",
+    4: "covariance propagation within 2x of the dense matmul rate",
+    5: "scenario and discretization caches cut the per-kernel rebuild",
+}
 
 
-def bench_config(name: str, runs: int | None, duration: float | None, workers: int) -> dict:
+def _load() -> str:
+    return "load average {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
+
+
+def _cpu_seconds() -> float:
+    me, ch = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
+def _subprocess(phase: str, cache_dir: Path | None, *extra: str) -> dict:
+    """Run one phase of this script in a fresh interpreter; its last stdout line is JSON."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env["ENRS_CACHE_DIR"] = str(cache_dir) if cache_dir is not None else "off"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--phase", phase, *extra]
+    t = time.perf_counter()
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t
+    if res.returncode != 0:
+        raise RuntimeError(f"phase {phase} failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}")
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    out["process_wall_s"] = wall
+    return out
+
+
+def _configure_caches() -> None:
+    """Disk caches as the book would use them: under $ENRS_CACHE_DIR, keyed by the code digest."""
+    from enrs.engine import discretize
+    from enrs.study.version import MODEL_VERSION
+
+    d = os.environ.get("ENRS_CACHE_DIR", "off")
+    discretize.set_disk_cache(None if d == "off" else Path(d) / "discretization", MODEL_VERSION)
+
+
+# ---------------------------------------------------------------------------
+# Phases (each in its own process)
+# ---------------------------------------------------------------------------
+def phase_program(runs: int | None, duration: float | None, workers: int) -> dict:
+    """Target 1: the twelve configurations and Appendix C, with per-configuration timings."""
+    t_all = time.perf_counter()
+    cpu0 = _cpu_seconds()
+    _configure_caches()
+    from enrs import engine
+    from enrs.engine import stats
     from enrs.scenario.build import build_scenario
+    from enrs.study import config, inscompare, problem, results
 
-    cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
-    t0 = time.perf_counter()
-    sc = build_scenario(cfg.profile)
-    t1 = time.perf_counter()
-    prob = problem.build_problem(cfg, scenario=sc)
-    prep = engine.prepare(prob)
-    t2 = time.perf_counter()
-    mc = engine.run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, workers=workers)
-    t3 = time.perf_counter()
-    row = stats.table_row(results.to_dataset(mc, cfg)) if cfg.runs > 1 else {}
+    rows = []
+    for name in config.list_configs():
+        cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
+        t0 = time.perf_counter()
+        sc = build_scenario(cfg.profile)
+        t1 = time.perf_counter()
+        prep = engine.prepare(problem.build_problem(cfg, scenario=sc), workers=workers)
+        _ = prep.plan
+        t2 = time.perf_counter()
+        mc = engine.run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, workers=workers)
+        row = stats.table_row(results.to_dataset(mc, cfg))
+        t3 = time.perf_counter()
+        rows.append(
+            {
+                "config": name,
+                "n_truth": prep.n_t,
+                "n_filter": prep.n_f,
+                "runs": cfg.runs,
+                "updates_per_run": prep.n_updates,
+                "scenario_s": t1 - t0,
+                "prepare_s": t2 - t1,
+                "run_s": t3 - t2,
+                "table": row,
+            }
+        )
+    runs_c = runs or 10  # Appendix C: a 10-run Monte Carlo of each model
+    for n_states in (93, 41):
+        t0 = time.perf_counter()
+        mc = inscompare.run_free_mc(
+            inscompare.free_model(n_states), runs=runs_c, duration=duration, workers=workers
+        )
+        rows.append(
+            {
+                "config": f"C-{n_states}-free",
+                "runs": runs_c,
+                "run_s": time.perf_counter() - t0,
+                "prepare_s": mc.info["prepare_seconds"],
+            }
+        )
     return {
-        "config": name, "n_truth": prep.n_t, "n_filter": prep.n_f, "runs": cfg.runs,
-        "updates_per_run": prep.n_updates, "scenario_s": t1 - t0, "prepare_s": t2 - t1,
-        "run_s": t3 - t2, "per_run_s": (t3 - t2) / cfg.runs, "table": row,
+        "rows": rows,
+        "total_s": time.perf_counter() - t_all,
+        "cpu_s": _cpu_seconds() - cpu0,
+        "load": _load(),
     }
 
 
-def filterpy_loop(prep: engine.Prepared, seed: int = 0) -> float:
+def phase_thousand(runs: int, duration: float | None, workers: int) -> dict:
+    """Target 2: one big Monte Carlo of 48-ENRS (caches warm: the time is the Monte Carlo's)."""
+    _configure_caches()
+    from enrs import engine
+    from enrs.study import config, problem
+
+    cfg = config.load_config("48-ENRS").with_overrides(duration=duration)
+    prep = engine.prepare(problem.build_problem(cfg), workers=workers)
+    _ = prep.plan
+    cpu0 = _cpu_seconds()
+    t = time.perf_counter()
+    mc = engine.run_monte_carlo(prep, runs=runs, seed=cfg.seed, workers=workers)
+    wall = time.perf_counter() - t
+    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # GB (Linux: kB)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
+    return {
+        "runs": runs,
+        "wall_s": wall,
+        "cpu_s": _cpu_seconds() - cpu0,
+        "peak_self_gb": me,
+        "peak_child_gb": ch,
+        "peak_gb": me + workers * ch,
+        "result_gb": sum(a.nbytes for a in mc.arrays.values()) / 1e9,
+        "load": _load(),
+    }
+
+
+def phase_rebuild() -> dict:
+    """Target 5 (one fresh process): build or load the three scenarios, prepare every configuration."""
+    t = time.perf_counter()
+    _configure_caches()
+    from enrs import engine
+    from enrs.scenario.build import build_scenario
+    from enrs.study import config, problem
+
+    scen = {}
+    for name in ("fighter", "straight", "racetrack"):
+        t0 = time.perf_counter()
+        build_scenario(name)
+        scen[name] = time.perf_counter() - t0
+    prep = {}
+    for name in config.list_configs():
+        cfg = config.load_config(name)
+        t0 = time.perf_counter()
+        engine.prepare(problem.build_problem(cfg))
+        prep[name] = time.perf_counter() - t0
+    return {"scenario_s": scen, "prepare_s": prep, "total_s": time.perf_counter() - t, "load": _load()}
+
+
+# ---------------------------------------------------------------------------
+# In-process measurements
+# ---------------------------------------------------------------------------
+def filterpy_loop(prep, seed: int = 0) -> float:
     """One run of the same problem with filterpy's ExtendedKalmanFilter; returns seconds."""
     from filterpy.kalman import ExtendedKalmanFilter
+
+    from enrs import engine
 
     p = prep.problem
     rng = np.random.default_rng(seed)
@@ -76,67 +229,254 @@ def filterpy_loop(prep: engine.Prepared, seed: int = 0) -> float:
                 z = slot.meas.synthesize(ep.k, ch, x_true[None, :], prev_t[ep.slot])[0]
                 z += math.sqrt(slot.R_truth) * rng.standard_normal()
                 z_hat, H = slot.meas.predict(ep.k, ch, ekf.x.T, prev_f[ep.slot])
-                ekf.update(np.array([[z]]), HJacobian=lambda x, H=H: H,
-                           Hx=lambda x, zh=z_hat: zh.reshape(1, 1), R=np.array([[slot.R_filter]]))
+                ekf.update(
+                    np.array([[z]]),
+                    HJacobian=lambda x, H=H: H,
+                    Hx=lambda x, zh=z_hat: zh.reshape(1, 1),
+                    R=np.array([[slot.R_filter]]),
+                )
         for ep in prep.schedule.get(j, ()):
             prev_t[ep.slot] = x_true[None, :].copy()
             prev_f[ep.slot] = ekf.x.T.copy()
     return time.perf_counter() - t0
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--configs", nargs="*", default=None, help="configurations (default: all twelve)")
-    ap.add_argument("--runs", type=int, default=None, help="runs per configuration (default: the thesis')")
-    ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: whole profile)")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--skip-filterpy", action="store_true")
-    ap.add_argument("--skip-appendix-c", action="store_true", help="leave out the 93/41 free-inertial runs")
-    ap.add_argument("--filterpy-runs", type=int, default=None,
-                    help="engine batch for the ratio (default: the thesis' 25 runs of 48-ENRS)")
-    ap.add_argument("--json", default=None, help="also write the results to this JSON file")
-    a = ap.parse_args(argv)
-    names = a.configs or config.list_configs()
-    rows = []
-    t_all = time.perf_counter()
-    print(f"{'config':<11} {'n_t':>4} {'n_f':>4} {'runs':>4} {'upd/run':>8} {'scen s':>7} {'prep s':>7} "
-          f"{'run s':>7} {'s/run':>6}")
-    for n in names:
-        r = bench_config(n, a.runs, a.duration, a.workers)
-        rows.append(r)
-        print(f"{n:<11} {r['n_truth']:>4} {r['n_filter']:>4} {r['runs']:>4} {r['updates_per_run']:>8} "
-              f"{r['scenario_s']:>7.1f} {r['prepare_s']:>7.1f} {r['run_s']:>7.1f} {r['per_run_s']:>6.2f}",
-              flush=True)
-    if not a.skip_appendix_c:
-        from enrs.study import inscompare
+def measure_filterpy(duration: float | None, batch: int, reps: int = 3) -> dict:
+    """Target 3: engine per run (a batch of ``batch``) against the filterpy loop, alternately."""
+    from enrs import engine
+    from enrs.study import config, problem
 
-        runs_c = a.runs or 10  # Appendix C: a 10-run Monte Carlo of each model
-        for n_states in (93, 41):
-            t = time.perf_counter()
-            inscompare.run_free_mc(inscompare.free_model(n_states), runs=runs_c, duration=a.duration,
-                                   workers=a.workers)
-            r = {"config": f"C-{n_states}-free", "runs": runs_c, "run_s": time.perf_counter() - t}
-            rows.append(r)
-            print(f"{r['config']:<11} {'':>4} {'':>4} {runs_c:>4} {'':>8} {'':>7} {'':>7} {r['run_s']:>7.1f}",
-                  flush=True)
-    total = time.perf_counter() - t_all
-    print(f"total {total:.1f} s for {len(rows)} runs sets ({a.workers} worker(s))")
-    out = {"configs": rows, "total_s": total, "workers": a.workers}
-    if not a.skip_filterpy:
-        cfg = config.load_config("48-ENRS").with_overrides(duration=a.duration)
-        prep = engine.prepare(problem.build_problem(cfg))
-        batch = a.filterpy_runs or cfg.runs
+    cfg = config.load_config("48-ENRS").with_overrides(duration=duration)
+    prep = engine.prepare(problem.build_problem(cfg))
+    _ = prep.plan
+    ours, theirs = [], []
+    for _ in range(reps):
         t = time.perf_counter()
         engine.run_monte_carlo(prep, runs=batch, seed=0)
-        ours = (time.perf_counter() - t) / batch
-        theirs = filterpy_loop(prep)
-        out["filterpy"] = {"config": "48-ENRS", "engine_per_run_s": ours, "filterpy_per_run_s": theirs,
-                           "ratio": theirs / ours, "engine_batch": batch}
-        print(f"48-ENRS per run: engine {ours:.2f} s (batch of {batch}), filterpy EKF loop "
-              f"{theirs:.2f} s, ratio {theirs / ours:.1f}x")
+        ours.append((time.perf_counter() - t) / batch)
+        theirs.append(filterpy_loop(prep))
+    return {
+        "engine_per_run_s": min(ours),
+        "filterpy_per_run_s": min(theirs),
+        "ratio": min(theirs) / min(ours),
+        "engine_batch": batch,
+        "all_engine": ours,
+        "all_filterpy": theirs,
+        "load": _load(),
+    }
+
+
+def measure_propagation(name: str, batch: int, duration: float | None, reps: int = 3) -> dict:
+    """Target 4: the covariance propagation of a whole run, alone, against np.matmul's rate."""
+    from enrs import engine
+    from enrs.engine.threads import blas_threads
+    from enrs.study import config, problem
+
+    cfg = config.load_config(name).with_overrides(duration=duration)
+    prep = engine.prepare(problem.build_problem(cfg))
+    plan = prep.plan.prop
+    n = prep.n_f
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((n, n))
+    P0 = plan.to_internal(np.broadcast_to((A @ A.T / n + np.eye(n))[None], (batch, n, n)).copy())
+    x0 = np.zeros((batch, n))
+    W = np.empty((batch, plan.g, n))
+    SS = np.empty((batch, plan.g, plan.g))
+    blocks = [b.sl.stop - b.sl.start for b in prep.filt_disc if not b.diag]
+    dense_flops = prep.n_steps * batch * sum(4.0 * nb * nb * n for nb in blocks)
+    exec_flops = float(plan.flops.sum()) * batch
+    with blas_threads(1):
+        times = []
+        for _ in range(reps):
+            P, x = P0.copy(), x0.copy()
+            t = time.perf_counter()
+            for i in range(len(plan.needed)):
+                plan.propagate(P, x, i, W, SS)
+            times.append(time.perf_counter() - t)
+        t_prop = min(times)
+        # np.matmul on stacks of the per-step products, (nb, nb) @ (nb, n) and back, per block
+        mm = []
+        for nb in blocks:
+            phi = rng.standard_normal((nb, nb))
+            Pb = rng.standard_normal((batch, nb, n))
+            out = np.empty_like(Pb)
+            k = max(3, int(2e8 / (2.0 * nb * nb * n * batch)))
+            best = math.inf
+            for _ in range(reps):
+                t = time.perf_counter()
+                for _ in range(k):
+                    np.matmul(phi, Pb, out=out)
+                best = min(best, (time.perf_counter() - t) / k)
+            mm.append((2.0 * nb * nb * n * batch, best))
+        rate_mm = sum(f for f, _ in mm) / sum(t for _, t in mm)
+    return {
+        "config": name,
+        "batch": batch,
+        "steps": prep.n_steps,
+        "intervals": len(plan.needed),
+        "blocks": blocks,
+        "prop_s": t_prop,
+        "dense_equiv_gflops": dense_flops / t_prop / 1e9,
+        "executed_gflops": exec_flops / t_prop / 1e9,
+        "matmul_gflops": rate_mm / 1e9,
+        "dense_time_at_matmul_rate_s": dense_flops / rate_mm,
+        "load": _load(),
+    }
+
+
+# ---------------------------------------------------------------------------
+def _status(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", type=int, default=None, help="targets to measure (1-5)")
+    ap.add_argument("--quick", action="store_true", help="smoke test: 10-minute spans, few runs")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", default=None, help="also write the results to this JSON file")
+    ap.add_argument("--phase", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--runs", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.phase == "program":
+        print(json.dumps(phase_program(a.runs, a.duration, a.workers)))
+        return 0
+    if a.phase == "thousand":
+        print(json.dumps(phase_thousand(a.runs, a.duration, a.workers)))
+        return 0
+    if a.phase == "rebuild":
+        print(json.dumps(phase_rebuild()))
+        return 0
+
+    only = set(a.only or TARGETS)
+    dur = 600.0 if a.quick else None
+    small = ["--runs", "2", "--duration", "600"] if a.quick else []
+    out: dict = {"quick": a.quick, "workers": a.workers, "load_start": _load(), "targets": {}}
+    print(
+        f"enrs engine benchmark ({'quick smoke test, not the targets' if a.quick else 'full'}); "
+        f"{os.cpu_count()} CPUs, {_load()}",
+        flush=True,
+    )
+    summary = []
+    with tempfile.TemporaryDirectory(prefix="enrs-bench-cache-") as tmp:
+        cache = Path(tmp)
+        if 1 in only or 5 in only:
+            cold = _subprocess("program", cache, "--workers", str(a.workers), *small)
+            warm = _subprocess("program", cache, "--workers", str(a.workers), *small)
+            out["program"] = {"cold": cold, "warm": warm}
+            print(f"\n[1] thesis program, {a.workers} workers (seconds; cold | warm)")
+            print(
+                f"{'config':<11} {'n_t':>4} {'n_f':>4} {'runs':>4} {'upd/run':>8} {'scen':>11} {'prep':>11} "
+                f"{'MC+row':>11}"
+            )
+            for rc, rw in zip(cold["rows"], warm["rows"], strict=True):
+                print(
+                    f"{rc['config']:<11} {rc.get('n_truth', ''):>4} {rc.get('n_filter', ''):>4} "
+                    f"{rc['runs']:>4} "
+                    f"{rc.get('updates_per_run', ''):>8} "
+                    f"{rc.get('scenario_s', 0):5.1f} |{rw.get('scenario_s', 0):4.1f} "
+                    f"{rc['prepare_s']:5.1f} |{rw['prepare_s']:4.1f} {rc['run_s']:5.1f} |{rw['run_s']:4.1f}"
+                )
+            print(
+                f"total: cold {cold['total_s']:.1f} s ({cold['cpu_s']:.0f} CPU-s, {cold['load']}), "
+                f"warm {warm['total_s']:.1f} s ({warm['cpu_s']:.0f} CPU-s, {warm['load']}); "
+                f"interpreter start and imports add {cold['process_wall_s'] - cold['total_s']:.1f} s"
+            )
+            ok = cold["total_s"] <= 30 and warm["total_s"] <= 15
+            summary.append((1, f"cold {cold['total_s']:.1f} s, warm {warm['total_s']:.1f} s", _status(ok)))
+        if 5 in only:
+            empty = Path(tempfile.mkdtemp(prefix="enrs-bench-empty-"))
+            r_cold = _subprocess("rebuild", empty)
+            r_warm = _subprocess("rebuild", empty)
+            out["rebuild"] = {"cold": r_cold, "warm": r_warm}
+            print("\n[5] rebuild in a fresh process (seconds; no cache | cached)")
+            for name in r_cold["scenario_s"]:
+                print(
+                    f"  scenario {name:<10} {r_cold['scenario_s'][name]:5.2f} | "
+                    f"{r_warm['scenario_s'][name]:5.2f}"
+                )
+            for name in r_cold["prepare_s"]:
+                print(
+                    f"  prepare  {name:<10} {r_cold['prepare_s'][name]:5.2f} | "
+                    f"{r_warm['prepare_s'][name]:5.2f}"
+                )
+            print(
+                f"  total    {'':<10} {r_cold['total_s']:5.1f} | {r_warm['total_s']:5.1f}  ({r_warm['load']})"
+            )
+            ratio = r_cold["total_s"] / r_warm["total_s"]
+            summary.append(
+                (
+                    5,
+                    f"kernel rebuild (3 scenarios + 12 preparations) {r_cold['total_s']:.1f} s -> "
+                    f"{r_warm['total_s']:.1f} s cached ({ratio:.0f}x); make book / make test not run here",
+                    _status(ratio >= 3),
+                )
+            )
+        if 2 in only:
+            runs = 40 if a.quick else 1000
+            th = _subprocess(
+                "thousand",
+                cache,
+                "--runs",
+                str(runs),
+                "--workers",
+                str(a.workers),
+                *(["--duration", "600"] if a.quick else []),
+            )
+            out["thousand"] = th
+            print(
+                f"\n[2] {runs} runs of 48-ENRS, {a.workers} workers: {th['wall_s']:.1f} s "
+                f"({th['cpu_s']:.0f} CPU-s, {th['load']}), peak memory {th['peak_gb']:.2f} GB "
+                f"(parent {th['peak_self_gb']:.2f} + {a.workers} x worker {th['peak_child_gb']:.2f}); "
+                f"result arrays {th['result_gb']:.2f} GB"
+            )
+            ok = th["wall_s"] <= 60 and th["peak_gb"] < 4
+            summary.append((2, f"{th['wall_s']:.1f} s, peak {th['peak_gb']:.2f} GB", _status(ok)))
+    if 3 in only:
+        fp = measure_filterpy(dur, 25)
+        out["filterpy"] = fp
+        print(
+            f"\n[3] 48-ENRS per run: engine {fp['engine_per_run_s'] * 1e3:.0f} ms (batch of 25), "
+            f"filterpy EKF loop {fp['filterpy_per_run_s'] * 1e3:.0f} ms; ratio {fp['ratio']:.1f}x "
+            f"(best of 3 each, {fp['load']})"
+        )
+        summary.append((3, f"{fp['ratio']:.1f}x", _status(fp["ratio"] >= 20)))
+    if 4 in only:
+        props = [measure_propagation("48-ENRS", 25, dur), measure_propagation("128-NRS", 10, dur)]
+        out["propagation"] = props
+        print(
+            "\n[4] covariance propagation of a whole run, alone "
+            "(Gflop/s of the per-step dense block products)"
+        )
+        for pr in props:
+            print(
+                f"  {pr['config']:<8} batch {pr['batch']:>3}, blocks {pr['blocks']}, {pr['steps']} steps in "
+                f"{pr['intervals']} intervals: {pr['prop_s']:.3f} s = {pr['dense_equiv_gflops']:.1f} Gflop/s "
+                f"dense-equivalent ({pr['executed_gflops']:.1f} executed) vs np.matmul "
+                f"{pr['matmul_gflops']:.1f} Gflop/s on those products "
+                f"({pr['dense_time_at_matmul_rate_s']:.3f} s)"
+            )
+        worst = min(pr["dense_equiv_gflops"] / pr["matmul_gflops"] for pr in props)
+        summary.append(
+            (
+                4,
+                ", ".join(
+                    f"{pr['config']} {pr['dense_equiv_gflops']:.1f} vs {pr['matmul_gflops']:.1f} Gflop/s"
+                    for pr in props
+                ),
+                _status(worst >= 0.5),
+            )
+        )
+    print(f"\nSummary ({_load()}):")
+    for k, value, status in sorted(summary):
+        print(f"  {k}. {TARGETS[k]}: {value} -> {status}")
+        out["targets"][k] = {"target": TARGETS[k], "measured": value, "status": status}
+    if a.quick:
+        print("  (--quick: shortened spans and run counts; the statuses do not apply to the targets)")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump(out, f, indent=1)
+            json.dump(out, f, indent=1, default=float)
     return 0
 
 

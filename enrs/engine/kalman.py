@@ -321,7 +321,11 @@ class PropagationPlan:
         uniq, self.idx_D = np.unique(phi_D, axis=0, return_inverse=True)
         self.idx_D = self.idx_D.reshape(-1)
         self.phi_D = uniq.astype(dtype)[self.idx_D] if N else np.zeros((0, n - g), dtype)
-        self.outer_D = np.einsum("ui,uj->uij", uniq, uniq).astype(dtype)  # phi_i phi_j == phi_j phi_i
+        # phi_i phi_j == phi_j phi_i bitwise; over the whole matrix (the S rows and columns are
+        # rebuilt after the product), so that P[D, D] is scaled by one contiguous pass
+        full = np.ones((uniq.shape[0], n), dtype=np.float64)
+        full[:, g:] = uniq
+        self.outer = np.einsum("ui,uj->uij", full, full).astype(dtype)
         self.flops = np.full(N, 2.0 * g * c * n + 2.0 * g * c * g + g * (n - g) + (n - g) ** 2)
         #: id(cols) -> (cols, internal positions): the columns a measurement reports, mapped once
         self.positions: dict[int, tuple] = {}
@@ -345,17 +349,19 @@ class PropagationPlan:
         xp = np.take(x, self.perm, axis=1)
         xn = np.empty_like(xp)
         if g:
-            np.matmul(phS, P[:, :c, :], out=W)
+            np.matmul(phS, P[:, :c, :], out=W)  # before P changes
+        np.multiply(P, self.outer[self.idx_D[i]], out=P)  # P[D, D] *= phi phi^T
+        if g:
             np.matmul(W[:, :, :c], phS.T, out=SS)
-            np.add(SS, np.swapaxes(SS, 1, 2), out=P[:, :g, :g])
-            np.multiply(P[:, :g, :g], 0.5, out=P[:, :g, :g])
-            P[:, :g, :g] += self.q_SS[i]
+            S2 = SS + np.swapaxes(SS, 1, 2)
+            S2 *= 0.5
+            S2 += self.q_SS[i]
+            P[:, :g, :g] = S2
             np.multiply(W[:, :, g:], phD, out=P[:, :g, g:])
             if self.qd:
                 P[:, :g, g:g + self.qd] += self.q_SD[i]
             np.copyto(P[:, g:, :g], np.swapaxes(P[:, :g, g:], 1, 2))
             xn[:, :g] = np.matmul(phS, xp[:, :c, None])[..., 0]
-        np.multiply(P[:, g:, g:], self.outer_D[self.idx_D[i]], out=P[:, g:, g:])
         if self.qdd:
             P[:, g:g + self.qdd, g:g + self.qdd] += self.q_DD[i]
         _diagonal_view(P, g + self.qdd, self.n)[...] += self.q_D[i, self.qdd:]
