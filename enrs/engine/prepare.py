@@ -320,6 +320,10 @@ class RunPlan:
         self.first_update = min(with_updates, default=prep.n_steps + 1)
         n = prep.n_steps
         needed = set(prep.schedule) | set(prep.resets) | {int(j) for j in prep.out_steps} | {n}
+        if prep.fdtype == np.float32:
+            # Single precision is studied for its round-off (sec. 5.1.1): the filter steps as the
+            # thesis' did, one rounded propagation per step, no composite computed in double.
+            needed = set(range(1, n + 1))
         self.needed = np.array(sorted(j for j in needed if 1 <= j <= n), dtype=np.intp)
         outs = {int(j) for j in prep.out_steps}
         self.snapshots = np.array(sorted(set(prep.schedule) | outs), dtype=np.intp)

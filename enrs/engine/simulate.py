@@ -201,7 +201,10 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                     for ch in u.channels:
                         _update(prep, u, ch, zs[(j, u.ep.slot, ch)], x_hat, P, work, upd, prev_filt,
                                 sparse, j, trace, prop)
-                asym = True
+                if prep.fdtype == np.float32:
+                    symmetrize(P, work)  # single precision: symmetric after every epoch, as per step
+                else:
+                    asym = True
                 for u in ups:
                     prev_filt[u.ep.slot] = x_hat.copy()
                     last_epoch[u.ep.slot] = j
