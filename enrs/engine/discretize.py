@@ -401,6 +401,18 @@ def _chunk(model, traj, ks, stride, chunk, hold, dt_step, s0):
 
 
 _WORK: dict = {}
+
+
+def _spare_cores(workers: int) -> int:
+    """``workers``, or 1 when the machine is already busy: forked chunks only pay on idle cores
+    (measured on a shared 2-core machine at a load average of 5: 40 % slower than one process)."""
+    if workers <= 1:
+        return 1
+    try:
+        busy = os.getloadavg()[0] >= (os.cpu_count() or 1)
+    except OSError:
+        busy = False
+    return 1 if busy else int(workers)
 _DKEYS: dict = {}  # id(Qd) -> (reference, disk key) of the stacks discretize_along returned
 _SQRT: OrderedDict = OrderedDict()
 
@@ -425,16 +437,17 @@ def sqrt_along(Qd: np.ndarray, first: int, count: int, workers: int = 1) -> np.n
     part = Qd[first:first + count]
 
     def compute():
-        if workers <= 1 or count < 2:
+        w = _spare_cores(workers)
+        if w <= 1 or count < 2:
             with _blas_threads(1):
                 return {"sqrt": psd_sqrt(part)}
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        bounds = np.linspace(0, count, workers + 1).astype(int)
+        bounds = np.linspace(0, count, w + 1).astype(int)
         _WORK["sqrt"] = part
         try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as ex:
+            with ProcessPoolExecutor(max_workers=w, mp_context=mp.get_context("fork")) as ex:
                 pieces = list(ex.map(_sqrt_worker, zip(bounds[:-1], bounds[1:], strict=True)))
         finally:
             _WORK.clear()
@@ -467,7 +480,8 @@ def _map_chunks(model, traj, ks, stride, chunk, hold, dt_step, starts, workers):
     Every matrix is computed alone (per-matrix exponentials), so the split changes no number.
     """
     args = (model, traj, ks, stride, chunk, hold, dt_step)
-    if workers is None or workers <= 1 or len(starts) < 2:
+    workers = _spare_cores(workers or 1)
+    if workers <= 1 or len(starts) < 2:
         for s0 in starts:
             yield _chunk(*args, s0)
         return
