@@ -399,8 +399,7 @@ class ScalarUpdater:
     """
 
     def __init__(self, B: int, n: int, dtype):
-        self.left = np.empty((B, n, 2), dtype=dtype)
-        self.right = np.empty((B, 2, n), dtype=dtype)
+        self.rows = np.empty((B, 3, n), dtype=dtype)  # u, k, u - k s: the rank-2 factors, row-major
 
     def update(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
                R: float, work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
@@ -408,34 +407,32 @@ class ScalarUpdater:
 
         With ``iperm``, P is in a permuted order (``cols`` its positions; see :func:`_joseph_cols`).
         """
-        return _joseph_cols(x, P, cols, h, r, R, work, self.left, self.right, iperm)
+        return _joseph_cols(x, P, cols, h, r, R, work, self.rows, iperm)
 
     def update_runs(self, x: np.ndarray, P: np.ndarray, groups, r: np.ndarray, R: float,
                     work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
         """:meth:`update` run by run: ``groups`` of (run slice, cols, h), for H patterns that differ."""
         s = np.empty(x.shape[0], dtype=P.dtype)
         for sl, cols, h in groups:
-            s[sl] = _joseph_cols(x[sl], P[sl], cols, h, r[sl], R, work[sl], self.left[sl], self.right[sl],
-                                 iperm)
+            s[sl] = _joseph_cols(x[sl], P[sl], cols, h, r[sl], R, work[sl], self.rows[sl], iperm)
         return s
 
 
-def _joseph_cols(x, P, cols, h, r, R, work, left, right, iperm=None):
+def _joseph_cols(x, P, cols, h, r, R, work, rows, iperm=None):
     """The update of :func:`joseph_scalar_update` over the columns ``cols`` (per-run products).
 
     ``P`` may be in a permuted order: ``cols`` are then its (permuted) positions, and ``iperm``
-    maps the gain back to the state order of ``x``. Written as P+ = P - [k, u - k s] [u; k^T]
-    with u and k computed straight into the right factor.
+    maps the gain back to the state order of ``x``. Written as P+ = P - [k, u - k s] [u; k]^T
+    with u, k and u - k s computed straight into the rows of one buffer (B, 3, n).
     """
-    u = right[:, 0:1, :]
-    k = right[:, 1, :]
+    u = rows[:, 0:1, :]
+    k = rows[:, 1, :]
     np.matmul(h[:, None, :], np.take(P, cols, axis=1), out=u)  # h^T P = (P h)^T, P symmetric
     s = np.matmul(np.take(u, cols, axis=2), h[:, :, None])[:, 0, 0] + P.dtype.type(R)
     np.divide(u[:, 0, :], s[:, None], out=k)
     x += (k if iperm is None else np.take(k, iperm, axis=1)) * r[:, None]
-    np.copyto(left[:, :, 0], k)
-    np.multiply(k, s[:, None], out=left[:, :, 1])
-    np.subtract(u[:, 0, :], left[:, :, 1], out=left[:, :, 1])
-    np.matmul(left, right, out=work)
+    np.multiply(k, s[:, None], out=rows[:, 2])
+    np.subtract(u[:, 0, :], rows[:, 2], out=rows[:, 2])
+    np.matmul(np.swapaxes(rows[:, 1:3], 1, 2), rows[:, 0:2], out=work)
     P -= work
     return s
