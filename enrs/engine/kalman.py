@@ -16,7 +16,11 @@ import numpy as np
 
 
 def _propagate_cov(P: np.ndarray, disc: list, j: int, work: np.ndarray) -> None:
-    """P <- Phi P Phi^T + Qd in place, block by block (Phi block diagonal)."""
+    """P <- Phi P Phi^T + Qd in place, block by block (Phi block diagonal), for step ``j``.
+
+    The per-step form; the engine propagates by :class:`PropagationPlan`, which this checks
+    (tests/test_propagation.py).
+    """
     for b in disc:
         phi, _ = b.at(j)
         if b.diag:
@@ -38,6 +42,7 @@ def _propagate_cov(P: np.ndarray, disc: list, j: int, work: np.ndarray) -> None:
 
 
 def _propagate_x(x: np.ndarray, disc: list, j: int) -> np.ndarray:
+    """Phi x for step ``j`` (the per-step form, as :func:`_propagate_cov`)."""
     out = np.empty_like(x)
     for b in disc:
         phi, _ = b.at(j)
