@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from enrs.engine.prepare import _BlockDisc
 
+def _propagate_cov(P: np.ndarray, disc: list, j: int, work: np.ndarray) -> None:
+    """P <- Phi P Phi^T + Qd in place, block by block (Phi block diagonal), for step ``j``.
 
-def _propagate_cov(P: np.ndarray, disc: list[_BlockDisc], j: int, work: np.ndarray) -> None:
-    """P <- Phi P Phi^T + Qd in place, block by block (Phi block diagonal)."""
+    The per-step form; the engine propagates by :class:`PropagationPlan`, which this checks
+    (tests/test_propagation.py).
+    """
     for b in disc:
         phi, _ = b.at(j)
         if b.diag:
@@ -39,7 +41,8 @@ def _propagate_cov(P: np.ndarray, disc: list[_BlockDisc], j: int, work: np.ndarr
     np.multiply(work, 0.5, out=P)
 
 
-def _propagate_x(x: np.ndarray, disc: list[_BlockDisc], j: int) -> np.ndarray:
+def _propagate_x(x: np.ndarray, disc: list, j: int) -> np.ndarray:
+    """Phi x for step ``j`` (the per-step form, as :func:`_propagate_cov`)."""
     out = np.empty_like(x)
     for b in disc:
         phi, _ = b.at(j)
@@ -50,7 +53,7 @@ def _propagate_x(x: np.ndarray, disc: list[_BlockDisc], j: int) -> np.ndarray:
     return out
 
 
-def _truth_step(x: np.ndarray, disc: list[_BlockDisc], j: int, normals: np.ndarray) -> np.ndarray:
+def _truth_step(x: np.ndarray, disc: list, j: int, normals: np.ndarray) -> np.ndarray:
     out = np.empty_like(x)
     for b in disc:
         phi, s = b.at(j)
@@ -126,9 +129,15 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
     if B > 1 and np.count_nonzero(positive) != B * keep.size:
         # Runs disagree on which states have variance: each run over its own states, as alone.
         return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
-    d = np.sqrt(np.take(diag, keep, axis=1))
-    C = np.take(np.take(P, keep, axis=1), keep, axis=2) / d[:, :, None] / d[:, None, :]
-    en = np.take(e, keep, axis=1) / d
+    if keep.size == P.shape[-1]:  # every state: no gathers
+        d = np.sqrt(diag)
+        C = P / d[:, :, None]
+        en = e / d
+    else:
+        d = np.sqrt(np.take(diag, keep, axis=1))
+        C = np.take(np.take(P, keep, axis=1), keep, axis=2) / d[:, :, None]
+        en = np.take(e, keep, axis=1) / d
+    C /= d[:, None, :]
     try:
         sol = np.linalg.solve(C, en[:, :, None])
     except np.linalg.LinAlgError:
@@ -136,3 +145,299 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
             return np.full(1, np.nan)
         return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
     return np.matmul(en[:, None, :], sol)[:, 0, 0]
+
+
+# ---------------------------------------------------------------------------
+# Propagation between the steps where the filter is looked at
+# ---------------------------------------------------------------------------
+def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool):
+    """Phi_c = Phi_{s+L-1} ... Phi_s and Qd_c = sum Phi.. Qd Phi..^T over each interval (s, L).
+
+    ``phi_at(t)``, ``q_at(t)``: the step matrices (or diagonals) at the steps ``t`` (array). An
+    interval of one step gets the step's own matrices, bitwise; longer ones the recursion
+    Phi_c <- Phi_t Phi_c, Qd_c <- Phi_t Qd_c Phi_t^T + Qd_t, vectorized over the intervals.
+    """
+    Phi = np.array(phi_at(starts))
+    Q = np.array(q_at(starts))
+    for r in range(1, int(lengths.max(initial=1))):
+        m = np.flatnonzero(lengths > r)
+        t = starts[m] + r
+        ph, qd = phi_at(t), q_at(t)
+        if diag:
+            Phi[m] = ph * Phi[m]
+            Q[m] = ph * Q[m] * ph + qd
+        else:
+            Phi[m] = np.matmul(ph, Phi[m])
+            Qm = np.matmul(np.matmul(ph, Q[m]), np.swapaxes(ph, 1, 2)) + qd
+            Q[m] = 0.5 * (Qm + np.swapaxes(Qm, 1, 2))
+    return Phi, Q
+
+
+class _Composite:
+    """One block's composite Phi and Qd over the intervals: entry ``idx[i]`` is interval i's.
+
+    A diagonal block keeps vectors ``phi``, ``q`` (U, nb); the others matrices (U, nb, nb).
+    """
+
+    def __init__(self, b, starts: np.ndarray, lengths: np.ndarray):
+        nb = b.sl.stop - b.sl.start
+        self.diag = bool(b.diag)
+        if b.varying:
+            st, ln, self.idx = starts, lengths, np.arange(len(starts))
+
+            def phi_at(t):
+                return b.phi[t].astype(np.float64)
+
+            def q_at(t):
+                return b.q[t].astype(np.float64)
+        else:  # one composite per distinct interval length
+            ln, self.idx = np.unique(lengths, return_inverse=True)
+            self.idx = self.idx.reshape(-1)
+            st = np.zeros(ln.size, dtype=np.intp)
+            phi0, q0 = b.phi.astype(np.float64), b.q.astype(np.float64)
+
+            def phi_at(t):
+                return np.broadcast_to(phi0, (len(t), nb, nb))
+
+            def q_at(t):
+                return np.broadcast_to(q0, (len(t), nb, nb))
+        # composites in double (one-step intervals stay bitwise the step's), used in the filter's precision
+        if self.diag:
+            self.phi, self.q = _composite(lambda t: np.diagonal(phi_at(t), axis1=1, axis2=2),
+                                          lambda t: np.diagonal(q_at(t), axis1=1, axis2=2), st, ln, True)
+        else:
+            self.phi, self.q = _composite(phi_at, q_at, st, ln, False)
+        self.phi = self.phi.astype(b.phi.dtype)
+        self.q = self.q.astype(b.phi.dtype)
+        if self.diag:
+            self.rows = self.feeds = self.qcoupled = np.zeros(nb, dtype=bool)
+        else:
+            off = ~np.eye(nb, dtype=bool)
+            self.rows = (self.phi[:, off].reshape(-1, nb, nb - 1) != 0).any(axis=(0, 2))
+            self.feeds = (self.phi[:, self.rows, :] != 0).any(axis=(0, 1)) & ~self.rows
+            self.qcoupled = (self.q[:, off].reshape(-1, nb, nb - 1) != 0).any(axis=(0, 2))
+
+    def diagonals(self) -> tuple[np.ndarray, np.ndarray]:
+        """The diagonals of Phi and Qd (U, nb)."""
+        if self.diag:
+            return self.phi, self.q
+        return np.diagonal(self.phi, axis1=1, axis2=2), np.diagonal(self.q, axis1=1, axis2=2)
+
+
+class PropagationPlan:
+    """How the filter goes from one *needed* step to the next: composite Phi and Qd per interval.
+
+    The filter's estimate and covariance are looked at only at the steps with a measurement
+    epoch, an output or an event reset (``needed``); between two of them the step transitions
+    are multiplied out once per configuration (they depend on no run), so a run does one
+    propagation per interval instead of one per step.
+
+    Phi is block diagonal, and within the INS block only the leading core rows couple states:
+    every other row of Phi (the Markov, bias and random-walk states) is diagonal. The covariance
+    is therefore kept in a permuted state order (:attr:`perm`): the ``g`` *dense* rows first
+    (S), then the diagonal rows (D), those feeding a dense row first (D1), then the rest (D2).
+    With ``c = |S| + |D1|`` and phi the diagonal of Phi on D,
+
+    * ``W = Phi[S, :c] P[:c, :]`` (g, n), the only matrix products;
+    * ``P[S, S] = W[:, :c] Phi[S, :c]^T`` (symmetrized, g x g), ``P[S, D] = W[:, D] phi``,
+      ``P[D, S] = P[S, D]^T``;
+    * ``P[D, D] *= phi phi^T`` elementwise (one stored outer product per distinct phi);
+    * plus the composite Qd: dense on S and S x D, diagonal on D but for a leading block of
+      correlated noises (``qdd`` states).
+
+    The result is exactly symmetric, and for the 128-state filter the matrix products cover 14
+    of 128 rows. A composite keeps the structure (a product of such matrices has diagonal rows
+    where its factors do).
+
+    Attributes
+    ----------
+    needed : ndarray of int
+        The needed steps, increasing (interval i ends at ``needed[i]``).
+    perm, iperm : ndarray of int
+        Internal state order (``P_int = P[perm][:, perm]``) and its inverse.
+    g, c : int
+        Dense rows, and dense rows plus the diagonal rows that feed them.
+    flops : ndarray (n_intervals,)
+        Floating-point operations of one run's P propagation over each interval (products:
+        2 per multiply-add; elementwise: one per entry).
+    """
+
+    def __init__(self, disc, n: int, needed: np.ndarray):
+        self.n = n
+        self.needed = np.asarray(needed, dtype=np.intp)
+        ends = self.needed
+        starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
+        lengths = ends - starts
+        N = len(ends)
+        self.interval = {int(j): i for i, j in enumerate(ends)}
+        comps = [(b, _Composite(b, starts, lengths)) for b in disc]
+        dtype = disc[0].phi.dtype if disc else np.float64
+        # dense rows (off-diagonal entries at some interval), the columns they read, correlated noise
+        dense = np.zeros(n, dtype=bool)
+        feeds = np.zeros(n, dtype=bool)
+        qcoupled = np.zeros(n, dtype=bool)
+        for b, cp in comps:
+            dense[b.sl], feeds[b.sl], qcoupled[b.sl] = cp.rows, cp.feeds, cp.qcoupled & ~cp.rows
+        # D1 (feeding S) right after S; within D1 and D2 the states with correlated noise first,
+        # so that Qd's off-diagonal part on D is one leading square block
+        rest = ~dense & ~feeds
+        S = np.flatnonzero(dense)
+        D1 = np.concatenate([np.flatnonzero(feeds & qcoupled), np.flatnonzero(feeds & ~qcoupled)])
+        D2 = np.concatenate([np.flatnonzero(rest & qcoupled), np.flatnonzero(rest & ~qcoupled)])
+        self.perm = np.concatenate([S, D1, D2]).astype(np.intp)
+        self.iperm = np.argsort(self.perm).astype(np.intp)
+        g, c = len(S), len(S) + len(D1)
+        self.g, self.c = g, c
+        qc_pos = self.iperm[np.flatnonzero(qcoupled)] - g
+        self.qdd = int(qc_pos.max()) + 1 if qc_pos.size else 0
+        # the dense rows' Phi over the permuted columns :c, the diagonal of Phi on D, and Qd, per interval
+        self.phi_S = np.zeros((N, g, c), dtype=dtype)
+        phi_D = np.empty((N, n - g), dtype=np.float64)
+        self.q_SS = np.zeros((N, g, g), dtype=dtype)
+        q_SD = np.zeros((N, g, n - g), dtype=dtype)
+        self.q_D = np.zeros((N, n - g), dtype=dtype)
+        self.q_DD = np.zeros((N, self.qdd, self.qdd), dtype=dtype)
+        for b, cp in comps:
+            pos = self.iperm[np.arange(b.sl.start, b.sl.stop)]
+            rs = pos < g  # the block's dense rows, at internal rows pos[rs]
+            ds = ~rs
+            pd = pos[ds] - g  # the block's diagonal rows, at internal D positions pd
+            dphi, dq = cp.diagonals()
+            phi_D[:, pd] = dphi[:, ds][cp.idx]
+            self.q_D[:, pd] = dq[:, ds][cp.idx]
+            if cp.diag:
+                continue
+            keep = pos < c
+            if rs.any():
+                self.phi_S[:, pos[rs][:, None], pos[keep][None, :]] = cp.phi[:, rs][:, :, keep][cp.idx]
+                self.q_SS[:, pos[rs][:, None], pos[rs][None, :]] = cp.q[:, rs][:, :, rs][cp.idx]
+                q_SD[:, pos[rs][:, None], pd[None, :]] = cp.q[:, rs][:, :, ds][cp.idx]
+            inq = pd < self.qdd
+            if inq.any():
+                sel = np.flatnonzero(ds)[inq]
+                self.q_DD[:, pd[inq][:, None], pd[inq][None, :]] = cp.q[:, sel][:, :, sel][cp.idx]
+        # Qd on D: the leading qdd x qdd block dense (van Loan also leaves round-off-sized terms
+        # between uncoupled noisy states), the diagonal elsewhere
+        self.q_D[:, :self.qdd] = 0.0
+        # Q[S, D] is nonzero only on the first qd columns of D (noisy states that feed the core)
+        nzc = np.flatnonzero((q_SD != 0).any(axis=(0, 1)))
+        self.qd = int(nzc[-1]) + 1 if nzc.size else 0
+        self.q_SD = np.ascontiguousarray(q_SD[:, :, :self.qd])
+        uniq, self.idx_D = np.unique(phi_D, axis=0, return_inverse=True)
+        self.idx_D = self.idx_D.reshape(-1)
+        self.phi_D = uniq.astype(dtype)[self.idx_D] if N else np.zeros((0, n - g), dtype)
+        # phi_i phi_j == phi_j phi_i bitwise; over the whole matrix (the S rows and columns are
+        # rebuilt after the product), so that P[D, D] is scaled by one contiguous pass
+        full = np.ones((uniq.shape[0], n), dtype=np.float64)
+        full[:, g:] = uniq
+        self.outer = np.einsum("ui,uj->uij", full, full).astype(dtype)
+        self.flops = np.full(N, 2.0 * g * c * n + 2.0 * g * c * g + g * (n - g) + (n - g) ** 2)
+        #: id(cols) -> (cols, internal positions): the columns a measurement reports, mapped once
+        self.positions: dict[int, tuple] = {}
+
+    def to_internal(self, P: np.ndarray) -> np.ndarray:
+        """P (B, n, n) in the state order -> the internal order (a new C-ordered array)."""
+        return np.take(np.take(P, self.perm, axis=1), self.perm, axis=2)
+
+    def to_states(self, P: np.ndarray) -> np.ndarray:
+        """The internal P back in the state order (a new array)."""
+        return np.take(np.take(P, self.iperm, axis=1), self.iperm, axis=2)
+
+    def propagate(self, P: np.ndarray, x: np.ndarray, i: int, W: np.ndarray, SS: np.ndarray) -> None:
+        """x <- Phi_c x (state order) and P <- Phi_c P Phi_c^T + Qd_c (internal order) over interval ``i``.
+
+        In place; P stays exactly symmetric. ``W`` (B, g, n) and ``SS`` (B, g, g) are scratch.
+        Stacks of per-run products and elementwise operations only (see the module docstring).
+        """
+        g, c = self.g, self.c
+        phS, phD = self.phi_S[i], self.phi_D[i]
+        xp = np.take(x, self.perm, axis=1)
+        xn = np.empty_like(xp)
+        if g:
+            np.matmul(phS, P[:, :c, :], out=W)  # before P changes
+        np.multiply(P, self.outer[self.idx_D[i]], out=P)  # P[D, D] *= phi phi^T
+        if g:
+            np.matmul(W[:, :, :c], phS.T, out=SS)
+            S2 = SS + np.swapaxes(SS, 1, 2)
+            S2 *= 0.5
+            S2 += self.q_SS[i]
+            P[:, :g, :g] = S2
+            np.multiply(W[:, :, g:], phD, out=P[:, :g, g:])
+            if self.qd:
+                P[:, :g, g:g + self.qd] += self.q_SD[i]
+            np.copyto(P[:, g:, :g], np.swapaxes(P[:, :g, g:], 1, 2))
+            xn[:, :g] = np.matmul(phS, xp[:, :c, None])[..., 0]
+        if self.qdd:
+            P[:, g:g + self.qdd, g:g + self.qdd] += self.q_DD[i]
+        _diagonal_view(P, g + self.qdd, self.n)[...] += self.q_D[i, self.qdd:]
+        np.multiply(xp[:, g:], phD, out=xn[:, g:])
+        x[...] = np.take(xn, self.iperm, axis=1)
+
+
+def _diagonal_view(P: np.ndarray, a: int, b: int) -> np.ndarray:
+    """A writable (B, b - a) view of the diagonal entries a..b-1 of every P[r]."""
+    sub = P[:, a:b, a:b]
+    return np.lib.stride_tricks.as_strided(sub, shape=(P.shape[0], b - a),
+                                           strides=(P.strides[0], P.strides[1] + P.strides[2]))
+
+
+def symmetrize(P: np.ndarray, work: np.ndarray) -> None:
+    """P <- (P + P^T) / 2 in place (P keeps its C layout): a rank-2 update is not bitwise symmetric."""
+    np.copyto(work, np.swapaxes(P, 1, 2))
+    np.add(P, work, out=P)
+    np.multiply(P, 0.5, out=P)
+
+
+# ---------------------------------------------------------------------------
+# Scalar updates on the columns a measurement touches
+# ---------------------------------------------------------------------------
+class ScalarUpdater:
+    """Sequential scalar Joseph updates (:func:`joseph_scalar_update`) with H given on its columns.
+
+    ``update(x, P, cols, h, r, R)`` takes H as its values ``h`` (B, m) on the state columns
+    ``cols`` (the structural nonzeros a measurement reports, the same in every run), so no scan
+    of a full H row and no batch-wide choice of columns is needed; buffers for the rank-2
+    factors are allocated once per block. Each update is applied to P at once. Deferring a
+    step's updates (P_0 + sum of rank-2 factors, one pass over P per step) was tried: no faster
+    at 25 runs of 48 states, and 100 times the round-off where a huge prior (the 3e5-ft clock
+    bias sigma) is cut at the first epoch.
+    """
+
+    def __init__(self, B: int, n: int, dtype):
+        self.rows = np.empty((B, 3, n), dtype=dtype)  # u, k, u - k s: the rank-2 factors, row-major
+
+    def update(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
+               R: float, work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
+        """One scalar update in place (x, P); H nonzero on ``cols`` only, h = H[:, cols]; returns s.
+
+        With ``iperm``, P is in a permuted order (``cols`` its positions; see :func:`_joseph_cols`).
+        """
+        return _joseph_cols(x, P, cols, h, r, R, work, self.rows, iperm)
+
+    def update_runs(self, x: np.ndarray, P: np.ndarray, groups, r: np.ndarray, R: float,
+                    work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`update` run by run: ``groups`` of (run slice, cols, h), for H patterns that differ."""
+        s = np.empty(x.shape[0], dtype=P.dtype)
+        for sl, cols, h in groups:
+            s[sl] = _joseph_cols(x[sl], P[sl], cols, h, r[sl], R, work[sl], self.rows[sl], iperm)
+        return s
+
+
+def _joseph_cols(x, P, cols, h, r, R, work, rows, iperm=None):
+    """The update of :func:`joseph_scalar_update` over the columns ``cols`` (per-run products).
+
+    ``P`` may be in a permuted order: ``cols`` are then its (permuted) positions, and ``iperm``
+    maps the gain back to the state order of ``x``. Written as P+ = P - [k, u - k s] [u; k]^T
+    with u, k and u - k s computed straight into the rows of one buffer (B, 3, n).
+    """
+    u = rows[:, 0:1, :]
+    k = rows[:, 1, :]
+    np.matmul(h[:, None, :], np.take(P, cols, axis=1), out=u)  # h^T P = (P h)^T, P symmetric
+    s = np.matmul(np.take(u, cols, axis=2), h[:, :, None])[:, 0, 0] + P.dtype.type(R)
+    np.divide(u[:, 0, :], s[:, None], out=k)
+    x += (k if iperm is None else np.take(k, iperm, axis=1)) * r[:, None]
+    np.multiply(k, s[:, None], out=rows[:, 2])
+    np.subtract(u[:, 0, :], rows[:, 2], out=rows[:, 2])
+    np.matmul(np.swapaxes(rows[:, 1:3], 1, 2), rows[:, 0:2], out=work)
+    P -= work
+    return s
