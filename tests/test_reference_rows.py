@@ -12,6 +12,10 @@ measured with the old engine by multiplying P0 by (1 + 2^-52), a one-ulp change:
   change moved the row by 1e-6 (the first updates cut a 9e10-ft^2 variance to tens of ft^2,
   and the cancellation's round-off stays in the estimate); the new engine differs by 1.1e-6.
   Checked to 1e-5: a tighter check would test the rounding, not the filter.
+
+The reference was made before the printed-thesis baseline of issue 14, so the rows are computed
+with the two readings the models had then (:data:`OLD_READINGS`: the atmosphere as a fraction of
+range, the 41-state INS's level accelerometer misalignments at zero).
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from enrs.engine import stats
 from enrs.study import config, problem, results
 
 RUNS, DURATION = 3, 1800.0  # seed 1991, the files' own
+#: The models' readings when the reference was made (issue 14 made other values the baseline).
+OLD_READINGS = {"rrs_atmosphere": "fraction", "ins41_accel_misalignment": "litton_frame"}
 REFERENCE = {
     "46-CIRIS-1": (1e-9, {
         "latitude_ft": 8.297099422806603, "longitude_ft": 10.112329865415433,
@@ -43,6 +49,9 @@ REFERENCE = {
 
 def _row(name: str, seed: int | None = None) -> dict[str, float]:
     cfg = config.load_config(name).with_overrides(runs=RUNS, duration=DURATION)
+    for reading, value in OLD_READINGS.items():
+        if config.READINGS[reading].applies(cfg):
+            cfg = cfg.with_reading(reading, value)
     mc = engine.run_monte_carlo(problem.build_problem(cfg), runs=cfg.runs,
                                 seed=cfg.seed if seed is None else seed)
     return stats.table_row(results.to_dataset(mc, cfg))
