@@ -56,8 +56,10 @@ Extension points (not implemented yet; each has one place to go)
   covariance of [x_true; x_true - x_hat], reusing :class:`Prepared` unchanged
   (same Phi, Qd, schedule; H from ``predict`` at the nominal). Select it with
   ``run_monte_carlo(..., mode="covariance")``, which now raises.
-* Fixed-interval RTS smoother: :class:`Recorder` is the single place where the
-  step's Phi, P(t_i^-) and P(t_i^+) and x would be stored for a backward pass.
+* Fixed-interval RTS smoother: :mod:`enrs.engine.smoother` (implemented). Its
+  :class:`~enrs.engine.smoother.ForwardStore` is the ``hook`` of :func:`simulate_block`
+  (each scalar update's gain and residual, P at the stored times);
+  :func:`run_smoothed_monte_carlo` adds the smoothed arrays to a Monte Carlo's.
 * Delta-range as a delayed-state measurement (Brown and Hwang): the engine already
   passes ``x_prev`` (truth and filter at the previous epoch of the same
   measurement); a delayed-state version would augment P with the state at the
@@ -73,6 +75,7 @@ from enrs.engine.prepare import Prepared, assemble_step, prepare
 from enrs.engine.problem import MeasurementSlot, Problem, TunedModel, psd_sqrt, scale_P0
 from enrs.engine.seeds import run_seed_sequence
 from enrs.engine.simulate import simulate_block
+from enrs.engine.smoother import SMOOTHED_KEYS, ForwardStore, run_smoothed_monte_carlo
 
 __all__ = [
     "MeasurementSlot",
@@ -85,6 +88,9 @@ __all__ = [
     "prepare",
     "assemble_step",
     "simulate_block",
+    "run_smoothed_monte_carlo",
+    "ForwardStore",
+    "SMOOTHED_KEYS",
     "joseph_scalar_update",
     "run_monte_carlo",
     "run_seed_sequence",

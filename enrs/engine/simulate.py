@@ -75,7 +75,8 @@ class Recorder:
 
 def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                    progress: Callable[[int], None] | None = None,
-                   trace: Callable[[dict], None] | None = None) -> dict[str, np.ndarray]:
+                   trace: Callable[[dict], None] | None = None,
+                   hook=None) -> dict[str, np.ndarray]:
     """Simulate the runs ``runs`` (indices) together; returns the recorded arrays.
 
     Parameters
@@ -89,6 +90,12 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     trace : callable(dict) or None
         Called at every scalar update with step, measurement, channel, z, z_hat,
         H and x/P before and after (copies); for tests and debugging.
+    hook : object or None
+        Forward-pass observer (the smoother's store, :class:`enrs.engine.smoother.ForwardStore`).
+        ``hook.step(j, x_hat, P)`` is called at j = 0 and after step j's propagation, resets and
+        measurement updates (x_hat(t_j+), P(t_j+), P symmetrized); ``hook.scalar_update(j, H, r,
+        R, P)`` before each scalar update, with its H row (B, n_f), residual r (B,), the filter's
+        R and the update's prior P. The arrays are the live state: a hook reads, never writes.
     """
     p = prep.problem
     runs = [int(r) for r in runs]
@@ -117,6 +124,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     stale: list[set] = [set() for _ in p.measurements]  # channels reset since their last epoch
     needs_prev = [bool(getattr(s.meas, "needs_previous", False)) for s in p.measurements]
     rec.record(0, x_true, x_hat, P)
+    if hook is not None:
+        hook.step(0, x_hat, P)
     normals = None
     tick = 0
     for j in range(1, prep.n_steps + 1):
@@ -141,7 +150,7 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
         if epochs:
             for ep in epochs:
                 _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_filt,
-                              prev_chans, stale, needs_prev, j, trace)
+                              prev_chans, stale, needs_prev, j, trace, hook)
             np.add(P, np.swapaxes(P, 1, 2), out=work)  # in place: P keeps its C layout
             np.multiply(work, 0.5, out=P)
             for ep in epochs:
@@ -152,6 +161,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
         i = prep.out_index.get(j)
         if i is not None:
             rec.record(i, x_true, x_hat, P)
+        if hook is not None:
+            hook.step(j, x_hat, P)
         tick += 1
         if progress is not None and (tick == 25 or j == prep.n_steps):
             progress(tick * B)
@@ -160,7 +171,7 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
 
 
 def _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_filt, prev_chans, stale,
-                  needs_prev, j, trace) -> None:
+                  needs_prev, j, trace, hook=None) -> None:
     slot = prep.problem.measurements[ep.slot]
     meas = slot.meas
     fdt = prep.fdtype
@@ -178,6 +189,8 @@ def _update_epoch(prep, ep, x_true, x_hat, P, work, vnoise, prev_truth, prev_fil
             info = {"step": j, "slot": ep.slot, "name": meas.name, "channel": ch, "z": z.copy(),
                     "z_hat": np.asarray(z_hat, float).copy(), "H": H.copy(), "x_prior": x_hat.copy(),
                     "P_prior": P.copy()}
+        if hook is not None:
+            hook.scalar_update(j, H, r, slot.R_filter, P)
         joseph_scalar_update(x_hat, P, H, r, slot.R_filter, work)
         if trace is not None:
             info.update(x_post=x_hat.copy(), P_post=P.copy())
