@@ -62,6 +62,9 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 #: A.6, A.9) and their reduced forms (sections 3.6, 4.4, 6.2.4).
 MODEL_BLOCKS: dict[str, tuple[str, str, dict]] = {
     "INS93": ("enrs.models.ln93", "LN93Model", {"states": "INS93"}),
+    # INS93 plus the two Table A.8 misalignments sigma_1, sigma_2 (initial sigma 0, no noise: zero
+    # by the Litton frame definition), so a 41-state INS filter maps into the 93-state truth (6.2.2).
+    "INS95": ("enrs.models.ln93", "LN93Model", {"states": "MASTER"}),
     "INS72": ("enrs.models.ln93", "LN93Model", {"states": "INS72"}),
     "INS41": ("enrs.models.ln93", "LN93Model", {"states": "INS41"}),
     "INS20": ("enrs.models.ln93", "LN93Model", {"states": "INS20"}),

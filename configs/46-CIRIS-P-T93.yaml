@@ -1,0 +1,29 @@
+# Recommendation 6.2.2: the thesis' 46-CIRIS-P filter, unchanged, against a truth model with the full
+# 93-state LN-93 INS (Tables A.1-A.4) in place of the 41-state one (119 truth states).
+name: 46-CIRIS-P-T93
+description: 20-state INS + 26-state RRS; RRS range only (baseline); against the 119-state truth with the 93-state INS
+source: thesis sec. 6.2.2 (recommendation); filter of 46-CIRIS-P (thesis sec. 4.6.2 and 5.4.2; Tables 5.7, 5.9, 5.10)
+truth: [INS93, RRS26]
+filter:
+  - {block: INS20, tuning: truth}
+  - {block: RRS26, tuning: filter}  # Table 5.10
+measurements:
+  - {name: range}         # 4 ft^2 every 6 s
+profile: fighter
+runs: 10
+seed: 1991
+precision: float64
+clock_variance_scale: 1.0   # no GPS states
+dt: 2.0
+output_interval: 10.0
+Q_filter_add:                 # Table 5.9: white noise ADDED to the 20-state INS filter (truth values kept)
+  dtheta_x: 1.0e-16           # #1, rad^2/s (sec. 4.4: compensates the 21 eliminated INS states)
+  dtheta_y: 1.0e-16           # #2, rad^2/s
+  dS3: 1.0e-8                 # #12, printed "ft^2/sec^3"; the state is ft/s^2, so (ft/s^2)^2/s
+  dS4: 1.0e-5                 # #13, printed "ft^2/sec"; the state is ft/s, so (ft/s)^2/s
+  grad_xc: 1.0e-18            # #14, printed "rad^2/sec"; value taken in (ft/s^2)^2/s (state unit)
+  grad_yc: 1.0e-18            # #15
+  grad_zc: 1.0e-18            # #16
+  dg_x: 1.0352e-21            # #17, 1e-12 ug^2/s = 1e-12 (1e-6 x 32.174 ft/s^2)^2 / s
+  dg_y: 1.0352e-21            # #18
+  dg_z: 1.0352e-21            # #19
