@@ -11,7 +11,8 @@ from enrs.study.config import list_configs, load_config
 
 
 def test_filter_map_counts_are_the_sums_of_the_built_blocks():
-    df = chapters.filter_map()
+    assert sorted(chapters.filter_map().index) == sorted(chapters.THESIS_ORDER)  # the thesis' twelve
+    df = chapters.filter_map(list_configs())
     assert sorted(df.index) == list_configs()
     for name, row in df.iterrows():
         cfg = load_config(name)

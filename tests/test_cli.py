@@ -21,7 +21,9 @@ def test_list_shows_the_twelve(capsys):
     code, out, err = _run(capsys, "list")
     assert code == 0 and err == ""
     lines = out.strip().splitlines()
-    assert len(lines) == 12 == len(list_configs())
+    from enrs.study.beyond import BEYOND_CONFIGS
+
+    assert len(lines) == len(list_configs()) == 12 + len(BEYOND_CONFIGS)
     assert any(line.startswith("48-ENRS ") and "runs=25" in line for line in lines)
 
 

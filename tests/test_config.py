@@ -29,7 +29,10 @@ SIZES = {"INS72": 72, "INS41": 41, "INS20": 20, "RRS26": 26, "GPS30": 30, "GPS2"
 
 
 def test_the_twelve_configurations_match_the_thesis():
-    assert sorted(list_configs()) == sorted(THESIS)
+    from enrs.study.beyond import BEYOND_CONFIGS
+
+    # the thesis' twelve, and the recommendations' experiments of the part "Beyond the thesis"
+    assert sorted(list_configs()) == sorted(set(THESIS) | set(BEYOND_CONFIGS))
     for name, (truth, filt, meas, profile, runs) in THESIS.items():
         s = config.config_summary(load_config(name))
         assert (s["truth"], s["filter"], s["measurements"], s["profile"], s["runs"]) == (

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from enrs.models.states import State, StateSet
-from enrs.study.config import MODEL_BLOCKS, Config, list_configs, load_config
+from enrs.study.config import MODEL_BLOCKS, Config, load_config
 
 __all__ = [
     "THESIS_ORDER",
@@ -98,7 +98,8 @@ def filter_map(names: Sequence[str] | None = None) -> pd.DataFrame:
     Parameters
     ----------
     names : sequence of str, optional
-        Configuration names (default: every file in ``configs/``).
+        Configuration names (default: the thesis' twelve, :data:`THESIS_ORDER`; pass
+        :func:`enrs.study.config.list_configs` for every file in ``configs/``).
 
     Returns
     -------
@@ -107,7 +108,7 @@ def filter_map(names: Sequence[str] | None = None) -> pd.DataFrame:
     ``source``. The counts are the lengths of the built state sets.
     """
     rows = []
-    for name in names if names is not None else list_configs():
+    for name in names if names is not None else THESIS_ORDER:
         cfg = load_config(name)
         truth, filt = config_states(cfg)
         rows.append({
