@@ -19,6 +19,11 @@ parts:
           - file: executed/05a_precision
           - file: executed/sweep_summary
       - file: executed/06_conclusions
+  - caption: Beyond the thesis
+    chapters:
+      # Recommendations 6.2.2 and 6.2.4 and the smoothed reference (enrs.study.beyond, configs/*-T93,
+      # 45-ENRS-P, 24-ENRS-P, sweeps/range_r_tuning.yaml, enrs.engine.smoother).
+      - file: executed/07_beyond
   - caption: Appendices
     chapters:
       - file: executed/appendix_a_states

@@ -20,6 +20,13 @@ appendix_h_48enrsp: *thesis_program
 appendix_i_22dgps: *thesis_program
 appendix_j_46ciris: *thesis_program
 appendix_k_48enrs: *thesis_program
+07_beyond:
+  runs: null
+  duration_s: null
+  workers: 2
+  retune_factors: [1.0, 10.0, 100.0, 1000.0, 10000.0]
+  sweep_small: false     # reads data/sweeps/range_r_tuning (make sweep)
+  memory_runs: 25
 05a_precision:
   runs: 10
   duration_s: null

@@ -13,7 +13,7 @@ filter:
 measurements:
   # The range R raised to cover the dropped transponder survey (25 ft per axis) and atmosphere
   # states: chosen by the papermill sweep sweeps/range_r_tuning.yaml (docs/notes/beyond.md).
-  - {name: range, R_filter: 640.0}
+  - {name: range, R_filter: 160.0}  # the sweep's choice (10 runs, 2 h; grid 4-4000 ft^2)
   - {name: dgps_pr, R_filter: 30.0}  # Table 5.13, as every filter with the 2-state DGPS clock
 profile: fighter
 runs: 10

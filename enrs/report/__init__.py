@@ -18,9 +18,12 @@
   the mean error +/- sigma_true (D.2) and 0 +/- sigma_filter (:func:`plot_panel`).
 * **Chapter VI** (:func:`claim_verdicts`): the claims of sections 6.1.x
   (data/thesis/chapter6_claims.csv) tested on our table and on the thesis' own.
+* **Beyond the thesis** (:mod:`enrs.report.beyond`, as ``report.beyond``): the tables and figures
+  of recommendations 6.2.2 and 6.2.4 and of the smoothed reference (:mod:`enrs.study.beyond`).
 """
 
 
+from enrs.report import beyond
 from enrs.report.claims import (
     CHECKS,
     QUANTITY_GROUPS,
@@ -63,6 +66,7 @@ from enrs.report.tables import (
 from enrs.report.tuning import aiding_tuning_table, ins_tuning_table, r_tuning_table
 
 __all__ = [
+    "beyond",
     "CHECKS",
     "VERDICTS",
     "QUANTITIES",
