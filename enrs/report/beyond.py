@@ -22,6 +22,7 @@ __all__ = [
     "retune_summary",
     "reduced_rrs_table",
     "claims_table",
+    "sweep_claims_table",
     "smoothing_wide",
     "seventy_table",
     "range_sweep_figure",
@@ -99,6 +100,16 @@ def claims_table(claims: pd.DataFrame) -> pd.DataFrame:
         ["thesis' prediction", "filter"])
 
 
+def sweep_claims_table(table: pd.DataFrame) -> pd.DataFrame:
+    """:func:`enrs.study.beyond.claims_across_sweep` with reader labels."""
+    t = table.rename(columns={"degradation": "largest ratio, position and velocity",
+                              "velocity and attitude": "largest ratio, velocity and attitude"})
+    t["position covered"] = ["yes" if v else "no" for v in t["position covered"]]
+    t.index = pd.MultiIndex.from_tuples([(c, f"{r:g}") for c, r in t.index],
+                                        names=["filter", "range R (ft²)"])
+    return t
+
+
 def smoothing_wide(table: pd.DataFrame, column: str) -> pd.DataFrame:
     """One column of :func:`enrs.study.beyond.smoothing_table` as filter x quantity (labels with units)."""
     w = table[column].unstack("quantity")[list(QUANTITIES)]
@@ -116,13 +127,14 @@ def seventy_table(question: pd.DataFrame) -> pd.DataFrame:
 def memory_table(mem: dict) -> pd.DataFrame:
     """The smoother's memory (MiB) beside what a full (runs x steps x n x n) stack would take."""
     mib = 2.0**20
-    return pd.DataFrame({
-        "value": [mem["runs"], mem["n_filter"], mem["steps"], mem["block_runs"], mem["bytes_per_run"] / mib,
-                  mem["store_bytes"] / mib, mem["peak_bytes"] / mib, mem["full_stack_bytes"] / mib,
-                  mem["seconds"]],
-    }, index=["runs", "filter states", "steps of 2 s", "runs per block", "store per run, estimate (MiB)",
-              "largest forward store of a block (MiB)", "peak traced memory (MiB)",
-              "P(t_j+) at every step of every run (MiB)", "wall time (s)"])
+    values = [f"{mem['runs']:d}", f"{mem['n_filter']:d}", f"{mem['steps']:d}", f"{mem['block_runs']:d}",
+              format_sig(mem["bytes_per_run"] / mib), format_sig(mem["store_bytes"] / mib),
+              format_sig(mem["peak_bytes"] / mib), f"{mem['full_stack_bytes'] / mib:,.0f}",
+              format_sig(mem["seconds"])]
+    return pd.DataFrame({"value": values}, index=[
+        "runs", "filter states", "steps of 2 s", "runs per block", "store per run, estimate (MiB)",
+        "largest forward store of a block (MiB)", "peak traced memory (MiB)",
+        "P(t_j+) at every step of every run (MiB)", "wall time (s)"])
 
 
 def range_sweep_figure(sweep_table: pd.DataFrame, chosen: dict, number: str = "7.1"):

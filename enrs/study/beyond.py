@@ -77,6 +77,7 @@ __all__ = [
     "choose_range_variance",
     "range_sweep_table",
     "reduced_rrs_claims",
+    "claims_across_sweep",
     "smoothing_table",
     "seventy_state_question",
     "smoother_memory",
@@ -504,6 +505,43 @@ def reduced_rrs_claims(rows: pd.DataFrame, baseline: str = REDUCED_RRS_BASELINE)
                 "worst_quantity": str(r.idxmax()),
                 "verdict": "holds" if r.max() < 1 else "fails"})
     return pd.DataFrame(out)
+
+
+def claims_across_sweep(sweep_table: pd.DataFrame, baseline_row: pd.Series) -> pd.DataFrame:
+    """The two predictions of :func:`reduced_rrs_claims` at every range R of the sweep.
+
+    How much the verdicts depend on the tuning: each sweep point is a Monte Carlo of the same
+    runs and seeds, so the row at the chosen R is the configuration's own.
+
+    Parameters
+    ----------
+    sweep_table : DataFrame
+        :func:`range_sweep_table`.
+    baseline_row : Series
+        :func:`sigma_true_row` of :data:`REDUCED_RRS_BASELINE` (same runs and span as the sweep).
+
+    Returns
+    -------
+    DataFrame
+        Index (config, R_ft2); ``degradation`` (largest sigma_true ratio to the baseline over
+        position and velocity), ``minimal degradation`` (verdict), ``velocity and attitude`` (largest
+        ratio over velocity and attitude, 45-ENRS-P only), ``better attitude and velocity``
+        (verdict, 45-ENRS-P only) and ``position covered`` (the tuning rule's test).
+    """
+    rows = []
+    for (config, R), r in sweep_table.iterrows():
+        pv = max(r[f"true:{q}"] / baseline_row[q] for q in POSITION + VELOCITY)
+        row = {"config": config, "R_ft2": R, "degradation": pv,
+               "minimal degradation": "holds" if pv <= 1 + ALIKE else "fails"}
+        if config == "45-ENRS-P":
+            va = max(r[f"true:{q}"] / baseline_row[q] for q in VELOCITY + ATTITUDE)
+            row.update({"velocity and attitude": va,
+                        "better attitude and velocity": "holds" if va < 1 else "fails"})
+        else:
+            row.update({"velocity and attitude": np.nan, "better attitude and velocity": ""})
+        row["position covered"] = bool(all(r[f"filter:{q}"] >= r[f"true:{q}"] for q in POSITION))
+        rows.append(row)
+    return pd.DataFrame(rows).set_index(["config", "R_ft2"])
 
 
 # ---------------------------------------------------------------------------
