@@ -193,3 +193,21 @@ def test_retune_reports_the_smallest_covering_factor(small):
     worst = out["ratios"][out["required"]].min(axis=1)
     expected = next((f for f in (1.0, 1000.0) if worst[f] >= beyond.COVERS), None)
     assert out["factor"] == expected and out["best"] == worst.idxmax()
+
+
+def test_claims_across_the_sweep_read_each_point_against_the_baseline():
+    keys = beyond.POSITION + beyond.VELOCITY + beyond.ATTITUDE
+    base = pd.Series(1.0, index=list(keys))
+    rows = []
+    for R, f in ((4.0, 1.5), (640.0, 1.2)):
+        row = {"config": "45-ENRS-P", "R_ft2": R}
+        for q in keys:
+            row[f"true:{q}"] = f if q in beyond.POSITION else 0.9
+            row[f"filter:{q}"] = 2.0 if R > 100 else 0.5
+        rows.append(row)
+    t = beyond.claims_across_sweep(pd.DataFrame(rows).set_index(["config", "R_ft2"]), base)
+    assert t.loc[("45-ENRS-P", 4.0), "minimal degradation"] == "fails"
+    assert t.loc[("45-ENRS-P", 640.0), "minimal degradation"] == "holds"
+    assert t.loc[("45-ENRS-P", 640.0), "better attitude and velocity"] == "holds"
+    assert t.loc[("45-ENRS-P", 640.0), "degradation"] == pytest.approx(1.2)
+    assert list(t["position covered"]) == [False, True]
