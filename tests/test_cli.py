@@ -69,3 +69,28 @@ def test_run_prints_one_json_object(capsys):
                                  "north_vel_fps", "up_vel_fps", "east_tilt_arcsec", "north_tilt_arcsec",
                                  "azimuth_arcsec"}
     assert all(v > 0 for v in obj["table"].values())
+
+
+def test_run_covariance_mode_gives_the_monte_carlo_keys_and_is_stored(capsys, tmp_path, monkeypatch):
+    from enrs.study import results
+
+    monkeypatch.setattr(results, "RESULTS_DIR", tmp_path)
+    base = ("run", "22-DGPS-P", "--duration", "300", "--json")
+    code, out, err = _run(capsys, *base, "--runs", "2", "--no-progress")
+    assert code == 0, err
+    mc = json.loads(out)
+    code, out, err = _run(capsys, *base, "--mode", "covariance", "--budget")
+    assert code == 0, err
+    cov = json.loads(out)
+    assert cov["mode"] == "covariance" and set(cov["table"]) == set(mc["table"])
+    assert set(cov["budget"]) == set(cov["table"])
+    for key, entry in cov["budget"].items():  # the shares add up to the table value
+        assert sum(entry["sources"].values()) == pytest.approx(cov["table"][key], rel=1e-6)
+        assert entry["total"] == pytest.approx(cov["table"][key], rel=1e-9)
+    files = sorted(f.name for f in tmp_path.glob("*.nc"))
+    assert len(files) == 2 and any("-covariance-budget-" in f for f in files)
+    code, out2, err = _run(capsys, *base, "--mode", "covariance", "--budget")  # from the store
+    assert code == 0 and json.loads(out2)["table"] == cov["table"]
+    code, out, err = _run(capsys, "run", "22-DGPS-P", "--budget")
+    assert code == 2 and err.strip() == ("enrs: --budget needs --mode covariance "
+                                         "(the budget is a covariance analysis)")

@@ -415,8 +415,10 @@ def test_bad_problem_inputs_raise_one_line_errors():
         Problem("x", p.traj, p.truth, p.filt, p.measurements, precision="float16")
     with pytest.raises(ValueError, match="duration"):
         prepare(Problem("x", p.traj, p.truth, p.filt, p.measurements, duration=1e6))
-    with pytest.raises(NotImplementedError, match="covariance"):
-        run_monte_carlo(p, runs=2, mode="covariance")
+    with pytest.raises(ValueError, match="'covarience'"):
+        run_monte_carlo(p, runs=2, mode="covarience")
+    cov = run_monte_carlo(p, runs=2, mode="covariance")
+    assert cov.sigma_true.shape[1] == len(p.filt.states) and np.isfinite(cov.sigma_true).all()
     other = CompositeModel("o", (markov_block("ZZ"),))
     with pytest.raises(KeyError, match="ZZ_m"):
         Problem("x", p.traj, p.truth, other)

@@ -24,6 +24,11 @@ Structure
     P (B, n_f, n_f). Covariance propagation exploits the block-diagonal Phi of a
     :class:`~enrs.models.base.CompositeModel`; measurement updates are sequential
     scalar Joseph-form updates done with rank-1 operations, vectorized over runs.
+:func:`run_covariance_analysis`
+    Covariance analysis on the same :class:`Prepared` (Maybeck vol. 1 sec. 6.8): the exact
+    sigma_true, sigma_filter and mean at every stored time without sampling, from the joint
+    covariance of the truth state and the estimation error; with :class:`Source` partitions,
+    the exact error budget (:mod:`enrs.engine.covariance_analysis`).
 :func:`run_monte_carlo`
     Seeds (run i uses ``SeedSequence(seed, spawn_key=(i,))``, i.e.
     ``SeedSequence(seed).spawn(N)[i]``), splits runs over worker processes,
@@ -51,11 +56,6 @@ every scalar update: relinearization, eq. 2.17).
 
 Extension points (not implemented yet; each has one place to go)
 -----------------------------------------------------------------
-* Covariance analysis (truth and filter covariances propagated jointly, Maybeck
-  vol. 1 sec. 6.8): a second ``simulate_*`` function over the augmented
-  covariance of [x_true; x_true - x_hat], reusing :class:`Prepared` unchanged
-  (same Phi, Qd, schedule; H from ``predict`` at the nominal). Select it with
-  ``run_monte_carlo(..., mode="covariance")``, which now raises.
 * Fixed-interval RTS smoother: :mod:`enrs.engine.smoother` (implemented). Its
   :class:`~enrs.engine.smoother.ForwardStore` is the ``hook`` of :func:`simulate_block`
   (each scalar update's gain and residual, P at the stored times);
@@ -69,6 +69,7 @@ Extension points (not implemented yet; each has one place to go)
   place to switch to on-the-fly discretization.
 """
 
+from enrs.engine.covariance_analysis import CovarianceResult, Source, run_covariance_analysis
 from enrs.engine.kalman import joseph_scalar_update
 from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health, run_monte_carlo
 from enrs.engine.prepare import Prepared, assemble_step, prepare
@@ -85,6 +86,9 @@ __all__ = [
     "MonteCarloResult",
     "FilterHealthWarning",
     "filter_health",
+    "CovarianceResult",
+    "Source",
+    "run_covariance_analysis",
     "prepare",
     "assemble_step",
     "simulate_block",

@@ -20,32 +20,56 @@
   (data/thesis/chapter6_claims.csv) tested on our table and on the thesis' own.
 * **Beyond the thesis** (:mod:`enrs.report.beyond`, as ``report.beyond``): the tables and figures
   of recommendations 6.2.2 and 6.2.4 and of the smoothed reference (:mod:`enrs.study.beyond`).
+* **Display** (:mod:`enrs.report.display`): one number style, MyST tables with captions and
+  labels, glued figures with captions and alt text (what the book's pages show); the book's
+  layouts of Tables 5.1-5.13 (:func:`results_table`, :func:`summary_table`, ...).
 """
 
 
-from enrs.report import beyond
+from enrs.report import beyond, display
 from enrs.report.claims import (
     CHECKS,
     QUANTITY_GROUPS,
     VERDICTS,
     accuracy_factor,
     best_margin,
+    claim_evidence,
     claim_verdicts,
     describe_claim,
     evaluate_claim,
+    evidence_link,
+    final_verdicts,
+    findings_html,
     load_claims,
     max_relative_difference,
+    verdict_text,
     with_ciris,
 )
 from enrs.report.figures import (
     APPENDIX_FIGURES,
     PANEL_STYLE,
+    SWEEP_UNITS,
+    appendix_figure_set,
     appendix_figures,
+    appendix_items,
+    clock_bias_figure,
+    clock_sigma_figure,
+    consistency_display,
     consistency_table,
     figure_plan,
+    ground_track_figure,
+    load_factor_figure,
+    model_blocks_figure,
     panel_series,
     plot_panel,
     profile_figure,
+    profile_figure_item,
+    profiles_figure,
+    ratio_figure,
+    reduction_figure,
+    sky_figure,
+    sweep_r_figure,
+    sweep_runs_figure,
 )
 from enrs.report.program import (
     RESULT_TABLES,
@@ -55,18 +79,66 @@ from enrs.report.program import (
     thesis_configs,
     thesis_program,
 )
-from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS
+from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, QUANTITY_NAMES, QUANTITY_UNITS
 from enrs.report.tables import (
+    OUTSIDE_MARK,
+    aiding_tuning_display,
     comparison_table,
     format_sig,
+    ins_tuning_display,
     load_thesis_table,
+    new_filters,
+    outside_count,
+    r_tuning_display,
+    ranking_table,
+    results_caption,
+    results_table,
+    runs_text,
+    span_text,
     style_comparison,
+    summary_table,
     wide_comparison,
 )
 from enrs.report.tuning import aiding_tuning_table, ins_tuning_table, r_tuning_table
 
 __all__ = [
     "beyond",
+    "display",
+    "OUTSIDE_MARK",
+    "QUANTITY_NAMES",
+    "QUANTITY_UNITS",
+    "ratio_figure",
+    "model_blocks_figure",
+    "reduction_figure",
+    "profiles_figure",
+    "ground_track_figure",
+    "load_factor_figure",
+    "sky_figure",
+    "clock_bias_figure",
+    "clock_sigma_figure",
+    "claim_evidence",
+    "evidence_link",
+    "final_verdicts",
+    "findings_html",
+    "verdict_text",
+    "appendix_figure_set",
+    "appendix_items",
+    "profile_figure_item",
+    "consistency_display",
+    "sweep_r_figure",
+    "SWEEP_UNITS",
+    "sweep_runs_figure",
+    "new_filters",
+    "results_table",
+    "summary_table",
+    "results_caption",
+    "outside_count",
+    "runs_text",
+    "span_text",
+    "ranking_table",
+    "ins_tuning_display",
+    "aiding_tuning_display",
+    "r_tuning_display",
     "CHECKS",
     "VERDICTS",
     "QUANTITIES",
