@@ -211,3 +211,26 @@ def test_claims_across_the_sweep_read_each_point_against_the_baseline():
     assert t.loc[("45-ENRS-P", 640.0), "better attitude and velocity"] == "holds"
     assert t.loc[("45-ENRS-P", 640.0), "degradation"] == pytest.approx(1.2)
     assert list(t["position covered"]) == [False, True]
+
+
+def test_report_tables_are_flat_labelled_and_render_as_myst(small):
+    from enrs.report import beyond as rb
+    from enrs.report import display
+
+    _, ds = small
+    comparison = beyond.truth_comparison({"22-DGPS-P": ds["22-DGPS-P"]}, {"22-DGPS-P": ds["22-DGPS-P-T93"]})
+    tables = [rb.truth_table(comparison), rb.coverage_table(comparison),
+              rb.smoothing_wide(beyond.smoothing_table(ds), "gain")]
+    for t in tables:
+        assert not isinstance(t.index, pd.MultiIndex) and "Latitude (ft)" in t.columns
+        assert all("(" in c and ")" in c for c in t.columns)  # every quantity header carries its unit
+        display.myst_table(t, "table-x", "caption")
+    cell = tables[0].loc["22-DGPS-P", "Latitude (ft)"]
+    r = comparison.loc[("22-DGPS-P", "latitude_ft")]
+    assert cell.startswith(display.fmt_num(r["sigma_true_93"])) and "%" in cell
+    items = rb.smoothed_figures(ds["22-DGPS-P"], "22-DGPS-P")
+    groups = ("position", "velocity", "attitude")
+    assert [i["label"] for i in items] == [f"fig-beyond-22-dgps-p-{g}" for g in groups]
+    for i in items:
+        display.figure_directive(i["label"], i["caption"], i["alt"])
+        assert len(i["figure"].axes) == 3
