@@ -85,6 +85,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="monte_carlo (default) or covariance: exact sigma_true by covariance analysis")
     r.add_argument("--budget", action="store_true",
                    help="with --mode covariance: the error budget (each source's share of the table row)")
+    r.add_argument("--smooth", action="store_true",
+                   help="smoothed statistics (fixed-interval RTS smoother over each run's forward filter)")
     r.add_argument("--check-psd", action="store_true",
                    help="record min_eig, the smallest eigenvalue of the normalized P (eigvalsh per output)")
     s = sub.add_parser("sweep", help="run papermill sweeps (enrs.study.sweep) and collect each")
@@ -122,13 +124,19 @@ def _cmd_run(args, out) -> int:
     if args.budget and args.mode != "covariance":
         raise ValueError("--budget needs --mode covariance (the budget is a covariance analysis)")
     if args.mode == "covariance":
+        if args.smooth:
+            raise ValueError("--smooth needs --mode monte_carlo (the smoother runs over sampled runs)")
         return _cmd_run_covariance(args, cfg, out)
     if cfg.runs < 2:
         raise ValueError(f"--runs must be >= 2 to estimate sigma_true (eq. D.2), got {cfg.runs}")
     t0 = time.perf_counter()
     progress = not (args.no_progress or args.json) and sys.stderr.isatty()
     not_saved = None
-    if args.no_cache:
+    if args.smooth:
+        from enrs.study import beyond
+
+        ds = beyond.smoothed_run(cfg, workers=args.workers, progress=progress, cache=not args.no_cache)
+    elif args.no_cache:
         from enrs import engine
         from enrs.study.problem import build_problem
 
@@ -145,11 +153,12 @@ def _cmd_run(args, out) -> int:
     seconds = time.perf_counter() - t0
     row = stats.table_row(ds)
     if args.json:
-        print(json.dumps({"config": cfg.name, "runs": cfg.runs, "seed": cfg.seed,
-                          "seconds": round(seconds, 3), "table": row}), file=out)
+        obj = {"config": cfg.name, "runs": cfg.runs, "seed": cfg.seed, "smoothed": bool(args.smooth),
+               "seconds": round(seconds, 3), "table": row}
+        print(json.dumps(obj), file=out)
     else:
         print(f"{cfg.name}: {cfg.runs} runs, seed {cfg.seed}, {seconds:.1f} s "
-              "(temporal average of sigma_true)", file=out)
+              f"(temporal average of {'smoothed ' if args.smooth else ''}sigma_true)", file=out)
         for k, v in row.items():
             print(f"  {k:<18} {v:12.4g} {_UNITS.get(k, '')}", file=out)
     if not_saved is not None:

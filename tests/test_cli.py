@@ -21,7 +21,9 @@ def test_list_shows_the_twelve(capsys):
     code, out, err = _run(capsys, "list")
     assert code == 0 and err == ""
     lines = out.strip().splitlines()
-    assert len(lines) == 12 == len(list_configs())
+    from enrs.study.beyond import BEYOND_CONFIGS
+
+    assert len(lines) == len(list_configs()) == 12 + len(BEYOND_CONFIGS)
     assert any(line.startswith("48-ENRS ") and "runs=25" in line for line in lines)
 
 
@@ -61,7 +63,7 @@ def test_run_prints_one_json_object(capsys):
                           "--no-cache")
     assert code == 0, err
     obj = json.loads(out)
-    assert set(obj) == {"config", "runs", "seed", "seconds", "table"}
+    assert set(obj) == {"config", "runs", "seed", "smoothed", "seconds", "table"} and obj["smoothed"] is False
     assert obj["config"] == "22-DGPS-P" and obj["runs"] == 2
     assert set(obj["table"]) == {"latitude_ft", "longitude_ft", "altitude_ft", "east_vel_fps",
                                  "north_vel_fps", "up_vel_fps", "east_tilt_arcsec", "north_tilt_arcsec",
@@ -92,3 +94,20 @@ def test_run_covariance_mode_gives_the_monte_carlo_keys_and_is_stored(capsys, tm
     code, out, err = _run(capsys, "run", "22-DGPS-P", "--budget")
     assert code == 2 and err.strip() == ("enrs: --budget needs --mode covariance "
                                          "(the budget is a covariance analysis)")
+
+
+def test_run_smooth_reports_the_smoothed_row(capsys, tmp_path, monkeypatch):
+    from enrs.study import results
+
+    monkeypatch.setattr(results, "RESULTS_DIR", tmp_path)
+    base = ("run", "22-DGPS-P", "--duration", "300", "--runs", "3", "--json", "--no-progress")
+    code, out, err = _run(capsys, *base)
+    assert code == 0, err
+    fwd = json.loads(out)
+    code, out, err = _run(capsys, *base, "--smooth")
+    assert code == 0, err
+    smo = json.loads(out)
+    assert smo["smoothed"] is True and set(smo["table"]) == set(fwd["table"])
+    assert smo["table"] != fwd["table"]
+    code, out, err = _run(capsys, "run", "22-DGPS-P", "--smooth", "--mode", "covariance")
+    assert code == 2 and "--smooth needs --mode monte_carlo" in err

@@ -105,7 +105,8 @@ class Recorder:
 
 def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                    progress: Callable[[int], None] | None = None,
-                   trace: Callable[[dict], None] | None = None) -> dict[str, np.ndarray]:
+                   trace: Callable[[dict], None] | None = None,
+                   hook=None) -> dict[str, np.ndarray]:
     """Simulate the runs ``runs`` (indices) together; returns the recorded arrays.
 
     Parameters
@@ -119,8 +120,17 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     trace : callable(dict) or None
         Called at every scalar update with step, measurement, channel, z, z_hat,
         H and x/P before and after (copies); for tests and debugging.
+    hook : object or None
+        Forward-pass observer (the smoother's store, :class:`enrs.engine.smoother.ForwardStore`),
+        read-only. ``hook.step(j, x_hat, P)`` at j = 0 and at every stored step j, after its
+        propagation, resets and updates (P(t_j+) in the state order, (B, n, n));
+        ``hook.scalar_update(j, H, r, R, P)`` for each scalar update with its H row (B, n_f),
+        residual r (B,), the filter's R and the update's prior P (state order). It takes the
+        trace path of the update (full H and P copies), which costs time, not numbers.
     """
     p = prep.problem
+    if hook is not None:
+        trace = _hook_trace(hook, p, trace)
     plan = prep.plan
     runs = [int(r) for r in runs]
     B = len(runs)
@@ -150,6 +160,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     rec = Recorder(prep, B, perm)
     resets = {j: [(rs, np.take(iperm, rs.filt_idx)) for rs in lst] for j, lst in prep.resets.items()}
     rec.record(0, x_true, x_hat, P)
+    if hook is not None:
+        hook.step(0, x_hat, np.broadcast_to(prop.to_states(P), (B, n_f, n_f)))
     slots = p.measurements
     prev_filt: list[np.ndarray | None] = [None] * len(slots)
     sparse = [getattr(s.meas, "predict_sparse", None) for s in slots]
@@ -217,6 +229,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                     symmetrize(P, work)
                     asym = False
                 rec.record(i, snap[j], x_hat, P)
+                if hook is not None:
+                    hook.step(j, x_hat, np.broadcast_to(prop.to_states(P), (B, n_f, n_f)))
             ni += 1
         keep = set(last_epoch.values())
         snap = {j: x for j, x in snap.items() if j in keep}
@@ -254,6 +268,20 @@ def _measurements(prep, plan, snap, j0, j1, many, sd, vnoise) -> dict:
         for e, (j, u, ch) in enumerate(items):
             out[(j, m, ch)] = np.asarray(zt[e], dtype=np.float64) + sd[m] * vnoise[m][:, u.ep.epoch, ch]
     return out
+
+
+def _hook_trace(hook, problem, trace):
+    """The trace callback that feeds a forward-pass ``hook`` its scalar updates (then ``trace``)."""
+
+    def feed(info):
+        slot = problem.measurements[info["slot"]]
+        H = info["H"]
+        r = (np.asarray(info["z"], dtype=H.dtype) - np.asarray(info["z_hat"], dtype=H.dtype)).astype(H.dtype)
+        hook.scalar_update(info["step"], H, r, slot.R_filter, info["P_prior"])
+        if trace is not None:
+            trace(info)
+
+    return feed
 
 
 def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, prop) -> None:

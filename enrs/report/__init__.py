@@ -18,13 +18,15 @@
   the mean error +/- sigma_true (D.2) and 0 +/- sigma_filter (:func:`plot_panel`).
 * **Chapter VI** (:func:`claim_verdicts`): the claims of sections 6.1.x
   (data/thesis/chapter6_claims.csv) tested on our table and on the thesis' own.
+* **Beyond the thesis** (:mod:`enrs.report.beyond`, as ``report.beyond``): the tables and figures
+  of recommendations 6.2.2 and 6.2.4 and of the smoothed reference (:mod:`enrs.study.beyond`).
 * **Display** (:mod:`enrs.report.display`): one number style, MyST tables with captions and
   labels, glued figures with captions and alt text (what the book's pages show); the book's
   layouts of Tables 5.1-5.13 (:func:`results_table`, :func:`summary_table`, ...).
 """
 
 
-from enrs.report import display
+from enrs.report import beyond, display
 from enrs.report.claims import (
     CHECKS,
     QUANTITY_GROUPS,
@@ -100,6 +102,7 @@ from enrs.report.tables import (
 from enrs.report.tuning import aiding_tuning_table, ins_tuning_table, r_tuning_table
 
 __all__ = [
+    "beyond",
     "display",
     "OUTSIDE_MARK",
     "QUANTITY_NAMES",

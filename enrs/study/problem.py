@@ -50,8 +50,13 @@ def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
     params = ln93.load_parameters()
     out: dict[str, float] = {}
     names = set(states.names)
-    if cfg.reading("ins41_accel_misalignment") == "table_a8" and set(_LEVEL_ACCEL_MISALIGNMENT) <= names:
-        # Table A.8: six physical accelerometer misalignments, sigma_1, sigma_2 as the other four
+    gyro_frame = any(ln93.MASTER[n].category == "gyro" and "misalignment" in ln93.MASTER[n].definition
+                     for n in states.names)
+    if (cfg.reading("ins41_accel_misalignment") == "table_a8" and set(_LEVEL_ACCEL_MISALIGNMENT) <= names
+            and not gyro_frame):
+        # Table A.8: six physical accelerometer misalignments, sigma_1, sigma_2 as the other four.
+        # Only without gyro-misalignment states (the 41-state INS, where the gyro triad is the
+        # frame); INS95 = the 93-state model, whose Litton frame has four, plus the two at zero.
         out.update({n: params.sigma0["sigma_3"] for n in _LEVEL_ACCEL_MISALIGNMENT})
     if cfg.reading("ins_gyro_misalignment") == "negligible":
         for n in states.names:
