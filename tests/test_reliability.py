@@ -178,7 +178,8 @@ def test_bad_input_in_a_real_process_is_one_line():
 # --- item 2: the results store ---------------------------------------------------------------
 def test_a_broken_config_does_not_hide_the_others(world, capfd):
     code, out, err = _main(capfd, ["list"])
-    assert code == 1 and len(out.strip().splitlines()) == 12  # the twelve good ones are listed
+    good = len(list((ROOT / "configs").glob("*.yaml")))  # every good one is listed
+    assert code == 1 and len(out.strip().splitlines()) == good
     assert "zz-broken.yaml" in err
 
 

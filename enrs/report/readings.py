@@ -121,13 +121,26 @@ def flips_display(flips: pd.DataFrame, reference_header: str = "baseline",
     return pd.DataFrame(rows, columns=["case", "claim", reference_header, case_header])
 
 
+#: One mark per verdict in :func:`verdict_matrix`, coloured as :func:`verdict_text` colours the words.
+VERDICT_MARKS = {"reproduced": "✓", "not reproduced": "✗", "explained": "e", "not tested": "–"}
+
+
+def _breakable(name: str) -> str:
+    """A case name that may wrap after ``=`` and ``_`` in a narrow column header."""
+    return name.replace("=", "=\u200b").replace("_", "_\u200b")
+
+
 def verdict_matrix(verdicts: pd.DataFrame, cases=None) -> pd.DataFrame:
-    """Claims x cases, each verdict coloured; only the computed claims (those with a baseline verdict)."""
+    """Claims x cases, each verdict a coloured mark (:data:`VERDICT_MARKS`); computed claims only.
+
+    Marks rather than words, and headers that wrap, so that ten cases fit the column.
+    """
     cases = cases or [c for c in verdicts.columns if c != "section"]
     v = verdicts[verdicts[S.BASELINE] != ""]
     out = pd.DataFrame(index=v.index)
     for c in cases:
-        out[c] = [MyST(verdict_text(x)) if x else "" for x in v[c]]
+        out[_breakable(c)] = [MyST(f"[{VERDICT_MARKS[x]}]{{.verdict-{x.replace(' ', '-')}}}") if x else ""
+                              for x in v[c]]
     out.index.name = "claim"
     return out
 
