@@ -160,9 +160,9 @@ def smoothing_wide(table: pd.DataFrame, column: str) -> pd.DataFrame:
 def seventy_table(question: pd.DataFrame) -> pd.DataFrame:
     """:func:`enrs.study.beyond.seventy_state_question` for readers."""
     t = label_quantities(question.drop(columns=["matches"]).astype(float))
-    t = t.rename(columns={"worst": "Largest ratio"})
-    t["Matches 89-ENRS (within 30 %)"] = list(question["matches"].astype(bool))
-    t.index.name = "Smoothed filter"
+    t = t.rename(columns={"worst": "Largest"})
+    t["Matches"] = ["yes" if m else "no" for m in question["matches"].astype(bool)]
+    t.index.name = "Smoothed"
     return t
 
 

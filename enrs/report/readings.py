@@ -125,23 +125,19 @@ def flips_display(flips: pd.DataFrame, reference_header: str = "baseline",
 VERDICT_MARKS = {"reproduced": "✓", "not reproduced": "✗", "explained": "e", "not tested": "–"}
 
 
-def _breakable(name: str) -> str:
-    """A case name that may wrap after ``=`` and ``_`` in a narrow column header."""
-    return name.replace("=", "=\u200b").replace("_", "_\u200b")
-
-
 def verdict_matrix(verdicts: pd.DataFrame, cases=None) -> pd.DataFrame:
-    """Claims x cases, each verdict a coloured mark (:data:`VERDICT_MARKS`); computed claims only.
+    """Cases x claims, each verdict a coloured mark (:data:`VERDICT_MARKS`); computed claims only.
 
-    Marks rather than words, and headers that wrap, so that ten cases fit the column.
+    One row per case and marks rather than words, so that every computed claim fits the column.
     """
     cases = cases or [c for c in verdicts.columns if c != "section"]
     v = verdicts[verdicts[S.BASELINE] != ""]
-    out = pd.DataFrame(index=v.index)
+    rows = {}
     for c in cases:
-        out[_breakable(c)] = [MyST(f"[{VERDICT_MARKS[x]}]{{.verdict-{x.replace(' ', '-')}}}") if x else ""
-                              for x in v[c]]
-    out.index.name = "claim"
+        rows[MyST(f"`{c}`")] = {str(cid): MyST(f"[{VERDICT_MARKS[x]}]{{.verdict-{x.replace(' ', '-')}}}")
+                                if x else "" for cid, x in v[c].items()}
+    out = pd.DataFrame.from_dict(rows, orient="index")
+    out.index.name = "case"
     return out
 
 
