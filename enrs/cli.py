@@ -151,7 +151,7 @@ def _cmd_run(args, out) -> int:
         except results.ResultNotSavedError as exc:  # the Monte Carlo finished: show it, then fail
             ds, not_saved = exc.dataset, exc
     seconds = time.perf_counter() - t0
-    row = stats.table_row(ds)
+    row = stats.table_row(ds, **cfg.statistics())
     if args.json:
         obj = {"config": cfg.name, "runs": cfg.runs, "seed": cfg.seed, "smoothed": bool(args.smooth),
                "seconds": round(seconds, 3), "table": row}
@@ -182,7 +182,7 @@ def _cmd_run_covariance(args, cfg, out) -> int:
         except results.ResultNotSavedError as exc:
             res, not_saved = exc.dataset, exc
     seconds = time.perf_counter() - t0
-    row = budget.covariance_table_row(res)
+    row = budget.covariance_table_row(res, t_start=cfg.statistics()["t_start"])
     if args.json:
         obj = {"config": cfg.name, "mode": "covariance", "seconds": round(seconds, 3), "table": row}
         if args.budget:

@@ -116,8 +116,24 @@ def thesis_program(names=None, runs: int | None = None, duration_s: float | None
     return out
 
 
+def _statistics(name: str, configs) -> dict:
+    """The table-entry reduction of result ``name``: its configuration's statistics readings.
+
+    From ``configs[name]`` if given, else the thesis file of that name; a result of neither is
+    reduced the baseline way. (Not from the stored file: statistics readings are not in the
+    results key, so one file serves configurations that differ only in them.)
+    """
+    if configs is not None and name in configs:
+        return configs[name].statistics()
+    if name in THESIS_FILTERS:
+        from enrs.study.config import load_config
+
+        return load_config(name).statistics()
+    return {}
+
+
 def our_table(datasets=None, *, names=None, runs: int | None = None, duration_s: float | None = None,
-              workers: int = 1, directory=None) -> pd.DataFrame:
+              workers: int = 1, directory=None, configs=None) -> pd.DataFrame:
     """Our Chapter V table: temporal average of sigma_true (eq. D.2) per filter and quantity.
 
     Parameters
@@ -126,13 +142,17 @@ def our_table(datasets=None, *, names=None, runs: int | None = None, duration_s:
         Results to tabulate; default: :func:`thesis_program` with the other arguments.
     names, runs, duration_s, workers, directory
         Passed to :func:`thesis_program` when ``datasets`` is None.
+    configs : mapping name -> Config, optional
+        The configurations of ``datasets`` whose statistics readings (:meth:`Config.statistics`)
+        reduce each result; default the thesis file of each name.
 
     Returns
     -------
     DataFrame
         Indexed by filter (Table 5.8 order), columns :data:`QUANTITIES` (thesis units, the
-        temporal average over every stored time of the run, as section 5.2.1 defines it;
-        :func:`enrs.engine.stats.table_row`), ``runs`` and ``seconds`` (wall time of the Monte Carlo).
+        temporal average over every stored time of the run, as section 5.2.1 defines it, or as
+        the configuration's statistics readings say; :func:`enrs.engine.stats.table_row`),
+        ``runs`` and ``seconds`` (wall time of the Monte Carlo).
     """
     from enrs.engine.stats import table_row
 
@@ -140,7 +160,7 @@ def our_table(datasets=None, *, names=None, runs: int | None = None, duration_s:
         datasets = thesis_program(names, runs, duration_s, workers=workers, directory=directory)
     rows = {}
     for name, ds in datasets.items():
-        row = table_row(ds)
+        row = table_row(ds, **_statistics(name, configs))
         row["runs"] = int(ds.sizes["run"])
         row["seconds"] = float(ds.attrs.get("seconds", np.nan))
         rows[name] = row
