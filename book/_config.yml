@@ -47,7 +47,8 @@ sphinx:
   local_extensions:
     # Removes sphinx-thebe's (unused) scripts: see the module's docstring.
     enrs_offline: _ext
-    # Expands {notes-fragments} on reproduction_notes.md into an include per docs/notes/*.md.
+    # One page per docs/notes/*.md fragment (book/notes/, generated) and their summary on
+    # reproduction_notes.md.
     enrs_notes: _ext
     # Numbers figures, tables and equations as the thesis does (Table 5.4, Figure D.8, (2.14)).
     enrs_numbers: _ext

@@ -41,6 +41,9 @@ parts:
   - caption: About this replication
     chapters:
       - file: reproduction_notes
+        sections:
+          # One page per docs/notes/*.md fragment, generated and put in order by book/_ext/enrs_notes.py.
+          - glob: notes/*
       - file: how_to_rerun
         sections:
           # The notebook every point of a papermill sweep executes (enrs.study.sweep, sweeps/*.yaml).
