@@ -53,7 +53,11 @@ PAGE_TIMEOUT_MS = 60_000
 # a redirect to the root page that is checked on its own.
 SKIP_PAGES = {"genindex.html", "search.html", "index.html"}
 #: What the reader-facing checks collect, per page (INSPECT_JS returns these keys).
-FINDINGS = ("raw", "math_overflow", "overflow", "figures", "code", "unlinked")
+FINDINGS = ("raw", "math_overflow", "overflow", "figures", "code", "unlinked", "reading")
+#: The reproduction notes (a summary page and one page per docs/notes fragment): reference pages a
+#: reader scans, so each stays short enough to scroll (the single notes page was 31,000 px tall).
+NOTES_PAGES = re.compile(r"^(reproduction_notes\.html|notes/[^/]+\.html)$")
+NOTES_MAX_HEIGHT_PX = 8000
 
 
 @dataclass
@@ -75,6 +79,8 @@ class PageReport:
     code: list[str] = field(default_factory=list)
     unlinked: list[str] = field(default_factory=list)
     links: list[dict] = field(default_factory=list)
+    reading: list[str] = field(default_factory=list)
+    height: int = 0
 
 
 class _QuietHandler(http.server.SimpleHTTPRequestHandler):
@@ -216,13 +222,32 @@ async () => {
       else links.push({kind: m[1].startsWith('Fig') ? 'Figure' : 'Table', number: m[2], href: a.href});
     }
   }
+  // formulas written as inline code (`C_t^c = I - [dtheta x]`, `omega_it_x`) instead of math, and
+  // a page's own title repeated as one of its headings (h1/h2)
+  const reading = [];
+  const GREEK = 'phi|psi|omega|Omega|rho|theta|sigma|alpha|tau|gamma|beta|mu|nu|chi|lambda';
+  const FORMULA = new RegExp(String.raw`\^|\bsqrt\b|\s[=+*/<>x]\s|\bd?(?:${GREEK})(?:_\w+)?\b|_dot\b`);
+  // attribute, path, call, string, key=value, or a long snake_case name (tau_baro_rate_s)
+  const PROGRAM = /[.\/:]\w|\w\(|^["']|[{}]|^[\w-]+=\S+$|_[a-z]{4,}(?:_|$)/;
+  for (const c of article.querySelectorAll('code')) {
+    if (c.closest('pre, div.highlight, div.cell_output') || !visible(c)) continue;
+    const t = c.innerText.trim();
+    if (FORMULA.test(t) && !PROGRAM.test(t)) reading.push(`formula as code: ${snippet(t)}`);
+  }
+  const seen = new Map();
+  for (const h of article.querySelectorAll('h1, h2')) {
+    const t = snippet(h.innerText.replace(/#\s*$/, '')).toLowerCase();
+    if (seen.has(t)) reading.push(`heading repeated (${seen.get(t)} and ${h.tagName.toLowerCase()}): ${t}`);
+    else seen.set(t, h.tagName.toLowerCase());
+  }
   return {
+    height: Math.round(document.documentElement.scrollHeight),
     math: math.length,
     untypeset: math.filter(el => !el.querySelector('mjx-container')).length,
     merror: document.querySelectorAll('mjx-merror').length,
     images: imgs.length,
     broken: imgs.filter(img => !(img.complete && img.naturalWidth > 0)).map(img => img.src),
-    raw, math_overflow: mathOverflow, overflow, figures, code, unlinked, links,
+    raw, math_overflow: mathOverflow, overflow, figures, code, unlinked, links, reading,
   };
 }
 """
@@ -268,6 +293,7 @@ def _inspect(context, url: str, host: str) -> PageReport:
     report.math_errors = info["merror"]
     report.images = info["images"]
     report.broken_images = info["broken"]
+    report.height = info["height"]
     for key in (*FINDINGS, "links"):
         setattr(report, key, info[key])
     return report
@@ -405,6 +431,21 @@ def test_every_figure_and_table_mention_is_a_link_to_it(browser_reports, built_b
     assert not bad, "links that do not lead to what they name:\n" + "\n".join(sorted(set(bad))[:40])
 
 
+def too_tall(reports: dict[str, PageReport]) -> dict[str, list]:
+    """The notes pages taller than :data:`NOTES_MAX_HEIGHT_PX` at 1300 px."""
+    return {page: [f"{r.height} px tall"] for page, r in reports.items()
+            if NOTES_PAGES.match(page) and r.height > NOTES_MAX_HEIGHT_PX}
+
+
+def test_notes_pages_are_short_use_math_and_do_not_repeat_their_title(browser_reports):
+    notes = [p for p in browser_reports if NOTES_PAGES.match(p)]
+    assert "reproduction_notes.html" in notes and len(notes) > 5, notes  # the summary and its parts
+    failures = too_tall(browser_reports)
+    assert not failures, "notes pages too long to read:\n" + _message(failures)
+    failures = _failures(browser_reports, "reading")
+    assert not failures, "formulas as code, or repeated headings:\n" + _message(failures)
+
+
 def test_thesis_numbers_are_used(browser_reports, built_book):
     """The objects the thesis has keep its numbers (Table 5.4 is the 89-state ENRS table, ...)."""
     results = (built_book.html / "executed" / "05_results.html").read_text()
@@ -440,6 +481,10 @@ BROKEN_ARTICLE = f"""
 <div class="cell docutils container"><div class="cell_input docutils container">
 <pre>print("visible code")</pre></div></div>
 <p>See Table 5.4 here, and <a href="intro.html#no-such-id">Table 5.4</a> there.</p>
+<h2>Broken</h2>
+<p>Used <code>C_t^c = I - [dtheta x]</code> and <code>omega_it_z</code>,
+not <code>enrs.stats.sigma_true</code>.</p>
+<div style="height: 9000px"></div>
 </section>
 """
 
@@ -478,3 +523,8 @@ def test_the_checks_catch_a_broken_page(broken_report):
     assert "visible code" in joined["code"], joined["code"]
     assert "Table 5.4: See Table 5.4 here" in joined["unlinked"], joined["unlinked"]
     assert any("no element with that id" in b for b in r.links_unresolved), r.links_unresolved
+    assert "formula as code: C_t^c = I - [dtheta x]" in joined["reading"], joined["reading"]
+    assert "formula as code: omega_it_z" in joined["reading"], joined["reading"]
+    assert "sigma_true" not in joined["reading"], joined["reading"]  # an API name is code
+    assert "heading repeated (h1 and h2): broken" in joined["reading"], joined["reading"]
+    assert too_tall({"notes/broken.html": r}), r.height
