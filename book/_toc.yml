@@ -4,6 +4,10 @@ format: jb-book
 root: intro
 parts:
   - caption: Chapters
+    # Only the chapters keep a number, in Roman as the thesis and the text write it ("Chapter III"):
+    # book/_ext/enrs_numbers.py drops Sphinx's numbers of the sub-pages and of the pages' own
+    # sections (3.7, 5.12, ... are not the thesis' sections; the headings cite those: "sec. 3.6").
+    # (`numbered: 1` would do the first part, but trips sphinx-external-toc's renumbering.)
     numbered: true
     chapters:
       - file: executed/01_introduction

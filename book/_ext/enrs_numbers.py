@@ -42,13 +42,87 @@ KIND_OF_FIGTYPE = {"figure": "fig", "table": "table", "displaymath": "eq", "code
 EN_DASH = "\u2013"
 
 
+def _parents(env) -> dict[str, str]:
+    return {child: parent for parent, children in env.toctree_includes.items() for child in children}
+
+
 def chapter_key(env, docname: str) -> str | None:
-    """"5" for a page of chapter 5, "D" for Appendix D, None for a page outside both."""
-    secnum = env.toc_secnumbers.get(docname, {}).get("")
-    if secnum:
-        return str(secnum[0])
+    """"5" for a page of chapter 5 (or a sub-page of it), "D" for Appendix D, None otherwise.
+
+    Only the chapters carry a section number (the toc numbers one level deep), so a sub-page
+    (``executed/05a_precision``) takes the chapter of the page it hangs under.
+    """
+    parents, doc = _parents(env), docname
+    while doc is not None:
+        secnum = env.toc_secnumbers.get(doc, {}).get("")
+        if secnum:
+            return str(int(secnum[0]))
+        doc = parents.get(doc)
     m = APPENDIX_DOC.search(docname)
     return m.group(1).upper() if m else None
+
+
+class Roman(int):
+    """A chapter number that prints as the thesis prints it (III), and compares as the int (3).
+
+    Sphinx writes section numbers with ``".".join(map(str, numbers))`` (page titles, the sidebar,
+    previous/next links), so a Roman first part is all it takes; equality with the plain int keeps
+    Sphinx from seeing a change, and rewriting every page, on each build.
+    """
+
+    _NUMERALS = (("M", 1000), ("CM", 900), ("D", 500), ("CD", 400), ("C", 100), ("XC", 90),
+                 ("L", 50), ("XL", 40), ("X", 10), ("IX", 9), ("V", 5), ("IV", 4), ("I", 1))
+
+    def __str__(self) -> str:
+        n, out = int(self), ""
+        for letters, value in self._NUMERALS:
+            while n >= value:
+                out, n = out + letters, n - value
+        return out
+
+    def __reduce__(self):
+        return (Roman, (int(self),))
+
+
+def restore_sphinx_secnumbers(app: Sphinx, env) -> list[str]:
+    """Before Sphinx numbers again: give it back its own section numbers of the last build, so that
+    it compares like with like and does not rewrite every numbered page on every build."""
+    raw = getattr(env, "enrs_sphinx_secnumbers", None)
+    if raw is not None:
+        env.toc_secnumbers = {d: dict(n) for d, n in raw.items()}
+    return []
+
+
+def chapter_numbers_only(app: Sphinx, env) -> list[str]:
+    """Keep the chapters' numbers only, printed in Roman as the thesis and the text do ("Chapter V").
+
+    Sphinx numbers every page and section under the numbered part (the sub-page
+    ``executed/03a_scenario`` becomes 3.7, the pages' sections 3.1, 3.2, ...), numbers that look
+    like the thesis' sections and are not. A chapter keeps its title's number; every other number
+    is dropped, in the stored numbers, the tables of contents (sidebar, previous/next links) and
+    the titles.
+    """
+    env.enrs_sphinx_secnumbers = {d: dict(n) for d, n in env.toc_secnumbers.items()}
+
+    def chapter(numbers):
+        return [Roman(numbers[0])] if numbers and len(numbers) == 1 else None
+
+    for doc in list(env.toc_secnumbers):
+        top = env.toc_secnumbers[doc].get("")
+        if top and len(top) == 1:
+            # an empty number, not none: the HTML writer gives a section without one the title's
+            env.toc_secnumbers[doc] = {a: () for a in env.toc_secnumbers[doc]} | {"": (Roman(top[0]),)}
+        else:
+            del env.toc_secnumbers[doc]
+    for doc, toc in env.tocs.items():
+        for ref in toc.findall(nodes.reference):
+            if "secnumber" in ref:
+                keep = ref.get("anchorname") == "" and doc in env.toc_secnumbers
+                ref["secnumber"] = chapter(ref["secnumber"]) if keep else None
+    for doc, title in env.titles.items():
+        if "secnumber" in title:
+            title["secnumber"] = chapter(title["secnumber"]) if doc in env.toc_secnumbers else None
+    return []
 
 
 def thesis_number(object_id: str, figtype: str) -> tuple[str, ...] | None:
@@ -184,4 +258,6 @@ def setup(app: Sphinx) -> dict:
     # around sphinx.environment.collectors.toctree (priority 500), which assigns its numbers
     app.connect("env-get-updated", restore_sphinx_numbers, priority=100)
     app.connect("env-get-updated", renumber, priority=900)
+    app.connect("env-get-updated", restore_sphinx_secnumbers, priority=100)
+    app.connect("env-get-updated", chapter_numbers_only, priority=950)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
