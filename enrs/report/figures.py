@@ -469,9 +469,10 @@ def ground_track_figure(scenarios: dict):
                     bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
     ax.set_xlabel("longitude (deg E)")
     ax.set_ylabel("latitude (deg N)")
-    ax.set_xlim(-107.1, -105.4)
+    # room on the east for the longest site label (T6 Sacramento Peak), which else crosses the frame
+    ax.set_xlim(-107.1, -105.1)
     ax.set_ylim(31.9, 33.9)
-    ax.set_xticks(np.arange(-107.0, -105.4, 0.5))
+    ax.set_xticks(np.arange(-107.0, -105.1, 0.5))
     ax.set_aspect(1.0 / np.cos(np.radians(33.0)))
     ax.ticklabel_format(useOffset=False)
     ax.grid(True, alpha=0.3)
