@@ -145,16 +145,19 @@ def test_bibliography_lists_every_entry_and_citations_link_to_it(built_book):
 
 
 def test_reproduction_notes_render_every_fragment(built_book):
-    page = (built_book.html / "reproduction_notes.html").read_text()
-    # heading-offset 1: each fragment's title becomes a section (h2) of the notes page.
-    sections = {
-        _plain(html.unescape(re.sub(r"<[^>]+>", "", h2)))
-        for h2 in re.findall(r"<h2>(.*?)<a class=\"headerlink\"", page, flags=re.S)
-    }
+    """Every docs/notes fragment is a page of its own (notes/<stem>.html, titled as the fragment),
+    listed on the notes page, whose summary links to each of the fragment's bullets."""
+    summary = (built_book.html / "reproduction_notes.html").read_text()
     for fragment in sorted((REPO / "docs" / "notes").glob("*.md")):
-        heading = next(line for line in fragment.read_text().splitlines() if line.startswith("#"))
-        title = _plain(heading.lstrip("#"))
-        assert title in sections, f"{fragment.name}: section {title!r} not among {sorted(sections)}"
+        page = built_book.html / "notes" / f"{fragment.stem}.html"
+        assert page.is_file(), f"{fragment.name} has no page"
+        heading = next(line for line in fragment.read_text().splitlines() if line.startswith("# "))
+        h1 = re.search(r"<h1>(.*?)<a class=\"headerlink\"", page.read_text(), flags=re.S).group(1)
+        assert _plain(html.unescape(re.sub(r"<[^>]+>", "", h1))) == _plain(heading[2:]), fragment.name
+        assert f'href="notes/{fragment.stem}.html"' in summary, f"{fragment.name} not on the notes page"
+        bold_leads = len(re.findall(r"^- \*\*", fragment.read_text(), flags=re.M))
+        links = len(re.findall(rf'href="notes/{fragment.stem}\.html#notes-', summary))
+        assert links == bold_leads, f"{fragment.name}: {links} summary links for {bold_leads} notes"
 
 
 def _plain(text: str) -> str:

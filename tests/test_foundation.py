@@ -171,6 +171,9 @@ def test_reproduction_notes_page_includes_every_fragment():
     assert enrs_notes.MARKER in page
     config = yaml.safe_load((BOOK / "_config.yml").read_text())
     assert config["sphinx"]["local_extensions"]["enrs_notes"] == "_ext"
+    toc = yaml.safe_load((BOOK / "_toc.yml").read_text())
+    notes = next(c for part in toc["parts"] for c in part["chapters"] if c["file"] == "reproduction_notes")
+    assert {"glob": enrs_notes.STUB_GLOB} in notes["sections"]  # the fragments' pages, generated
     stems = [p.stem for p in NOTES]
     assert {"scenario", "ins", "aiding", "engine", "book"} <= set(stems)
     order = enrs_notes.fragment_order(stems)
@@ -178,6 +181,39 @@ def test_reproduction_notes_page_includes_every_fragment():
     for note in NOTES:
         first = next(line for line in note.read_text().splitlines() if line.strip())
         assert first.startswith("# "), f"{note.name} must start with a '# ' heading"
+
+
+def test_a_new_notes_fragment_gets_its_page_with_no_edit(tmp_path):
+    """A fragment added to docs/notes (say anomaly.md) gets a stub page under book/notes; a removed
+    one loses it; the pipeline's parts come first, the book last."""
+    (tmp_path / "book").mkdir()
+    notes = tmp_path / "docs" / "notes"
+    notes.mkdir(parents=True)
+    for stem in ("book", "scenario", "anomaly"):
+        (notes / f"{stem}.md").write_text(f"# {stem}\n\n- **A note** (thesis silent): text.\n")
+    enrs_notes.write_stubs(tmp_path / "book")
+    stubs = tmp_path / "book" / enrs_notes.STUB_DIR
+    assert sorted(p.stem for p in stubs.glob("*.md")) == ["anomaly", "book", "scenario"]
+    assert enrs_notes.STUB_MARKER in (stubs / "anomaly.md").read_text()
+    assert enrs_notes._stems(tmp_path / "book") == ["scenario", "anomaly", "book"]
+    assert "(notes/anomaly.md)" in enrs_notes.summary_text(tmp_path / "book")
+    (notes / "anomaly.md").unlink()
+    enrs_notes.write_stubs(tmp_path / "book")
+    assert not (stubs / "anomaly.md").exists()
+
+
+def test_notes_fragment_text_as_the_page_shows_it():
+    text = ("# Part\n\n## Reproduction notes\n\n- **Earth model** (thesis silent): 1e-6 g, ft^2, 340 deg,\n"
+            "  sigma_true of dtheta_x; `ft^2 sigma_1` and $x^2$ stay.\n"
+            "- **(4,5)** (Table B.1): printed `omega_it_x`; used `omega_it_z`.\n")
+    out = enrs_notes.fragment_text("part", text)
+    assert "Reproduction notes" not in out  # the page title, not repeated
+    assert "(notes-part-earth-model)=" in out and "(notes-part-4-5)=" in out
+    assert "10\u207b\u2076 g, ft\u00b2, 340\u00b0" in out
+    assert "$\\sigma_\\text{true}$ of $\\delta\\theta_x$" in out
+    assert "`ft^2 sigma_1` and $x^2$ stay" in out  # code and math as written
+    kinds = [enrs_notes.kind(b) for b in enrs_notes.bullets("part", text)]
+    assert kinds == ["silent", "corrected"]
 
 
 # ---- lint and CI ---------------------------------------------------------------------------------
