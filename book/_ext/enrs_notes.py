@@ -93,12 +93,20 @@ _SILENT = re.compile(
     r"thesis only says|thesis defers|gives no formula|not a thesis value", re.I)
 _CORRECTED = re.compile(
     r"\bprinted\b(?:(?!\bas printed\b).)*?;\s*(?:the \w+ is|used|read|it is|the second is)|"
-    r"misprint|typesetting slip|garbled|printed twice|\bcorrect(?:ed|ion)\b", re.I | re.S)
+    r"typesetting slip|printed twice", re.I | re.S)
+#: A stand-in says so in its lead or reference ("survey not public"), or says why ("the LN-93
+#: gains are not public"); a note that only uses the stand-ins mentions them elsewhere.
+_STAND_IN_LEAD = re.compile(r"not public|stand-in", re.I)
+_STAND_IN_BODY = re.compile(r"\bare not public|\bis not public|is not available", re.I)
 
 
 def kind(bullet: dict) -> str:
-    """'corrected', 'silent' or 'other': what a bullet's own wording says it is."""
+    """'standin', 'silent', 'corrected' or 'other': what a bullet's own wording says it is (a
+    public value standing in for one that is not public; a choice where the thesis says nothing;
+    "printed X; used Y"; anything else)."""
     text = bullet["ref"] + " " + bullet["body"]
+    if _STAND_IN_LEAD.search(bullet["lead"] + " " + bullet["ref"]) or _STAND_IN_BODY.search(text):
+        return "standin"
     if _SILENT.search(text):
         return "silent"
     if _CORRECTED.search(text):
@@ -183,7 +191,16 @@ def _title(text: str) -> str:
 
 
 _GROUPS = (("corrected", "Corrected"), ("silent", "Chosen where the thesis is silent"),
+           ("standin", "Public stand-ins for data that are not public"),
            ("other", "Readings, checks and measurements"))
+
+
+def _summary_name(bullet: dict) -> str:
+    """A bullet's lead as the summary lists it: a bare matrix element "(4,5)" gets its table."""
+    lead = bullet["lead"]
+    if lead.startswith("(") and bullet["ref"]:
+        return f"{bullet['ref'].split(';')[0].strip()} {lead}"
+    return lead
 
 
 def summary_text(srcdir: str | Path) -> str:
@@ -194,7 +211,7 @@ def summary_text(srcdir: str | Path) -> str:
         found = bullets(stem, text)
         lines = [f"## [{_title(text)}]({STUB_DIR}/{stem}.md)", ""]
         for key, name in _GROUPS:
-            items = [f"[{b['lead']}](#{b['label']})" for b in found if kind(b) == key]
+            items = [f"[{_summary_name(b)}](#{b['label']})" for b in found if kind(b) == key]
             if items:
                 lines.append(f"- **{name}** ({len(items)}): " + "; ".join(items))
         if not found:
