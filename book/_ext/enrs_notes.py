@@ -123,8 +123,6 @@ _PROSE_RULES = (
     (re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)e([-+]?)0*(\d+)\b"),
      lambda m: ("" if m[1] == "1" else f"{m[1]} × ")
      + "10" + (("-" if m[2] == "-" else "") + m[3]).translate(_SUPER)),
-    # ft^2, s^-1, (PPM)^2, dt^4: the power as a superscript
-    (re.compile(r"(?<=[A-Za-z)])\^\(?(-?\d+)\)?(?![\d/.])"), lambda m: m[1].translate(_SUPER)),
     (re.compile(r"(?<=\d) deg\b"), lambda m: "°"),
     (re.compile(r"(?<=\s)\+-(?=\s?\d)"), lambda m: "±"),
     # the thesis' symbols written in ASCII: sigma_true, sigma_1, dtheta_x, dS3, P0 -> math
@@ -133,6 +131,10 @@ _PROSE_RULES = (
     (re.compile(r"\bd(theta|alpha|rho|lon|lat)_([xyzNE])\b"),
      lambda m: f"$\\delta{_GREEK.get(m[1], m[1])}_{m[2]}$"),
     (re.compile(r"\bd(S|V|h)_?([34xyzBLc])\b"), lambda m: f"$\\delta {m[1]}_{m[2]}$"),
+    (re.compile(r"(?<!\\)\b(sigma|tau|beta|phi|psi|rho|mu|alpha|theta|omega|Omega)\b"),
+     lambda m: f"$\\{m[1]}$"),
+    # ft^2, s^-1, (PPM)^2, dt^4, sigma^2: the power as a superscript (not R^(-3/2))
+    (re.compile(r"(?<=[A-Za-z)$])\^\(?(-?\d+)\)?(?![\d.]|/\d)"), lambda m: m[1].translate(_SUPER)),
     (re.compile(r"\bP0\b"), lambda m: "$P_0$"),
     (re.compile(r"\bQd\b"), lambda m: "$Q_d$"),
     (re.compile(r"\bPhi\b"), lambda m: "$\\Phi$"),
