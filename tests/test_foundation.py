@@ -205,13 +205,15 @@ def test_a_new_notes_fragment_gets_its_page_with_no_edit(tmp_path):
 def test_notes_fragment_text_as_the_page_shows_it():
     text = ("# Part\n\n## Reproduction notes\n\n- **Earth model** (thesis silent): 1e-6 g, ft^2, 340 deg,\n"
             "  sigma_true of dtheta_x; `ft^2 sigma_1` and $x^2$ stay.\n"
-            "- **(4,5)** (Table B.1): printed `omega_it_x`; used `omega_it_z`.\n")
+            "- **(4,5)** (Table B.1): printed `omega_it_x`; used `omega_it_z`, and t_k:\n\n"
+            "  $$\\begin{aligned}\n  e &= k_1 \\sigma_1 \\\\\n  \\end{aligned}$$\n")
     out = enrs_notes.fragment_text("part", text)
     assert "Reproduction notes" not in out  # the page title, not repeated
     assert "(notes-part-earth-model)=" in out and "(notes-part-4-5)=" in out
     assert "10\u207b\u2076 g, ft\u00b2, 340\u00b0" in out
     assert "$\\sigma_\\text{true}$ of $\\delta\\theta_x$" in out
     assert "`ft^2 sigma_1` and $x^2$ stay" in out  # code and math as written
+    assert "and $t_{k}$:" in out and "  e &= k_1 \\sigma_1 \\\\\n" in out  # a display block too
     kinds = [enrs_notes.kind(b) for b in enrs_notes.bullets("part", text)]
     assert kinds == ["silent", "corrected"]
 

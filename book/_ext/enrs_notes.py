@@ -123,10 +123,15 @@ _PROSE_RULES = (
     (re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)e([-+]?)0*(\d+)\b"),
      lambda m: ("" if m[1] == "1" else f"{m[1]} × ")
      + "10" + (("-" if m[2] == "-" else "") + m[3]).translate(_SUPER)),
+    # one-letter symbols with a short subscript (t_k, A_z, F_yzz, x_true); before the rules below,
+    # whose math has such pairs inside ($\\delta S_3$)
+    (re.compile(r"(?<![\w\\$])([A-Za-z])_(true|filter|[A-Za-z0-9]{1,3})\b"),
+     lambda m: f"${m[1]}_" + (f"\\text{{{m[2]}}}$" if len(m[2]) > 3 else f"{{{m[2]}}}$")),
+    (re.compile(r"\bPhi_([A-Za-z0-9]{1,2})\b"), lambda m: f"$\\Phi_{{{m[1]}}}$"),
     (re.compile(r"(?<=\d) deg\b"), lambda m: "°"),
     (re.compile(r"(?<=\s)\+-(?=\s?\d)"), lambda m: "±"),
     # the thesis' symbols written in ASCII: sigma_true, sigma_1, dtheta_x, dS3, P0 -> math
-    (re.compile(r"\b(sigma|mu|phi|psi|chi|nu|beta|tau|rho|omega|Omega)_(true|filter|[0-9a-zA-Z]{1,3})\b"),
+    (re.compile(r"(?<!\\)\b(sigma|mu|phi|psi|chi|nu|beta|tau|rho|omega|Omega)_(true|filter|[0-9a-zA-Z]{1,3})\b"),
      lambda m: f"$\\{m[1]}_" + (f"\\text{{{m[2]}}}$" if len(m[2]) > 3 else f"{{{m[2]}}}$")),
     (re.compile(r"\bd(theta|alpha|rho|lon|lat)_([xyzNE])\b"),
      lambda m: f"$\\delta{_GREEK.get(m[1], m[1])}_{m[2]}$"),
@@ -134,7 +139,7 @@ _PROSE_RULES = (
     (re.compile(r"(?<!\\)\b(sigma|tau|beta|phi|psi|rho|mu|alpha|theta|omega|Omega)\b"),
      lambda m: f"$\\{m[1]}$"),
     # ft^2, s^-1, (PPM)^2, dt^4, sigma^2: the power as a superscript (not R^(-3/2))
-    (re.compile(r"(?<=[A-Za-z)$])\^\(?(-?\d+)\)?(?![\d.]|/\d)"), lambda m: m[1].translate(_SUPER)),
+    (re.compile(r"(?<=[A-Za-z)$])\^\(?(-?\d+)\)?(?!\d|[./]\d)"), lambda m: m[1].translate(_SUPER)),
     (re.compile(r"\bP0\b"), lambda m: "$P_0$"),
     (re.compile(r"\bQd\b"), lambda m: "$Q_d$"),
     (re.compile(r"\bPhi\b"), lambda m: "$\\Phi$"),
@@ -147,11 +152,15 @@ def typeset(text: str) -> str:
     """Prose of a fragment with its plain-text units and numbers typeset (ft^2 -> ft², 1e-6 ->
     1 × 10⁻⁶, 340 deg -> 340°, +- -> ±); code, math and links are left as written, so the
     fragment itself stays plain ASCII for its developer readers."""
-    out, fence = [], False
+    out, fence, display = [], False, False
     for line in text.splitlines():
         if line.lstrip().startswith(("```", "~~~")):
             fence = not fence
-        if fence or line.lstrip().startswith(("```", "~~~", "(")) and line.rstrip().endswith(")="):
+        if not fence and line.count("$$") % 2:  # a display block of several lines opens or closes
+            display = not display
+            out.append(line)
+            continue
+        if fence or display or line.lstrip().startswith(("```", "~~~", "(")) and line.rstrip().endswith(")="):
             out.append(line)
             continue
         parts, pos = [], 0
