@@ -446,6 +446,41 @@ def test_notes_pages_are_short_use_math_and_do_not_repeat_their_title(browser_re
     assert not failures, "formulas as code, or repeated headings:\n" + _message(failures)
 
 
+ROMAN = ("I", "II", "III", "IV", "V", "VI")
+_SECNUM = re.compile(r'<(h[1-6])><span class="section-number">([^<]*)</span>')
+_NAV = re.compile(r'class="reference internal" href="([^"#]+)">([IVX]+\.|[\d.]+\.)? ?([^<]{0,40})')
+
+
+def numbering_problems(root: Path) -> list[str]:
+    """Where the book's section numbers are not the thesis' way: the six chapters numbered I-VI
+    (their titles and the sidebar), nothing else numbered (a sub-page "3.7" or a page's own "3.1"
+    looks like a thesis section and is not)."""
+    bad = []
+    chapters = {f"executed/{stem}.html": ROMAN[i] for i, stem in enumerate(
+        ("01_introduction", "02_ekf", "03_nrs", "04_enrs", "05_results", "06_conclusions"))}
+    for page in sorted(root.rglob("*.html")):
+        rel = page.relative_to(root).as_posix()
+        if "_static" in rel:
+            continue
+        text = page.read_text(errors="replace")
+        for tag, number in _SECNUM.findall(text):
+            if not (tag == "h1" and chapters.get(rel) and number.strip() == chapters[rel] + "."):
+                bad.append(f"{rel}: {tag} numbered {number.strip()!r}")
+    nav = (root / "intro.html").read_text()
+    nav = nav[nav.index("bd-docs-nav"):]  # the sidebar only, not the page's own links
+    nav = nav[:nav.index("</nav>")]
+    for href, number, title in _NAV.findall(nav):
+        want = chapters.get(href)
+        if (number or None) != (want + "." if want else None):
+            bad.append(f"sidebar: {href} numbered {number!r} ({title.strip()})")
+    return bad
+
+
+def test_only_the_chapters_are_numbered_and_in_roman(built_book):
+    bad = numbering_problems(built_book.html)
+    assert not bad, "section numbers that are not the thesis' way:\n" + "\n".join(bad[:30])
+
+
 def test_thesis_numbers_are_used(browser_reports, built_book):
     """The objects the thesis has keep its numbers (Table 5.4 is the 89-state ENRS table, ...)."""
     results = (built_book.html / "executed" / "05_results.html").read_text()
