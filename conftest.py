@@ -73,7 +73,9 @@ def toc_files() -> list[str]:
 
     def walk(entries: list[dict]) -> None:
         for entry in entries:
-            files.append(entry["file"])
+            # a glob entry (the notes pages book/_ext/enrs_notes.py generates) names no one page
+            if "file" in entry:
+                files.append(entry["file"])
             walk(entry.get("sections", []))
 
     for part in toc.get("parts", []):

@@ -152,7 +152,8 @@ def test_reproduction_notes_render_every_fragment(built_book):
         page = built_book.html / "notes" / f"{fragment.stem}.html"
         assert page.is_file(), f"{fragment.name} has no page"
         heading = next(line for line in fragment.read_text().splitlines() if line.startswith("# "))
-        h1 = re.search(r"<h1>(.*?)<a class=\"headerlink\"", page.read_text(), flags=re.S).group(1)
+        article = page.read_text().split("<article", 1)[1]
+        h1 = re.search(r"<h1>(.*?)<a class=\"headerlink\"", article, flags=re.S).group(1)
         assert _plain(html.unescape(re.sub(r"<[^>]+>", "", h1))) == _plain(heading[2:]), fragment.name
         assert f'href="notes/{fragment.stem}.html"' in summary, f"{fragment.name} not on the notes page"
         bold_leads = len(re.findall(r"^- \*\*", fragment.read_text(), flags=re.M))

@@ -214,19 +214,42 @@ def _summary_name(bullet: dict) -> str:
     return lead
 
 
+#: "Table 5.9", "Figure D.8": book/_ext/enrs_numbers.py links such a mention to its object.
+_MENTION = re.compile(r"\b(?:Figure|Fig\.|Table)\s+(?:\d+|[A-K])\.\d+\b")
+
+
+def _link(text: str, target: str) -> str:
+    """``text`` as a link to ``target``, except its mentions of a numbered table or figure, which
+    stay outside (the book links them to that table or figure, and a link named "Table 5.9"
+    should lead there)."""
+    parts, pos = [], 0
+    for m in _MENTION.finditer(text):
+        parts += [(text[pos:m.start()], True), (m[0], False)]
+        pos = m.end()
+    parts.append((text[pos:], True))
+    out = []
+    for piece, linked in parts:
+        if linked and piece.strip():
+            lead, core, tail = re.match(r"(\s*)(.*?)(\s*)$", piece, flags=re.S).groups()
+            out.append(f"{lead}[{core}]({target}){tail}")
+        else:
+            out.append(piece)
+    return "".join(out)
+
+
 def summary_text(srcdir: str | Path) -> str:
     """The notes page's summary: per fragment, its bullets' leads grouped by :func:`kind`."""
     blocks = []
     for stem in _stems(srcdir):
         text = (_notes_dir(srcdir) / f"{stem}.md").read_text()
         found = bullets(stem, text)
-        lines = [f"## [{_title(text)}]({STUB_DIR}/{stem}.md)", ""]
+        # the heading plain (a "Table B.1" in it is linked to the table), the page one line below
+        lines = [f"## {_title(text)}", "",
+                 f"- [All notes of this part, in full]({STUB_DIR}/{stem}.md) ({len(found)})"]
         for key, name in _GROUPS:
-            items = [f"[{_summary_name(b)}](#{b['label']})" for b in found if kind(b) == key]
+            items = [_link(_summary_name(b), f"#{b['label']}") for b in found if kind(b) == key]
             if items:
                 lines.append(f"- **{name}** ({len(items)}): " + "; ".join(items))
-        if not found:
-            lines.append(f"- [The notes]({STUB_DIR}/{stem}.md)")
         blocks.append("\n".join(lines) + "\n")
     return "\n".join(blocks)
 
