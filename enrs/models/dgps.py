@@ -45,3 +45,65 @@ clock_model = DGPS.reduced_model
 channel_state_names = DGPS.channel_state_names
 table = DGPS.table
 tuning_table = DGPS.tuning_table
+
+
+# ---------------------------------------------------------------------------
+# Receiver noise as truth states (the velocity-aiding anomaly, hypothesis "a")
+# ---------------------------------------------------------------------------
+#: Correlation time of the receiver-noise states (s): exp(-dt / tau) = exp(-20) over the 2-s step,
+#: so each epoch's noise is independent of the last one (white at the measurement rate) while the
+#: pseudorange and the delta-range of one epoch read the same value.
+RECEIVER_NOISE_TAU_S = 0.1
+
+
+def receiver_noise_states(n_channels: int = N_CHANNELS):
+    """The per-channel pseudorange-noise states ``dgps_sv{i}_prn`` (ft) of :func:`receiver_noise_model`."""
+    from enrs.models.states import State, StateSet
+
+    return StateSet("DGPSN", [
+        State(f"dgps_sv{i}_prn", rf"\delta PR_{{n,{i}}}", "ft",
+              f"receiver pseudorange noise of SV channel {i} (white at the measurement rate)",
+              "this replication (anomaly study, hypothesis a)", "receiver noise")
+        for i in range(1, n_channels + 1)])
+
+
+def receiver_noise_model(variance_ft2: float = 9.0, tau_s: float = RECEIVER_NOISE_TAU_S,
+                         n_channels: int = N_CHANNELS):
+    """Truth model of the receiver's pseudorange noise, one first-order Markov state per channel.
+
+    The thesis adds the pseudorange noise (R = 9 ft^2) and the delta-range noise (0.16 ft^2/s^2)
+    independently. A receiver forming the delta-range from consecutive pseudoranges (sec. 4.5)
+    carries the same noise in both: ``PR_k = g_k + n_k``, ``DR_k = (PR_k - PR_{k-1}) / T``, so the
+    delta-range noise is ``(n_k - n_{k-1}) / T`` (variance 2 R / T^2 = 0.18 ft^2/s^2 at R = 9 ft^2,
+    T = 10 s), correlated with both pseudoranges and -0.5 with the next delta-range. Holding n as
+    a truth state lets both measurements read it; its correlation time ``tau_s`` is short beside
+    the 10-s epoch spacing, so it is white at the measurement rate.
+
+    Parameters
+    ----------
+    variance_ft2 : float
+        Stationary variance of each channel's noise (the pseudorange's truth R), ft^2.
+    tau_s : float
+        Correlation time, s.
+    n_channels : int
+
+    Returns
+    -------
+    ConstantModel
+        States :func:`receiver_noise_states`; F = -I / tau, Qc = 2 variance / tau I, P0 = variance I.
+    """
+    import numpy as np
+
+    from enrs.models.base import ConstantModel
+
+    for name, v in (("variance_ft2", variance_ft2), ("tau_s", tau_s)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and np.isfinite(v)):
+            raise ValueError(f"receiver noise model: {name} must be a positive number, got {v!r}")
+    eye = np.eye(n_channels)
+    return ConstantModel(receiver_noise_states(n_channels), -eye / tau_s, 2.0 * variance_ft2 / tau_s * eye,
+                         variance_ft2 * eye)
+
+
+def receiver_noise_channel_states(channel: int) -> list[str]:
+    """The receiver-noise state of SV channel ``channel`` (zero-based), redrawn at an SV change."""
+    return [f"dgps_sv{int(channel) + 1}_prn"]

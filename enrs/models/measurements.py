@@ -50,7 +50,19 @@ difference of consecutive pseudoranges over the interval T):
   (eq. 4.20) does not contain. This is what a filter built on eq. 4.19 would meet with real
   carrier-count delta-ranges; it is offered to study the velocity-aiding anomaly (5.4, 6.2.1).
 
-All three are in ft/s (the printed R = 0.16 ft^2/s^2 is velocity-like). The filter's prediction
+Options of the velocity-aiding study (:mod:`enrs.study.anomaly`; each changes only truth or only
+filter, tested in tests/test_anomaly.py):
+
+* ``receiver_noise`` (DGPS pseudorange and delta-range, :data:`RECEIVER_NOISE`): ``"state"`` makes
+  the truth read the receiver-noise states ``dgps_sv{i}_prn``, so a delta-range formed from
+  consecutive pseudoranges carries ``-(n_k - n_{k-1}) / T``, correlated with both pseudoranges;
+* ``time_tag`` (delta-range, :data:`DELTA_RANGE_TIME_TAGS`): ``"start"`` makes the filter predict
+  with the geometry of the interval's first epoch;
+* ``filter_velocity_frame`` (range-rate and delta-range, :data:`FILTER_VELOCITY_FRAMES`): a frame
+  error in the filter's velocity-error map (wander angle omitted, axes read as NWU, a flipped
+  vertical or east axis); the truth keeps the exact map.
+
+All three truth models are in ft/s (the printed R = 0.16 ft^2/s^2 is velocity-like). The filter's prediction
 is always the thesis' instantaneous form ``h_k(x_hat_k)``, a function of the current state.
 
 Scenario interface used (see :class:`ScenarioGeometry`): the trajectory (``scenario.traj``)
@@ -79,6 +91,9 @@ __all__ = [
     "DGPSDeltaRange",
     "MEASUREMENTS",
     "DELTA_RANGE_MODELS",
+    "RECEIVER_NOISE",
+    "DELTA_RANGE_TIME_TAGS",
+    "FILTER_VELOCITY_FRAMES",
     "RRS_ATMOSPHERE",
     "build_measurement",
 ]
@@ -88,6 +103,22 @@ RRS_ATMOSPHERE = ("ft", "fraction")
 
 #: Truth models of the delta-range (see the module docstring).
 DELTA_RANGE_MODELS = ("difference", "instantaneous", "mixed")
+
+#: Where the truth pseudorange/delta-range receiver noise comes from (option ``receiver_noise``):
+#: ``"engine"`` (the thesis: the engine adds independent white noise of variance R to each) or
+#: ``"state"`` (the truth states ``dgps_sv{i}_prn`` of :func:`enrs.models.dgps.receiver_noise_model`,
+#: read by the pseudorange and, through it, by the delta-range formed from consecutive pseudoranges).
+RECEIVER_NOISE = ("engine", "state")
+
+#: Epoch at which the filter evaluates the delta-range it predicts (option ``time_tag``).
+DELTA_RANGE_TIME_TAGS = ("end", "start")
+
+#: How the filter maps the INS velocity error into ECEF in a rate measurement (option
+#: ``filter_velocity_frame``; the truth always uses the exact map): ``"true"`` (the wander-azimuth
+#: true frame, exact), ``"no_wander"`` (the true-frame components taken as ENU: the wander angle
+#: omitted), ``"nwu"`` (the true-frame components taken as north, west, up), ``"down"`` (the vertical
+#: component's sign flipped: z read as down) or ``"west"`` (x read as west: the east component's sign).
+FILTER_VELOCITY_FRAMES = ("true", "no_wander", "nwu", "down", "west")
 
 
 # ---------------------------------------------------------------------------
@@ -328,7 +359,15 @@ class _Measurement:
     needs_previous = False
     spec = _Spec("", ())
 
-    def __init__(self, scenario, truth_states: StateSet, filter_states: StateSet, *, R: float | None = None):
+    def __init__(self, scenario, truth_states: StateSet, filter_states: StateSet, *, R: float | None = None,
+                 filter_velocity_frame: str = "true"):
+        if filter_velocity_frame not in FILTER_VELOCITY_FRAMES:
+            raise ValueError(f"{self.name}: filter_velocity_frame must be one of {FILTER_VELOCITY_FRAMES}, "
+                             f"got {filter_velocity_frame!r}")
+        if filter_velocity_frame != "true" and not self.rate:
+            raise ValueError(f"{self.name}: filter_velocity_frame {filter_velocity_frame!r} applies to rate "
+                             "measurements only (range-rate, delta-range)")
+        self.filter_velocity_frame = filter_velocity_frame
         self.geometry = ScenarioGeometry.of(scenario)
         self.scenario = self.geometry.scenario
         self.truth_states = truth_states
@@ -414,7 +453,7 @@ class _Measurement:
         c_vec = np.zeros((K, n))
         ins = [where[int(c)] for c in lay.ins]
         A[:, :, ins] = Mp
-        B[:, :, ins] = Mv
+        B[:, :, ins] = Mv if lay is not self._filt else self._filter_velocity_map(ks, Mv)
         for axis, col in enumerate(pos):
             if col >= 0:
                 A[:, axis, where[col]] -= 1.0
@@ -426,6 +465,28 @@ class _Measurement:
         cache = self._lin_cache.setdefault((ch, id(lay)), {})
         for i, k in enumerate(ks.tolist()):
             cache[k] = (table, i)
+
+    def _filter_velocity_map(self, ks: np.ndarray, Mv: np.ndarray) -> np.ndarray:
+        """The filter's velocity-error map (K, 3, 7): the exact ``Mv`` or a frame error of it.
+
+        ``Mv`` gives the ECEF velocity error ``C_te v_t``. ``"no_wander"`` makes it ``C_ne v_t``
+        (the wander angle omitted: true-frame components taken as east, north, up), ``"nwu"``
+        ``C_ne [-v_y, v_x, v_z]`` (taken as north, west, up). Only the filter's H and prediction
+        change; the truth uses the exact map.
+        """
+        if self.filter_velocity_frame == "true":
+            return Mv
+        from enrs.scenario.earth import C_ne
+
+        traj = self.geometry.traj
+        C_te = np.asarray(traj.C_te, float)[ks]
+        C_n = C_ne(np.asarray(traj.lat, float)[ks], np.asarray(traj.lon, float)[ks])
+        swap = {"nwu": [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],  # (N, W, U): E = -v_y, N = v_x
+                "down": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]],  # U = -v_z
+                "west": [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}  # E = -v_x
+        if self.filter_velocity_frame in swap:
+            C_n = C_n @ np.array(swap[self.filter_velocity_frame])
+        return C_n @ np.swapaxes(C_te, 1, 2) @ Mv
 
     def _linear_maps(self, k: int, ch: int, lay: _Layout) -> tuple[_MapTable, int]:
         """The cached maps of (``k``, ``ch``, ``lay``) as (table, row); built on first use."""
@@ -692,6 +753,22 @@ class DGPSPseudorange(_Measurement):
         "dgps_sv{i}", (("dgps_sv{i}_trop", "unit"), ("dgps_sv{i}_ion", "unit"), ("dgps_clk_b", "unit"))
     )
 
+    def __init__(self, scenario, truth_states, filter_states, *, R=None, receiver_noise="engine"):
+        """``receiver_noise="state"``: the truth also reads the noise state ``dgps_sv{i}_prn``
+        (:data:`RECEIVER_NOISE`); the engine's own noise should then be negligible
+        (:attr:`noise_in_state`, which :func:`enrs.study.problem.build_problem` honours)."""
+        if receiver_noise not in RECEIVER_NOISE:
+            raise ValueError(f"{self.name}: receiver_noise must be one of {RECEIVER_NOISE}, "
+                             f"got {receiver_noise!r}")
+        self.receiver_noise = receiver_noise
+        self.noise_in_state = receiver_noise == "state"
+        if self.noise_in_state:  # the instance's spec: one more scalar term, read only where present
+            self.spec = _Spec(self.spec.pos, self.spec.terms + (("dgps_sv{i}_prn", "unit"),))
+        super().__init__(scenario, truth_states, filter_states, R=R)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(R={self.R}, receiver_noise={self.receiver_noise!r})"
+
 
 class DGPSDeltaRange(_Measurement):
     """DGPS delta-range difference measurement (eqs. 4.10-4.20): R = 0.16 ft^2/s^2, every 10 s.
@@ -713,25 +790,57 @@ class DGPSDeltaRange(_Measurement):
     rate = True
     spec = _Spec("dgps_sv{i}", (("dgps_clk_d", "unit"),))
 
-    def __init__(self, scenario, truth_states, filter_states, *, R=None, delta_range_model="difference"):
+    def __init__(self, scenario, truth_states, filter_states, *, R=None, delta_range_model="difference",
+                 receiver_noise="engine", time_tag="end", filter_velocity_frame="true"):
         if delta_range_model not in DELTA_RANGE_MODELS:
             raise ValueError(
                 f"delta_range_model must be one of {DELTA_RANGE_MODELS}, got {delta_range_model!r}"
             )
-        super().__init__(scenario, truth_states, filter_states, R=R)
+        if receiver_noise not in RECEIVER_NOISE:
+            raise ValueError(f"{self.name}: receiver_noise must be one of {RECEIVER_NOISE}, "
+                             f"got {receiver_noise!r}")
+        if receiver_noise == "state" and delta_range_model != "difference":
+            raise ValueError(f"{self.name}: receiver_noise 'state' needs delta_range_model 'difference' "
+                             f"(the delta-range formed from the pseudoranges), got {delta_range_model!r}")
+        if time_tag not in DELTA_RANGE_TIME_TAGS:
+            raise ValueError(f"{self.name}: time_tag must be one of {DELTA_RANGE_TIME_TAGS}, "
+                             f"got {time_tag!r}")
+        super().__init__(scenario, truth_states, filter_states, R=R,
+                         filter_velocity_frame=filter_velocity_frame)
         self.delta_range_model = delta_range_model
+        self.receiver_noise = receiver_noise
+        self.noise_in_state = receiver_noise == "state"
+        self.time_tag = time_tag
         self.needs_previous = delta_range_model in ("difference", "mixed")
         if self.needs_previous:
-            # The truth pseudorange g_k (with troposphere, ionosphere and clock bias, eq. 4.8).
-            self._pr = DGPSPseudorange(self.geometry, truth_states, truth_states)
+            # The truth pseudorange g_k (with troposphere, ionosphere and clock bias, eq. 4.8; with
+            # receiver_noise "state" also the receiver noise, so the delta-range carries it too).
+            self._pr = DGPSPseudorange(self.geometry, truth_states, truth_states,
+                                       receiver_noise=receiver_noise)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(R={self.R}, delta_range_model={self.delta_range_model!r})"
+        return (f"{type(self).__name__}(R={self.R}, delta_range_model={self.delta_range_model!r}, "
+                f"receiver_noise={self.receiver_noise!r}, time_tag={self.time_tag!r}, "
+                f"filter_velocity_frame={self.filter_velocity_frame!r})")
+
+    def _filter_sample(self, k: int) -> int:
+        """The sample whose geometry the filter's prediction uses (``time_tag``)."""
+        return k if self.time_tag == "end" else self.previous_sample(k)
+
+    def predict(self, k: int, ch: int, x_filt, x_filt_prev=None):
+        if self.time_tag == "end":
+            return super().predict(k, ch, x_filt, x_filt_prev)
+        return super().predict(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)
+
+    def predict_sparse(self, k: int, ch: int, x_filt, x_filt_prev=None):
+        if self.time_tag == "end":
+            return super().predict_sparse(k, ch, x_filt, x_filt_prev)
+        return super().predict_sparse(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)
 
     def channels(self, k: int) -> list[int]:
         """Visible channels; with a two-epoch truth model, only those on one SV over the interval."""
         chans = super().channels(k)
-        if not self.needs_previous or k == 0:
+        if not (self.needs_previous or self.time_tag != "end") or k == 0:
             return chans
         kp = int(self.geometry.traj.index_at(float(self.geometry.traj.t[k]) - self.interval_s))
         return [ch for ch in chans if self.geometry.same_sv(kp, k, ch)]

@@ -18,6 +18,12 @@ one place and touching only what it names:
   GPS SV clock and SV position states to 1e-3 ft^2/s;
 * ``nrs128_pr_variance``: ``sec_5_6`` gives the GPS pseudorange its own R (9 ft^2) in truth and
   filter instead of the file's 2 ft^2.
+
+And the measurement option ``receiver_noise: state`` (DGPS pseudorange, delta-range; the
+velocity-aiding study, :mod:`enrs.study.anomaly`): the truth model gets the receiver-noise states
+of :func:`enrs.models.dgps.receiver_noise_model` (variance: the pseudorange's truth R), and the
+engine's own noise of those measurements becomes :data:`STATE_NOISE_FLOOR` (the noise is in the
+states). The filter, its R and its H are unchanged.
 """
 
 from __future__ import annotations
@@ -39,6 +45,22 @@ SEC_5_2_1_BIAS_Q = 1.0e-3
 _SEC_5_2_1_STATES = re.compile(r"rrs_br|rrs_T\d+_[xyz]|gps_sv\d+_(clk|[xyz])")
 _ATM_STATE = re.compile(r"rrs_T\d+_atm")
 _LEVEL_ACCEL_MISALIGNMENT = ("sigma_1", "sigma_2")
+#: Engine noise variance of a measurement whose receiver noise is a truth state (``receiver_noise:
+#: state``): the engine requires R > 0; 1e-12 ft^2 is 1e-6 ft rms, nothing beside the 9 ft^2.
+STATE_NOISE_FLOOR = 1.0e-12
+_PR_DEFAULT_R = 9.0  # DGPS pseudorange truth R, ft^2 (eqs. 4.8-4.9), when the file gives none
+
+
+def _receiver_noise_block(cfg: Config):
+    """The truth block of the receiver-noise states, or None (no measurement reads them)."""
+    if not any(dict(ms.options).get("receiver_noise") == "state" for ms in cfg.measurements):
+        return None
+    from enrs.models import dgps
+
+    pr = [ms for ms in cfg.measurements if ms.name == "dgps_pr"]
+    var = float(pr[0].R_truth) if pr and pr[0].R_truth is not None else _PR_DEFAULT_R
+    return TunedModel(dgps.receiver_noise_model(var), channel_fn=dgps.receiver_noise_channel_states,
+                      channel_kind="sv")
 
 
 def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
@@ -181,6 +203,9 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     for spec in cfg.truth:
         m, mod = _make_block(spec, cfg)
         truth_blocks.append(_annotate(spec, m, mod, (), scale))
+    noise_block = _receiver_noise_block(cfg)
+    if noise_block is not None:
+        truth_blocks.append(noise_block)
     built = [_make_block(spec, cfg) for spec in cfg.filter]
     # the readings' filter Q first, the file's Q_filter over it (a file entry is explicit)
     qf = tuple({**dict(_reading_q(cfg, [n for m, _ in built for n in m.states.names])),
@@ -209,6 +234,8 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
             raise ValueError(f"measurement {ms.name}: bad options {dict(ms.options)} ({exc})") from None
         R_t = float(ms.R_truth) if ms.R_truth is not None else float(meas.R)
         R_f = float(ms.R_filter) if ms.R_filter is not None else R_t
+        if getattr(meas, "noise_in_state", False):
+            R_t = STATE_NOISE_FLOOR  # the receiver noise is the truth state's; the filter keeps its R
         if ms.name == "gps_pr" and cfg.reading("nrs128_pr_variance") == "sec_5_6":
             R_t = R_f = float(meas.R)  # sec. 5.6: the measurement's own 9 ft^2 in truth and filter
         slots.append(MeasurementSlot(meas, R_t, R_f))

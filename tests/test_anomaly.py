@@ -1,0 +1,171 @@
+"""The velocity-aiding anomaly study: each hypothesis switch changes what it claims and nothing else."""
+
+import numpy as np
+import pytest
+
+from enrs.models import dgps
+from enrs.models.measurements import (
+    FILTER_VELOCITY_FRAMES,
+    DGPSDeltaRange,
+    DGPSPseudorange,
+    GPSPseudorange,
+    RRSRangeRate,
+)
+from enrs.models.states import StateSet
+from enrs.study import anomaly as A
+from enrs.study.config import load_config
+from enrs.study.problem import STATE_NOISE_FLOOR, build_problem
+from tests.test_measurements import INS, SCEN, TRUTH, TRUTH_GPS, sample_states
+
+NOISE = dgps.receiver_noise_states()
+TRUTH_N = StateSet.concat("truth_n", [TRUTH, NOISE])
+FILT = StateSet.concat("filt", [INS, dgps.clock_model().states])
+RNG = np.random.default_rng(15)
+
+
+def _x_noise(runs=3):
+    x = sample_states(TRUTH, runs, RNG)
+    return np.concatenate([x, 3.0 * RNG.standard_normal((runs, len(NOISE)))], axis=1)
+
+
+def test_receiver_noise_model():
+    m = dgps.receiver_noise_model(9.0)
+    assert m.states.names == ("dgps_sv1_prn", "dgps_sv2_prn", "dgps_sv3_prn", "dgps_sv4_prn")
+    assert np.allclose(np.diag(m.P0()), 9.0)
+    # stationary: F P + P F^T + Q = 0
+    assert np.allclose(m.F() @ m.P0() + m.P0() @ m.F().T + m.Qc(), 0.0)
+    with pytest.raises(ValueError, match="variance_ft2"):
+        dgps.receiver_noise_model(-1.0)
+
+
+def test_shared_noise_changes_only_the_truth():
+    """receiver_noise 'state': truth PR reads -n_k, truth DR -(n_k - n_{k-1})/T; the filter side the same."""
+    x, xp = _x_noise(), _x_noise()
+    base_pr = DGPSPseudorange(SCEN, TRUTH_N, FILT)
+    pr = DGPSPseudorange(SCEN, TRUTH_N, FILT, receiver_noise="state")
+    base_dr = DGPSDeltaRange(SCEN, TRUTH_N, FILT)
+    dr = DGPSDeltaRange(SCEN, TRUTH_N, FILT, receiver_noise="state")
+    xf = RNG.standard_normal((3, len(FILT))) * 1e-3
+    k = 40
+    kp = dr.previous_sample(k)
+    T = float(SCEN.trajectory.t[k] - SCEN.trajectory.t[kp])
+    for ch in dr.channels(k):
+        n_now, n_prev = x[:, len(TRUTH) + ch], xp[:, len(TRUTH) + ch]
+        assert np.allclose(pr.synthesize(k, ch, x), base_pr.synthesize(k, ch, x) - n_now, atol=1e-9)
+        want = base_dr.synthesize(k, ch, x, xp) - (n_now - n_prev) / T
+        assert np.allclose(dr.synthesize(k, ch, x, xp), want, atol=1e-9)
+        for a, b in ((pr, base_pr), (dr, base_dr)):
+            za, Ha = a.predict(k, ch, xf)
+            zb, Hb = b.predict(k, ch, xf)
+            assert np.array_equal(za, zb) and np.array_equal(Ha, Hb)
+    with pytest.raises(ValueError, match="receiver_noise 'state' needs"):
+        DGPSDeltaRange(SCEN, TRUTH_N, FILT, receiver_noise="state", delta_range_model="instantaneous")
+    with pytest.raises(ValueError, match="receiver_noise must be"):
+        DGPSPseudorange(SCEN, TRUTH_N, FILT, receiver_noise="shared")
+
+
+def test_shared_noise_problem():
+    """In the problem: 4 more truth states, the engine's noise at the floor, the filter and its R the same."""
+    base = build_problem(load_config("22-DGPS-1").with_overrides(duration=60.0))
+    hyp = build_problem(A.hypothesis_config("22-DGPS-1", "a_shared_noise", duration_s=60.0))
+    assert hyp.truth.states.names == base.truth.states.names + NOISE.names
+    assert hyp.filt.states.names == base.filt.states.names
+    for sb, sh in zip(base.measurements, hyp.measurements, strict=True):
+        assert sh.R_filter == sb.R_filter
+        assert sh.R_truth == STATE_NOISE_FLOOR and sb.R_truth > 1.0e-3
+    assert hyp.measurements[0].meas.noise_in_state and hyp.measurements[1].meas.noise_in_state
+
+
+def test_time_tag_start_changes_only_the_prediction():
+    x, xp = sample_states(TRUTH, 3, RNG), sample_states(TRUTH, 3, RNG)
+    end = DGPSDeltaRange(SCEN, TRUTH, TRUTH)
+    start = DGPSDeltaRange(SCEN, TRUTH, TRUTH, time_tag="start")
+    k = 60
+    kp = end.previous_sample(k)
+    for ch in start.channels(k):
+        assert np.array_equal(start.synthesize(k, ch, x, xp), end.synthesize(k, ch, x, xp))
+        zs, Hs = start.predict(k, ch, x)
+        ze, He = end.predict(kp, ch, x)  # the prediction of the interval's first epoch
+        assert np.array_equal(zs, ze) and np.array_equal(Hs, He)
+        assert not np.array_equal(Hs, end.predict(k, ch, x)[1])
+    with pytest.raises(ValueError, match="time_tag"):
+        DGPSDeltaRange(SCEN, TRUTH, TRUTH, time_tag="middle")
+
+
+@pytest.mark.parametrize("frame", [f for f in FILTER_VELOCITY_FRAMES if f != "true"])
+@pytest.mark.parametrize("cls", [RRSRangeRate, DGPSDeltaRange])
+def test_filter_velocity_frame_changes_only_the_filter_velocity_map(cls, frame):
+    x, xp = sample_states(TRUTH, 3, RNG), sample_states(TRUTH, 3, RNG)
+    exact = cls(SCEN, TRUTH, TRUTH)
+    wrong = cls(SCEN, TRUTH, TRUTH, filter_velocity_frame=frame)
+    k = 50
+    vel = [TRUTH.index(n) for n in ("dV_x", "dV_y", "dV_z")]
+    for ch in exact.channels(k):
+        assert np.array_equal(wrong.synthesize(k, ch, x, xp), exact.synthesize(k, ch, x, xp))
+        x0 = np.zeros((1, len(TRUTH)))  # at the nominal, only the velocity map's columns can change
+        _, He = exact.predict(k, ch, x0)
+        _, Hw = wrong.predict(k, ch, x0)
+        changed = np.flatnonzero(np.any(np.abs(Hw - He) > 1e-12 * np.abs(He).max(), axis=0))
+        if frame == "no_wander":  # the wander angle of this straight flight is ~1e-4 rad: a small change
+            assert set(changed) <= set(INS.indices(INS.names))
+        else:
+            assert set(vel) & set(changed) and set(changed) <= set(TRUTH.indices(INS.names))
+            # a frame error is a rotation or reflection of the velocity part: the same length
+            norm = np.linalg.norm
+            assert np.allclose(norm(Hw[:, vel], axis=1), norm(He[:, vel], axis=1), rtol=1e-3)
+    with pytest.raises(ValueError, match="rate measurements only"):
+        GPSPseudorange(SCEN, TRUTH_GPS, TRUTH_GPS, filter_velocity_frame=frame)
+
+
+def test_west_frame_flips_the_east_velocity():
+    """Reading x as west: the filter's velocity map applied to an east-only velocity error changes sign."""
+    exact = RRSRangeRate(SCEN, TRUTH, TRUTH)
+    west = RRSRangeRate(SCEN, TRUTH, TRUTH, filter_velocity_frame="west")
+    k, ch = 10, exact.channels(10)[0]
+    ix, iy = TRUTH.index("dV_x"), TRUTH.index("dV_y")
+    x0 = np.zeros((1, len(TRUTH)))
+    He, Hw = exact.predict(k, ch, x0)[1], west.predict(k, ch, x0)[1]
+    alpha = float(SCEN.trajectory.alpha[k])  # x = cos(alpha) E + sin(alpha) N: nearly east
+    assert abs(alpha) < 1e-3
+    assert Hw[0, ix] == pytest.approx(-He[0, ix], rel=5e-3)
+    assert Hw[0, iy] == pytest.approx(He[0, iy], rel=5e-3, abs=1e-3 * abs(He[0, ix]))
+
+
+def test_model_transforms_change_only_their_blocks():
+    cfg = load_config("48-ENRS")
+    full = A.hypothesis_config("48-ENRS", "d_full_ins")
+    assert [b.block for b in full.filter] == ["INS41", "RRS26", "DGPS2"]
+    assert full.truth == cfg.truth and full.measurements == cfg.measurements
+    assert dict(full.Q_filter_add) == {}  # Table 5.9's entries are all INS20 states
+    t93 = A.hypothesis_config("48-ENRS", "d_t93")
+    assert [b.block for b in t93.truth] == ["INS93", "RRS26", "DGPS22"] and t93.filter == cfg.filter
+    assert A.hypothesis_config("48-ENRS", "baseline") == cfg
+    # a hypothesis on a measurement the configuration lacks leaves it unchanged
+    assert A.hypothesis_config("22-DGPS-P", "b_start") == load_config("22-DGPS-P")
+    with pytest.raises(ValueError, match="unknown hypothesis"):
+        A.hypothesis_config("48-ENRS", "z")
+
+
+def test_pattern_rule():
+    thesis = {fam: pos for fam, (pos, _) in A.THESIS_RATIOS.items()}
+    assert A.judge_pattern(thesis)
+    assert not A.judge_pattern({"DGPS": 0.99, "CIRIS": 0.99, "ENRS": 0.99})  # our baseline: no anomaly
+    assert not A.judge_pattern({**thesis, "CIRIS": 1.3})  # CIRIS hurt too
+    assert not A.judge_pattern({**thesis, "DGPS": 1.2, "ENRS": 1.16})  # DGPS hurt more than ENRS
+    assert not A.judge_pattern({"DGPS": 1.07, "ENRS": 1.3})  # a family missing
+    assert "ENRS in [1.15, 1.60]" in A.pattern_rule()
+
+
+def test_run_hypotheses_small(tmp_path):
+    sig = A.run_hypotheses(["baseline", "b_start"], filters=A.PAIRS["DGPS"], duration_s=100.0,
+                           directory=tmp_path)
+    assert list(sig.index) == [("baseline", "22-DGPS-P"), ("baseline", "22-DGPS-1"),
+                               ("b_start", "22-DGPS-P"), ("b_start", "22-DGPS-1")]
+    assert (sig > 0).all().all()
+    # the position-only filter does not see a delta-range switch: the same exact numbers
+    assert np.array_equal(sig.loc[("baseline", "22-DGPS-P")], sig.loc[("b_start", "22-DGPS-P")])
+    r = A.ratio_table(sig)
+    assert list(r.columns) == ["DGPS_position", "DGPS_velocity"]
+    table = A.pattern_table(r)
+    assert list(table.index) == ["thesis", "baseline", "b_start"] and bool(table.loc["thesis", "reproduces"])
+    assert len(list(tmp_path.glob("*.nc"))) == 3  # 22-DGPS-P once: the hash key is the same
