@@ -169,3 +169,144 @@ def test_run_hypotheses_small(tmp_path):
     table = A.pattern_table(r)
     assert list(table.index) == ["thesis", "baseline", "b_start"] and bool(table.loc["thesis", "reproduces"])
     assert len(list(tmp_path.glob("*.nc"))) == 3  # 22-DGPS-P once: the hash key is the same
+
+
+# ---------------------------------------------------------------------------
+# The delayed-state measurement (engine StateCopy) against batch least squares
+# ---------------------------------------------------------------------------
+def _linear_delayed_problem(copies=True, span=200.0, dt=2.0):
+    """Markov + constant + clock; a position row and a delta row [p(t_k) - p(t_{k-1})] / T, every 10 s."""
+    from enrs.engine import MeasurementSlot, Problem, StateCopy
+    from enrs.models.base import CompositeModel
+    from tests.test_smoother import Linear, Traj, _clock, _markov, _outputs
+
+    base = CompositeModel("lin", (_markov(), _clock()))
+    src = ("MK_m", "CLK_b")
+    delayed = dgps.delayed_copy_model([s for s in base.states.states if s.name in src])
+    model = CompositeModel("lin", (_markov(), _clock(), delayed))
+    T = 10.0
+
+    class Delta(Linear):
+        needs_previous = True
+
+        def __init__(self, states):
+            super().__init__(states, states, {0: {"MK_m": 1.0, "CLK_b": 0.5}})  # asymmetric: order matters
+            self.name = "delta"
+            cur = self.Ht[0]
+            self.H = cur / T
+            for n in src:  # H_k x_k + J x_{k-1}: J on the delayed copies
+                self.H[states.index("prev_" + n)] = -cur[states.index(n)] / T
+
+        def synthesize(self, k, ch, x, x_prev=None):
+            return (np.matmul(x[:, None, :], self.Ht[0][:, None])[:, 0, 0]
+                    - np.matmul(x_prev[:, None, :], self.Ht[0][:, None])[:, 0, 0]) / T
+
+        def predict(self, k, ch, x, x_prev=None):
+            return np.matmul(x[:, None, :], self.H[:, None])[:, 0, 0], np.broadcast_to(self.H, x.shape)
+
+    pos = Linear(model.states, model.states, {0: {"MK_m": 1.0, "CLK_b": 1.0}, 1: {"MK_c": 1.0}})
+    slots = (MeasurementSlot(pos, 4.0, 4.0), MeasurementSlot(Delta(model.states), 0.05, 0.05))
+    cp = (StateCopy(1, src, tuple("prev_" + n for n in src)),) if copies else ()
+    return Problem("lin-delayed", Traj(span), model, model, slots, dt=dt, output_interval=10.0,
+                   output_fn=_outputs, output_names=("sum", "clock"), copies=cp)
+
+
+def _batch_filtered(prep, log, base_n):
+    """E[x_j | measurements up to step j] and its sigma over the base states, stacked over the steps."""
+    from enrs import engine
+
+    n, N = prep.n_f, prep.n_steps
+    b = base_n
+    L = np.zeros(((N + 1) * b, (N + 1) * b))
+    D = np.zeros_like(L)
+    L[:b, :b] = np.eye(b)
+    D[:b, :b] = prep.P0_filt[:b, :b]
+    for j in range(1, N + 1):
+        Phi, Q = engine.assemble_step(prep.filt_disc, j - 1, n)
+        L[j * b:(j + 1) * b, :j * b] = Phi[:b, :b] @ L[(j - 1) * b:j * b, :j * b]
+        L[j * b:(j + 1) * b, j * b:(j + 1) * b] = np.eye(b)
+        D[j * b:(j + 1) * b, j * b:(j + 1) * b] = Q[:b, :b]
+    S = L @ D @ L.T
+    names = prep.problem.filt.states.names
+    last = {}
+    rows, Z, R, at = [], [], [], []
+    for rec in log:
+        g = np.zeros((N + 1) * b)
+        j = rec["step"]
+        h = rec["H"][0]
+        g[j * b:(j + 1) * b] = h[:b]
+        if rec["slot"] == 1:
+            jp = last[1]
+            for c in range(b, n):  # the delayed copies: the base state at the previous epoch
+                g[jp * b + names.index(names[c][5:])] += h[c]
+        rows.append(g)
+        Z.append(rec["z"][0])
+        R.append(prep.problem.measurements[rec["slot"]].R_filter)
+        at.append(j)
+        last[rec["slot"]] = j
+        last.setdefault(1, j)  # the first delta epoch is skipped (no previous); it shares the position's step
+    G, Z, R, at = np.array(rows), np.array(Z), np.array(R), np.array(at)
+    means, sigmas = [], []
+    for j in prep.out_steps:
+        use = at <= j
+        Gj = G[use]
+        SG = S @ Gj.T
+        W = np.linalg.solve(Gj @ SG + np.diag(R[use]), np.eye(int(use.sum())))
+        m = SG @ W @ Z[use]
+        c = S - SG @ W @ SG.T
+        means.append(m[j * b:(j + 1) * b])
+        sigmas.append(np.sqrt(np.clip(np.diag(c)[j * b:(j + 1) * b], 0, None)))
+    return np.array(means), np.array(sigmas)
+
+
+def test_delayed_state_update_equals_batch_least_squares():
+    from enrs import engine
+    from enrs.engine import prepare
+
+    prep = prepare(_linear_delayed_problem())
+    assert prep.copies and all(len(v) == 1 for v in prep.copies.values())
+    log = []
+    fwd = engine.simulate_block(prep, 3, [0], trace=log.append)
+    assert {r["slot"] for r in log} == {0, 1}
+    assert min(r["step"] for r in log if r["slot"] == 1) > min(r["step"] for r in log if r["slot"] == 0)
+    mean, sigma = _batch_filtered(prep, log, 4)
+    x_hat = (fwd["truth"] + fwd["error"])[0][:, :4]
+    np.testing.assert_allclose(x_hat, mean, rtol=1e-7, atol=1e-7 * np.abs(mean).max())
+    np.testing.assert_allclose(fwd["sigma_filter"][0][:, :4], sigma, rtol=1e-5, atol=1e-9)
+
+
+def test_without_the_copy_the_delayed_state_filter_is_wrong():
+    """The same measurement with no StateCopy reads stale (zero) delayed states: the batch test fails."""
+    from enrs import engine
+    from enrs.engine import prepare
+
+    prep = prepare(_linear_delayed_problem(copies=False))
+    log = []
+    fwd = engine.simulate_block(prep, 3, [0], trace=log.append)
+    mean, _ = _batch_filtered(prep, log, 4)
+    x_hat = (fwd["truth"] + fwd["error"])[0][:, :4]
+    assert np.abs(x_hat - mean).max() > 1e-3 * np.abs(mean).max()
+
+
+def test_covariance_analysis_of_a_consistent_delayed_state_filter():
+    """Truth model = filter model: the exact sigma_true equals the filter's own sigma, copies included."""
+    from enrs.engine import run_monte_carlo
+
+    p = _linear_delayed_problem(span=300.0)
+    res = run_monte_carlo(p, runs=1, mode="covariance")
+    np.testing.assert_allclose(res.sigma_true[:, :4], res.sigma_filter[:, :4], rtol=1e-7, atol=1e-9)
+    mc = run_monte_carlo(p, runs=400, seed=11)
+    st = np.sqrt((mc.arrays["error"] ** 2).mean(axis=0))[:, :4]  # zero mean
+    assert np.abs(st[1:] / res.sigma_true[1:, :4] - 1).max() < 0.2  # 400 runs: ~3.5 % sigma per entry
+
+
+def test_state_copy_validation():
+    from enrs.engine import StateCopy
+
+    with pytest.raises(ValueError, match="pair up"):
+        StateCopy(0, ("a", "b"), ("c",))
+    with pytest.raises(ValueError, match="overlaps"):
+        StateCopy(0, ("a",), ("a",))
+    p = _linear_delayed_problem()
+    with pytest.raises(ValueError, match="no state"):
+        type(p)(**{**p.__dict__, "copies": (StateCopy(1, ("MK_m",), ("nope",)),)})

@@ -73,7 +73,7 @@ from enrs.engine.covariance_analysis import CovarianceResult, Source, run_covari
 from enrs.engine.kalman import joseph_scalar_update
 from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health, run_monte_carlo
 from enrs.engine.prepare import Prepared, assemble_step, prepare
-from enrs.engine.problem import MeasurementSlot, Problem, TunedModel, psd_sqrt, scale_P0
+from enrs.engine.problem import MeasurementSlot, Problem, StateCopy, TunedModel, psd_sqrt, scale_P0
 from enrs.engine.seeds import run_seed_sequence
 from enrs.engine.simulate import simulate_block
 from enrs.engine.smoother import SMOOTHED_KEYS, ForwardStore, run_smoothed_monte_carlo
@@ -81,6 +81,7 @@ from enrs.engine.smoother import SMOOTHED_KEYS, ForwardStore, run_smoothed_monte
 __all__ = [
     "MeasurementSlot",
     "Problem",
+    "StateCopy",
     "TunedModel",
     "Prepared",
     "MonteCarloResult",

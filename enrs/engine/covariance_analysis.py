@@ -479,6 +479,9 @@ class _Analysis:
         adj = np.zeros((n_t, n_t), bool)
         for b in self.tblocks:
             adj[b.sl, b.sl] = np.any(b.phi != 0, axis=0) if b.varying else (b.phi != 0)
+        for lst in prep.copies.values():  # a copied truth state depends on its source
+            for cp in lst:
+                adj[cp.truth_dst, cp.truth_src] = True
         while True:  # state c is needed if a needed state r depends on it (Phi_t[r, c] != 0)
             new = need | np.any(adj[need], axis=0)
             if (new == need).all():
@@ -978,6 +981,27 @@ class _Analysis:
                 P[fsl, fsl] += q
         return P
 
+    def copy(self, C: np.ndarray, mean: np.ndarray | None, P: np.ndarray, cp) -> tuple:
+        """Apply a delayed-state copy (:class:`~enrs.engine.prepare._Copy`): y[dst] <- y[src].
+
+        In joint coordinates the truth copy is x_t[dst] = x_t[src] and the filter's
+        x_hat[dst] = x_hat[src], so e[dst] = e[src]: rows and then columns of C copied (the
+        delayed states of a delayed truth measurement, d, are not affected).
+        """
+        ts = self.tpos[cp.truth_src]
+        td = self.tpos[cp.truth_dst]
+        keep = td >= 0
+        if np.any(ts[keep] < 0):  # cannot happen: the closure keeps the source of a kept copy
+            raise RuntimeError("covariance analysis: a copy's truth source was dropped")
+        src = np.concatenate([ts[keep], self.n_x + cp.filt_src])
+        dst = np.concatenate([td[keep], self.n_x + cp.filt_dst])
+        C[:, dst, :] = C[:, src, :]
+        C[:, :, dst] = C[:, :, src]
+        if mean is not None:
+            mean[dst] = mean[src]
+        cp.apply_filter(np.zeros((1, self.n_f)), P)
+        return C, mean, P
+
     def reset(self, C: np.ndarray, mean: np.ndarray | None, P: np.ndarray, rm: _ResetMap) -> tuple:
         """Apply one SV-change reset to the joint covariance, the mean and the filter's P."""
         R = rm.rows
@@ -1168,6 +1192,8 @@ def _run(problem, sources, progress, reduce) -> CovarianceResult:
                     C[:, :, ds] = 0.0
                     if mean is not None:
                         mean[ds] = 0.0
+        for cp in prep.copies.get(j, ()):  # delayed-state copies after the epoch's updates
+            C, mean, P = an.copy(C, mean, P, cp)
         i = prep.out_index.get(j)
         if i is not None:
             record(i)

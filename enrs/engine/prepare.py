@@ -142,6 +142,56 @@ class _Reset:
     channel: int
 
 
+@dataclass
+class _Copy:
+    """A :class:`~enrs.engine.problem.StateCopy` resolved to indices (truth and filter pairs)."""
+
+    truth_src: np.ndarray
+    truth_dst: np.ndarray
+    filt_src: np.ndarray
+    filt_dst: np.ndarray
+
+    def apply_truth(self, x: np.ndarray) -> None:
+        """x[:, dst] = x[:, src] for the truth states (runs, n_t), in place."""
+        if self.truth_dst.size:
+            x[:, self.truth_dst] = x[:, self.truth_src]
+
+    def apply_filter(self, x_hat: np.ndarray, P: np.ndarray, iperm: np.ndarray | None = None) -> None:
+        """The estimate and covariance of ``dst`` become those of ``src``, in place.
+
+        ``P`` is (B, n, n) (or (n, n)) in the internal order ``iperm`` maps into (state order when
+        None); ``x_hat`` (B, n) in the state order. Rows first, then columns: P[dst, dst] becomes
+        P[src, src] and P[dst, src] = P[src, src] (full correlation at the copy).
+        """
+        if not self.filt_dst.size:
+            return
+        x_hat[..., self.filt_dst] = x_hat[..., self.filt_src]
+        qs, qd = ((self.filt_src, self.filt_dst) if iperm is None
+                  else (np.take(iperm, self.filt_src), np.take(iperm, self.filt_dst)))
+        P[..., qd, :] = P[..., qs, :]
+        P[..., :, qd] = P[..., :, qs]
+
+
+def _resolve_copies(p: Problem, schedule: dict) -> dict[int, list[_Copy]]:
+    """step -> the copies due after the updates of that step (every epoch of their measurement)."""
+    out: dict[int, list[_Copy]] = {}
+    for c in p.copies:
+        pairs = list(zip(c.src, c.dst, strict=True))
+        t_pairs = [(a, b) for a, b in pairs if a in p.truth.states and b in p.truth.states]
+        f_pairs = [(a, b) for a, b in pairs if a in p.filt.states and b in p.filt.states]
+        for a, b in zip(c.src, c.dst, strict=True):
+            if (b in p.filt.states) and a not in p.filt.states:
+                raise ValueError(f"state copy: filter state {b!r} has no source {a!r} in the filter")
+        rc = _Copy(p.truth.states.indices([a for a, _ in t_pairs]) if t_pairs else np.zeros(0, int),
+                   p.truth.states.indices([b for _, b in t_pairs]) if t_pairs else np.zeros(0, int),
+                   p.filt.states.indices([a for a, _ in f_pairs]) if f_pairs else np.zeros(0, int),
+                   p.filt.states.indices([b for _, b in f_pairs]) if f_pairs else np.zeros(0, int))
+        for j, eps in schedule.items():
+            if any(e.slot == c.after for e in eps):
+                out.setdefault(j, []).append(rc)
+    return out
+
+
 class Prepared:
     """Everything shared by the runs of one problem (built once, read-only)."""
 
@@ -194,6 +244,8 @@ class Prepared:
                 e += 1
             self.n_epochs.append(e)
             self.n_channels.append(cmax)
+        # Delayed-state copies after the updates of their measurement's epochs (Problem.copies).
+        self.copies = _resolve_copies(p, self.schedule)
         # Events -> resets at the first grid step at or after the event time.
         self.resets: dict[int, list[_Reset]] = {}
         for ev in p.events:

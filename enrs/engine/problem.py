@@ -44,6 +44,43 @@ class MeasurementSlot:
 
 
 @dataclass(frozen=True)
+class StateCopy:
+    """Copy states into others after every epoch of one measurement (a delayed-state block).
+
+    Brown and Hwang's delayed-state measurement ``z_k = H_k x_k + J x_{k-1} + v`` needs the state
+    at the measurement's previous epoch beside the current one. The model carries a block of
+    "delayed" states with no dynamics (F = 0, Q = 0, so Phi = I) and this copy: after the scalar
+    updates of each epoch of measurement ``after`` (its slot in ``Problem.measurements``), the
+    states ``dst`` take the values of ``src``. In the filter the estimates are copied and the P
+    rows and columns of ``dst`` become those of ``src`` (so the delayed block is fully correlated
+    with the current states at that instant, and later updates refine both); in the truth the
+    values are copied (names absent from one model are skipped there). The measurement's H then
+    reads both blocks.
+
+    Parameters
+    ----------
+    after : int
+        Index of the measurement slot whose epochs trigger the copy.
+    src, dst : tuple of str
+        State names, pairwise (same length, ``dst`` distinct and disjoint from ``src``).
+    """
+
+    after: int
+    src: tuple
+    dst: tuple
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "src", tuple(str(n) for n in self.src))
+        object.__setattr__(self, "dst", tuple(str(n) for n in self.dst))
+        if isinstance(self.after, bool) or not isinstance(self.after, (int, np.integer)) or self.after < 0:
+            raise ValueError(f"state copy: after must be a measurement slot index, got {self.after!r}")
+        if len(self.src) != len(self.dst) or not self.src:
+            raise ValueError(f"state copy: src and dst must pair up, got {len(self.src)} and {len(self.dst)}")
+        if len(set(self.dst)) != len(self.dst) or set(self.dst) & set(self.src):
+            raise ValueError(f"state copy: dst {self.dst!r} repeats a name or overlaps src")
+
+
+@dataclass(frozen=True)
 class TunedModel:
     """A filter block with tuned noise strengths and scaled initial variances.
 
@@ -171,6 +208,8 @@ class Problem:
         stored time (``min_eig``; costs an eigvalsh per run and time). A value below
         the round-off tolerance of :func:`enrs.engine.montecarlo.filter_health` makes
         the Monte Carlo warn (:class:`~enrs.engine.montecarlo.FilterHealthWarning`).
+    copies : tuple of StateCopy
+        Delayed-state copies (:class:`StateCopy`); empty for every thesis configuration.
     """
 
     name: str
@@ -186,6 +225,7 @@ class Problem:
     output_fn: Callable | None = None
     output_names: tuple = ()
     check_psd: bool = False
+    copies: tuple = ()
 
     def __post_init__(self) -> None:
         if self.precision not in ("float64", "float32"):
@@ -199,6 +239,16 @@ class Problem:
         self.truth.states.map_to(self.filt.states)
         object.__setattr__(self, "measurements", tuple(self.measurements))
         object.__setattr__(self, "events", tuple(self.events))
+        object.__setattr__(self, "copies", tuple(self.copies))
+        for c in self.copies:
+            if not isinstance(c, StateCopy):
+                raise ValueError(f"copies must hold StateCopy objects, got {c!r}")
+            if c.after >= len(self.measurements):
+                raise ValueError(f"state copy after measurement slot {c.after}: there are "
+                                 f"{len(self.measurements)} measurements")
+            for n in c.src + c.dst:
+                if n not in self.truth.states and n not in self.filt.states:
+                    raise ValueError(f"state copy: no state {n!r} in the truth or the filter")
 
 
 def _check_multiple(value: float, dt: float, what: str) -> None:

@@ -187,6 +187,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
             for rs in prep.resets.get(j, ()):
                 z = np.stack([g.standard_normal(len(rs.truth_idx)) for g in rng_e])
                 x_true[:, rs.truth_idx] = np.matmul(rs.truth_sqrtP0, z[:, :, None])[..., 0]  # per run
+            for cp in prep.copies.get(j, ()):  # delayed-state copies (Problem.copies; none by default)
+                cp.apply_truth(x_true)
             if j in want:
                 snap[j] = x_true  # _truth_step returns a new array: no copy needed
         # 2. truth measurements of the chunk, with noise
@@ -217,6 +219,8 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                     symmetrize(P, work)  # single precision: symmetric after every epoch, as per step
                 else:
                     asym = True
+                for cp in prep.copies.get(j, ()):
+                    cp.apply_filter(x_hat, P, iperm)
                 for u in ups:
                     prev_filt[u.ep.slot] = x_hat.copy()
                     last_epoch[u.ep.slot] = j

@@ -329,6 +329,8 @@ def smooth_block(prep: Prepared, seed: int, runs: Sequence[int], block_runs: int
     :data:`SMOOTHED_KEYS` arrays, run-major, in the order of ``runs``. The ``peak_store_bytes``
     entry (shape (1,)) is the largest forward store of a block.
     """
+    if prep.copies:  # the backward pass knows no copy step (a delayed-state problem)
+        raise ValueError(f"{prep.problem.name}: the smoother does not support delayed-state copies")
     runs = [int(r) for r in runs]
     size = len(runs) if block_runs is None else max(1, int(block_runs))
     parts = []

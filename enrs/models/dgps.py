@@ -107,3 +107,36 @@ def receiver_noise_model(variance_ft2: float = 9.0, tau_s: float = RECEIVER_NOIS
 def receiver_noise_channel_states(channel: int) -> list[str]:
     """The receiver-noise state of SV channel ``channel`` (zero-based), redrawn at an SV change."""
     return [f"dgps_sv{int(channel) + 1}_prn"]
+
+
+# ---------------------------------------------------------------------------
+# Delayed states (the delta-range as a delayed-state measurement, Brown and Hwang)
+# ---------------------------------------------------------------------------
+#: Prefix of a delayed copy's name: ``prev_dV_x`` holds dV_x at the delta-range's previous epoch.
+DELAYED_PREFIX = "prev_"
+
+
+def delayed_name(name: str) -> str:
+    """The delayed copy's name of state ``name``."""
+    return DELAYED_PREFIX + name
+
+
+def delayed_copy_model(states, label: str = "DELAYED"):
+    """A block of delayed copies of ``states`` (a StateSet or State sequence): no dynamics, no noise.
+
+    F = 0 and Q = 0 (so Phi = I between copies) and P0 = 0: the block only holds what the engine's
+    :class:`~enrs.engine.problem.StateCopy` puts into it at each epoch of the delta-range, so the
+    measurement can read x_k and x_{k-1} together (Brown and Hwang, "delayed-state" Kalman filter).
+    Used in the truth as well as the filter (filter states must be truth states by name).
+    """
+    import numpy as np
+
+    from enrs.models.base import ConstantModel
+    from enrs.models.states import State, StateSet
+
+    src = list(getattr(states, "states", states))
+    copies = [State(delayed_name(s.name), s.symbol + "^-", s.unit,
+                    f"{s.name} at the previous delta-range epoch",
+                    "this replication (delayed-state delta-range)", "delayed") for s in src]
+    z = np.zeros((len(copies), len(copies)))
+    return ConstantModel(StateSet(label, copies), z, z, z)

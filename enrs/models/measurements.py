@@ -94,6 +94,8 @@ __all__ = [
     "RECEIVER_NOISE",
     "DELTA_RANGE_TIME_TAGS",
     "FILTER_VELOCITY_FRAMES",
+    "FILTER_DELTA_RANGE_MODELS",
+    "delayed_state_sources",
     "RRS_ATMOSPHERE",
     "build_measurement",
 ]
@@ -112,6 +114,12 @@ RECEIVER_NOISE = ("engine", "state")
 
 #: Epoch at which the filter evaluates the delta-range it predicts (option ``time_tag``).
 DELTA_RANGE_TIME_TAGS = ("end", "start")
+
+#: The filter's model of the delta-range (option ``filter_model``): ``"instantaneous"`` (eq. 4.19,
+#: the range-rate difference at t_k, a function of the current state) or ``"delayed_state"``
+#: ([g_k(x_k) - g_{k-1}(x_{k-1})] / T, the filter's pseudorange function at both epochs, reading
+#: the delayed copies ``prev_*`` of the states it needs; Brown and Hwang's delayed-state measurement).
+FILTER_DELTA_RANGE_MODELS = ("instantaneous", "delayed_state")
 
 #: How the filter maps the INS velocity error into ECEF in a rate measurement (option
 #: ``filter_velocity_frame``; the truth always uses the exact map): ``"true"`` (the wander-azimuth
@@ -791,7 +799,8 @@ class DGPSDeltaRange(_Measurement):
     spec = _Spec("dgps_sv{i}", (("dgps_clk_d", "unit"),))
 
     def __init__(self, scenario, truth_states, filter_states, *, R=None, delta_range_model="difference",
-                 receiver_noise="engine", time_tag="end", filter_velocity_frame="true"):
+                 receiver_noise="engine", time_tag="end", filter_velocity_frame="true",
+                 filter_drift_state="dgps_clk_d", filter_model="instantaneous"):
         if delta_range_model not in DELTA_RANGE_MODELS:
             raise ValueError(
                 f"delta_range_model must be one of {DELTA_RANGE_MODELS}, got {delta_range_model!r}"
@@ -807,12 +816,43 @@ class DGPSDeltaRange(_Measurement):
                              f"got {time_tag!r}")
         super().__init__(scenario, truth_states, filter_states, R=R,
                          filter_velocity_frame=filter_velocity_frame)
+        if filter_drift_state != "dgps_clk_d" and (not isinstance(filter_drift_state, str)
+                                                    or filter_drift_state not in filter_states):
+            raise ValueError(f"{self.name}: filter_drift_state {filter_drift_state!r} is not a filter state")
+        self.filter_drift_state = filter_drift_state
+        if filter_model not in FILTER_DELTA_RANGE_MODELS:
+            raise ValueError(f"{self.name}: filter_model must be one of {FILTER_DELTA_RANGE_MODELS}, "
+                             f"got {filter_model!r}")
+        if filter_model == "delayed_state" and (time_tag != "end" or filter_velocity_frame != "true"
+                                                or filter_drift_state != "dgps_clk_d"):
+            raise ValueError(f"{self.name}: filter_model 'delayed_state' takes no filter-side error option")
+        self.filter_model = filter_model
+        if filter_drift_state != "dgps_clk_d":
+            # the filter's model reads another state as the receiver clock drift (an index error)
+            self._filt = _Layout(filter_states, _Spec(self.spec.pos, ((filter_drift_state, "unit"),)),
+                                 self.n_channels, False, self.name)
         self.delta_range_model = delta_range_model
         self.receiver_noise = receiver_noise
         self.noise_in_state = receiver_noise == "state"
         self.time_tag = time_tag
-        self.needs_previous = delta_range_model in ("difference", "mixed")
-        if self.needs_previous:
+        self.needs_previous = delta_range_model in ("difference", "mixed") or filter_model == "delayed_state"
+        if filter_model == "delayed_state":
+            # the filter's pseudorange function at both epochs; the previous one on the delayed copies
+            self._pr_f = DGPSPseudorange(self.geometry, truth_states, filter_states,
+                                         receiver_noise=receiver_noise)
+            lay = self._pr_f._filt
+            names = filter_states.names
+            self._delayed = []
+            for ch in range(self.n_channels):
+                src = list(dict.fromkeys([int(c) for c in lay.ins] + [int(c) for c in lay.pos[ch] if c >= 0]
+                                         + [c for c, _ in lay.terms[ch]]))
+                missing = [names[c] for c in src if "prev_" + names[c] not in filter_states]
+                if missing:
+                    raise KeyError(f"{self.name}: delayed-state model needs the filter states "
+                                   f"{['prev_' + n for n in missing]}")
+                dst = [filter_states.index("prev_" + names[c]) for c in src]
+                self._delayed.append((np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp)))
+        if delta_range_model in ("difference", "mixed"):
             # The truth pseudorange g_k (with troposphere, ionosphere and clock bias, eq. 4.8; with
             # receiver_noise "state" also the receiver noise, so the delta-range carries it too).
             self._pr = DGPSPseudorange(self.geometry, truth_states, truth_states,
@@ -823,16 +863,47 @@ class DGPSDeltaRange(_Measurement):
                 f"receiver_noise={self.receiver_noise!r}, time_tag={self.time_tag!r}, "
                 f"filter_velocity_frame={self.filter_velocity_frame!r})")
 
+    def _delayed_cols(self, ch: int) -> np.ndarray:
+        """The structural columns of the delayed-state H of channel ``ch`` (the same object each call)."""
+        cache = self.__dict__.setdefault("_dcols", {})
+        if ch not in cache:
+            src, dst = self._delayed[ch]
+            cache[ch] = np.array(sorted(set(src.tolist()) | set(dst.tolist())), dtype=np.intp)
+        return cache[ch]
+
     def _filter_sample(self, k: int) -> int:
         """The sample whose geometry the filter's prediction uses (``time_tag``)."""
         return k if self.time_tag == "end" else self.previous_sample(k)
 
+    def _predict_delayed(self, k: int, ch: int, x_filt):
+        """[g_k(x_k) - g_{k-1}(x_{k-1})] / T and its H over x_k and the delayed copies (dense)."""
+        k = self.geometry.check_k(k)
+        ch = self._check_channel(ch)
+        x = _as_runs(x_filt, self._filt.n, self.name)
+        kp = self.previous_sample(k)
+        T = float(self.geometry.traj.t[k] - self.geometry.traj.t[kp])
+        src, dst = self._delayed[ch]
+        xv = np.zeros_like(x)
+        xv[:, src] = np.take(x, dst, axis=1)  # the previous epoch's states, in the current columns
+        pr, lay = self._pr_f, self._pr_f._filt
+        z1, H1 = pr._evaluate(k, ch, x, lay, jacobian=True)
+        z0, H0 = pr._evaluate(kp, ch, xv, lay, jacobian=True)
+        H = H1 / T
+        H[:, dst] -= np.take(H0, src, axis=1) / T
+        return (z1 - z0) / T, H
+
     def predict(self, k: int, ch: int, x_filt, x_filt_prev=None):
+        if self.filter_model == "delayed_state":
+            return self._predict_delayed(k, ch, x_filt)
         if self.time_tag == "end":
             return super().predict(k, ch, x_filt, x_filt_prev)
         return super().predict(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)
 
     def predict_sparse(self, k: int, ch: int, x_filt, x_filt_prev=None):
+        if self.filter_model == "delayed_state":
+            z, H = self._predict_delayed(k, ch, x_filt)
+            cols = self._delayed_cols(self._check_channel(ch))
+            return z, cols, np.take(H, cols, axis=1)
         if self.time_tag == "end":
             return super().predict_sparse(k, ch, x_filt, x_filt_prev)
         return super().predict_sparse(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)
@@ -859,7 +930,9 @@ class DGPSDeltaRange(_Measurement):
         if self.needs_previous:
             ks = np.asarray(ks, dtype=np.intp)
             prev = np.array([self.previous_sample(int(k)) if k > 0 else 0 for k in ks], dtype=np.intp)
-            self._pr.precompute(np.concatenate([ks, prev]), np.concatenate([channels, channels]))
+            for pr in (getattr(self, "_pr", None), getattr(self, "_pr_f", None)):
+                if pr is not None:
+                    pr.precompute(np.concatenate([ks, prev]), np.concatenate([channels, channels]))
 
     def _synthesize_channel(self, ks, ch, X, X_prev):
         if self.delta_range_model == "instantaneous":
@@ -907,6 +980,22 @@ class DGPSDeltaRange(_Measurement):
         err_now = self._pr._term_sum(self._pr._truth, ch, x, r_now)
         err_prev = self._pr._term_sum(self._pr._truth, ch, xp, r_prev)
         return rate_ins - ((r_now - r_prev) + err_now - err_prev) / T
+
+
+def delayed_state_sources(filter_states: StateSet, receiver_noise: str = "engine") -> list[str]:
+    """The filter states the delayed-state delta-range reads at the previous epoch (any channel).
+
+    Those of the DGPS pseudorange function (INS position/velocity states, receiver clock bias, the
+    channels' troposphere, ionosphere and SV position errors, and with ``receiver_noise="state"``
+    the receiver-noise states) that ``filter_states`` has; each needs a delayed copy ``prev_<name>``.
+    """
+    spec = DGPSPseudorange.spec
+    terms = spec.terms + ((("dgps_sv{i}_prn", "unit"),) if receiver_noise == "state" else ())
+    names = list(USER_STATES)
+    for i in range(1, DGPSPseudorange.n_channels + 1):
+        names += [spec.pos.replace("{i}", str(i)) + ax for ax in ("_x", "_y", "_z")]
+        names += [t.replace("{i}", str(i)) for t, _ in terms]
+    return [n for n in filter_states.names if n in set(names)]
 
 
 #: Measurement classes by configuration name.

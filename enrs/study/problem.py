@@ -23,7 +23,10 @@ And the measurement option ``receiver_noise: state`` (DGPS pseudorange, delta-ra
 velocity-aiding study, :mod:`enrs.study.anomaly`): the truth model gets the receiver-noise states
 of :func:`enrs.models.dgps.receiver_noise_model` (variance: the pseudorange's truth R), and the
 engine's own noise of those measurements becomes :data:`STATE_NOISE_FLOOR` (the noise is in the
-states). The filter, its R and its H are unchanged.
+states). The filter, its R and its H are unchanged. The delta-range option ``filter_model:
+delayed_state`` adds the delayed copies ``prev_*`` of the states the filter's pseudorange reads
+(:func:`enrs.models.dgps.delayed_copy_model`) to truth and filter, and the engine's copy after each
+delta-range epoch (:class:`enrs.engine.problem.StateCopy`).
 """
 
 from __future__ import annotations
@@ -86,6 +89,24 @@ def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
             if st.category == "compliance" or (st.category == "gyro" and "misalignment" in st.definition):
                 out[n] = 0.0
     return out
+
+
+def _delayed_state(cfg: Config, filt_blocks: list):
+    """(truth/filter copy block, StateCopy) of a delta-range with ``filter_model: delayed_state``, or None."""
+    from enrs.engine import StateCopy
+    from enrs.models import dgps
+    from enrs.models.measurements import delayed_state_sources
+
+    for slot, ms in enumerate(cfg.measurements):
+        opts = dict(ms.options)
+        if ms.name != "delta_range" or opts.get("filter_model") != "delayed_state":
+            continue
+        states = CompositeModel("filter", tuple(filt_blocks)).states
+        names = set(delayed_state_sources(states, opts.get("receiver_noise", "engine")))
+        src = [st for st in states.states if st.name in names]
+        block = dgps.delayed_copy_model(src, "DELAYED")
+        return block, StateCopy(slot, tuple(st.name for st in src), block.states.names)
+    return None
 
 
 def _make_block(spec: BlockSpec, cfg: Config | None = None):
@@ -213,6 +234,12 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     filt_blocks = []
     for spec, (m, mod) in zip(cfg.filter, built, strict=True):
         filt_blocks.append(_annotate(spec, m, mod, qf, scale, tuple(cfg.Q_filter_add)))
+    delayed = _delayed_state(cfg, filt_blocks)
+    copies = ()
+    if delayed is not None:  # the delayed copies in truth and filter (filter states are truth states)
+        truth_blocks.append(delayed[0])
+        filt_blocks.append(delayed[0])
+        copies = (delayed[1],)
     truth = CompositeModel(f"{cfg.name} truth", tuple(truth_blocks))
     filt = CompositeModel(f"{cfg.name} filter", tuple(filt_blocks))
     for key, pairs in (("Q_filter", cfg.Q_filter), ("Q_filter_add", cfg.Q_filter_add)):
@@ -243,7 +270,7 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
         name=cfg.name, traj=traj, truth=truth, filt=filt, measurements=tuple(slots), dt=float(cfg.dt),
         output_interval=float(cfg.output_interval), duration=cfg.duration, precision=cfg.precision,
         events=_sv_events(sc), output_fn=errormap.output_matrix, output_names=tuple(errormap.OUTPUT_NAMES),
-        check_psd=check_psd,
+        check_psd=check_psd, copies=copies,
     )
 
 
