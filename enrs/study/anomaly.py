@@ -20,10 +20,19 @@ options live in :mod:`enrs.models.measurements` and :mod:`enrs.study.problem`):
   so the true range no longer cancels;
 * ``c_no_wander`` / ``c_nwu``: the filter maps the velocity error of both rate measurements
   into ECEF without the wander angle, or reading the true-frame axes as north-west-up
-  (``filter_velocity_frame``), the truth exact;
+  (``filter_velocity_frame``), the truth exact; ``c_west_delta_range``: a sign error of the east
+  axis in the delta-range only (the DGPS code, not the RRS one);
 * ``d_full_ins``: the filter's 20-state INS replaced by the 41-state truth INS (Table 5.9's
   added noise dropped: it stood for the eliminated states), so no INS state is missing;
-  ``d_t93``: the truth INS raised to the 93-state LN-93 (recommendation 6.2.2), so more are.
+  ``d_t93``: the truth INS raised to the 93-state LN-93 (recommendation 6.2.2), so more are;
+* ``e_drift_index``: an index error only the combined filter can have: the delta-range's clock-drift
+  term on state #22, which is the clock drift in the 22-state DGPS filter and the RRS interrogator
+  velocity bias in the 48-state ENRS filter.
+
+The fix (:data:`FIX`, :func:`with_fix`): the delta-range modelled as a delayed-state measurement
+(``filter_model: delayed_state``; the filter augmented with its states at the previous epoch).
+:func:`sampling_ratios` asks whether Monte Carlo sampling alone (10 runs; 25 for 48-ENRS) could give
+the thesis' ratios.
 
 :func:`run_hypotheses` runs every hypothesis on the six filters of :data:`PAIRS` (covariance
 analysis by default: the exact sigma_true, no sampling noise; or the Monte Carlo on the
@@ -51,7 +60,16 @@ __all__ = [
     "THESIS_RATIOS",
     "Hypothesis",
     "HYPOTHESES",
+    "FIX",
+    "FIX_HYPOTHESES",
+    "SEED_OFFSET",
+    "AnomalyResult",
+    "run_study",
+    "with_fix",
     "hypothesis_config",
+    "fix_table",
+    "sampling_ratios",
+    "sampling_table",
     "with_measurement_options",
     "run_hypotheses",
     "quantity_row",
@@ -125,6 +143,13 @@ def _t93(cfg: Config) -> Config:
     return replace(cfg, truth=truth)
 
 
+def _drift_index(cfg: Config) -> Config:
+    # Only the combined filter can carry the 22-state filter's index: there #21-22 are the RRS biases.
+    if not {"RRS26", "DGPS2"} <= {b.block for b in cfg.filter}:
+        return cfg
+    return with_measurement_options(cfg, "delta_range", filter_drift_state="rrs_bv")
+
+
 @dataclass(frozen=True)
 class Hypothesis:
     """One candidate mechanism of the anomaly.
@@ -167,23 +192,46 @@ HYPOTHESES: dict[str, Hypothesis] = {h.key: h for h in (
                "filter only: rate measurements' velocity map C_ne instead of C_te", _frame("no_wander")),
     Hypothesis("c_nwu", "c", "true-frame axes read as NWU in the filter",
                "filter only: rate measurements' velocity map C_ne [-v_y, v_x, v_z]", _frame("nwu")),
+    Hypothesis("c_west_delta_range", "c", "east axis read as west in the filter's delta-range",
+               "filter only: the delta-range's velocity map with the east component's sign flipped",
+               lambda c: with_measurement_options(c, "delta_range", filter_velocity_frame="west")),
     Hypothesis("d_full_ins", "d", "no missing INS states (41-state INS filter)",
                "filter only: INS20 -> INS41, Table 5.9 added noise dropped", _full_ins),
     Hypothesis("d_t93", "d", "more missing INS states (93-state INS truth)",
                "truth only: INS41 -> INS93 (6.2.2)", _t93),
+    Hypothesis("e_drift_index", "e", "delta-range clock drift read from state #22 in the 48-state filter",
+               "filter only (ENRS): the delta-range's drift term on rrs_bv, state #22 (the 22-state "
+               "filter's dgps_clk_d)", _drift_index),
 )}
+
+#: Seed offset of the velocity-aided filter's independent draws in :func:`sampling_ratios`.
+SEED_OFFSET = 100_000
+#: The hypotheses the fix is shown under (the replication and the thesis-defense hypothesis).
+FIX_HYPOTHESES = ("baseline", "a_shared_noise")
+
+#: The fix: the delta-range modelled as a delayed-state measurement (Brown and Hwang).
+FIX = "delayed_state"
+
+
+def with_fix(cfg: Config) -> Config:
+    """``cfg`` with its delta-range modelled as a delayed-state measurement (``filter_model``)."""
+    return with_measurement_options(cfg, "delta_range", filter_model=FIX)
 
 
 def hypothesis_config(name: str | Config, hypothesis: str, duration_s: float | None = None,
-                      runs: int | None = None) -> Config:
+                      runs: int | None = None, fixed: bool = False) -> Config:
     """The configuration ``name`` under ``hypothesis`` (a key of :data:`HYPOTHESES`), resized.
 
-    The transformed configuration keeps its name (the store keys it by its content hash).
+    With ``fixed``, its delta-range is also modelled as a delayed-state measurement
+    (:func:`with_fix`). The transformed configuration keeps its name (the store keys it by its
+    content hash).
     """
     if hypothesis not in HYPOTHESES:
         raise ValueError(f"unknown hypothesis {hypothesis!r} (known: {', '.join(HYPOTHESES)})")
     cfg = load_config(name) if isinstance(name, str) else name
     cfg = HYPOTHESES[hypothesis].transform(cfg)
+    if fixed:
+        cfg = with_fix(cfg)
     return cfg.with_overrides(duration=duration_s, runs=runs)
 
 
@@ -202,7 +250,7 @@ def quantity_row(result) -> pd.Series:
 
 def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[str] = FILTERS,
                    mode: str = "covariance", duration_s: float | None = None, runs: int | None = None,
-                   workers: int = 1, directory=None) -> pd.DataFrame:
+                   workers: int = 1, directory=None, fixed: bool = False) -> pd.DataFrame:
     """sigma_true (temporal averages) of every filter under every hypothesis.
 
     Parameters
@@ -220,6 +268,8 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
         Monte Carlo worker processes.
     directory : path, optional
         Results store (default data/results).
+    fixed : bool
+        Model the delta-range as a delayed-state measurement (:func:`with_fix`).
 
     Returns
     -------
@@ -234,7 +284,7 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     rows = {}
     for h in keys:
         for name in filters:
-            cfg = hypothesis_config(name, h, duration_s, runs)
+            cfg = hypothesis_config(name, h, duration_s, runs, fixed=fixed)
             if mode == "covariance":
                 res, _ = load_or_run_covariance(cfg, directory=directory)
             else:
@@ -289,3 +339,148 @@ def pattern_table(ratios: pd.DataFrame) -> pd.DataFrame:
     df["reproduces"] = [judge_pattern({fam: r[f"{fam}_position"] for fam in PAIRS if f"{fam}_position" in r})
                         for _, r in df.iterrows()]
     return df
+
+
+def fix_table(before: pd.DataFrame, after: pd.DataFrame) -> pd.DataFrame:
+    """Velocity-aided over position-only sigma_true per quantity, without and with the fix.
+
+    Parameters
+    ----------
+    before, after : DataFrame
+        :func:`run_hypotheses` without and with ``fixed`` (the same hypotheses and filters; the
+        position-only filters, which have no delta-range, are the same in both).
+
+    Returns
+    -------
+    DataFrame
+        Index (hypothesis, family, "instantaneous" | "delayed state"), columns the six position and
+        velocity quantities (ratios; < 1: velocity aiding helps).
+    """
+    qs = ("latitude", "longitude", "altitude", "east_velocity", "north_velocity", "up_velocity")
+    rows = {}
+    for h in dict.fromkeys(before.index.get_level_values(0)):
+        for fam, (p, v) in PAIRS.items():
+            if (h, p) not in before.index or (h, v) not in before.index:
+                continue
+            for label, df in (("instantaneous", before), ("delayed state", after)):
+                rows[(h, fam, label)] = {q: float(df.loc[(h, v), q] / df.loc[(h, p), q]) for q in qs}
+    out = pd.DataFrame(rows).T
+    out.index = pd.MultiIndex.from_tuples(out.index, names=["hypothesis", "family", "delta-range model"])
+    return out
+
+
+def sampling_ratios(n_seeds: int, duration_s: float | None = None, workers: int = 1,
+                    families: Sequence[str] = tuple(PAIRS), common_seed: bool = False) -> pd.DataFrame:
+    """The horizontal-position ratio of each family's Monte Carlo on ``n_seeds`` seeds (baseline).
+
+    Each draw runs the two configurations with their own run counts (10; 25 for 48-ENRS, as the
+    thesis did) and reduces them as the thesis' tables (eq. D.2 over the runs, temporal average
+    over the stored times). The position-only filter runs on seed ``cfg.seed + i``, the
+    velocity-aided one on ``cfg.seed + SEED_OFFSET + i`` (independent draws, the case in which
+    sampling can do most) or, with ``common_seed``, on the same seed (common truth draws). The
+    spread of the ratio over the seeds is what the Monte Carlo alone makes of the two filters.
+    Not stored (a summary of many Monte Carlos; each draw is reproducible from its seeds).
+
+    Returns
+    -------
+    DataFrame
+        Index seed, one column per family (the position ratio).
+    """
+    from enrs.engine import prepare, run_monte_carlo, stats
+    from enrs.study.problem import build_problem
+
+    if int(n_seeds) != n_seeds or n_seeds < 1:
+        raise ValueError(f"n_seeds must be a positive integer, got {n_seeds!r}")
+    out: dict[str, list] = {}
+    seeds = None
+    for fam in families:
+        p, v = PAIRS[fam]
+        preps = {}
+        for n in (p, v):
+            cfg = load_config(n).with_overrides(duration=duration_s)
+            preps[n] = (cfg, prepare(build_problem(cfg), workers=workers))
+        seeds = [preps[p][0].seed + i for i in range(int(n_seeds))]
+        vals = []
+        for seed in seeds:
+            row = {}
+            for n, (cfg, prep) in preps.items():
+                sd = seed if (n == p or common_seed) else seed + SEED_OFFSET
+                mc = run_monte_carlo(prep, runs=cfg.runs, seed=sd, workers=workers)
+                avg = stats.sigma_true(mc.arrays["q_error"]).mean(axis=0)
+                row[n] = dict(zip(mc.output_names, avg, strict=True))
+            vals.append(float(np.mean([row[v][q] / row[p][q] for q in HORIZONTAL])))
+        out[fam] = vals
+    return pd.DataFrame(out, index=pd.Index(seeds, name="seed"))
+
+
+def sampling_table(draws: pd.DataFrame, exact: Mapping[str, float] | None = None) -> pd.DataFrame:
+    """The thesis' position ratio against the spread of :func:`sampling_ratios`.
+
+    Columns: ``thesis``, ``exact`` (the covariance-analysis ratio, when given), the 5 % and 95 %
+    points and the largest of the draws, and ``inside`` (the thesis' ratio within the draws'
+    range: min to max, a loose test with few draws).
+    """
+    rows = {}
+    for fam in draws.columns:
+        d = draws[fam].to_numpy(float)
+        rows[fam] = {"thesis": THESIS_RATIOS[fam][0],
+                     "exact": np.nan if exact is None else exact.get(fam, np.nan),
+                     "low": float(np.quantile(d, 0.05)), "high": float(np.quantile(d, 0.95)),
+                     "min": float(d.min()), "max": float(d.max()),
+                     "inside": bool(d.min() <= THESIS_RATIOS[fam][0] <= d.max())}
+    return pd.DataFrame(rows).T
+
+
+@dataclass(frozen=True)
+class AnomalyResult:
+    """The study's computed tables (:func:`run_study`).
+
+    Attributes
+    ----------
+    sigma : DataFrame
+        sigma_true (temporal averages) by (hypothesis, filter) and output quantity.
+    sigma_fixed : DataFrame
+        The same with the delayed-state delta-range, for :data:`FIX_HYPOTHESES`.
+    pattern : DataFrame
+        :func:`pattern_table`: the ratios per hypothesis (thesis first) and ``reproduces``.
+    fix : DataFrame
+        :func:`fix_table`: the ratios per quantity without and with the fix.
+    duration_s : float or None
+        Simulated span (None: the whole 2-hour profile).
+    mode : str
+        ``"covariance"`` (exact) or ``"monte_carlo"``.
+    """
+
+    sigma: pd.DataFrame
+    sigma_fixed: pd.DataFrame
+    pattern: pd.DataFrame
+    fix: pd.DataFrame
+    duration_s: float | None
+    mode: str
+
+    @property
+    def reproducing(self) -> list[str]:
+        """The hypotheses that reproduce the thesis' pattern (the thesis' row excluded)."""
+        return [h for h in self.pattern.index if h != "thesis" and bool(self.pattern.loc[h, "reproduces"])]
+
+    def fix_helps(self, hypothesis: str = "baseline", tol: float = 0.01) -> dict[str, bool]:
+        """Per family: with the fix, is every position and velocity ratio at most ``1 + tol``?"""
+        f = self.fix.xs((hypothesis, "delayed state"), level=("hypothesis", "delta-range model"))
+        return {fam: bool((f.loc[fam] <= 1.0 + tol).all()) for fam in f.index}
+
+
+def run_study(duration_s: float | None = None, hypotheses: Sequence[str] | None = None,
+              mode: str = "covariance", runs: int | None = None, workers: int = 1,
+              directory=None) -> AnomalyResult:
+    """Every hypothesis on the six filters, and the fix under :data:`FIX_HYPOTHESES` (stored, keyed).
+
+    Parameters as :func:`run_hypotheses`. With everything in the store (data/results) this only
+    loads files.
+    """
+    sigma = run_hypotheses(hypotheses, mode=mode, duration_s=duration_s, runs=runs, workers=workers,
+                           directory=directory)
+    fix_h = [h for h in FIX_HYPOTHESES if h in sigma.index.get_level_values(0)]
+    fixed = run_hypotheses(fix_h, mode=mode, duration_s=duration_s, runs=runs, workers=workers,
+                           directory=directory, fixed=True)
+    return AnomalyResult(sigma, fixed, pattern_table(ratio_table(sigma)), fix_table(sigma.loc[fix_h], fixed),
+                         duration_s, mode)

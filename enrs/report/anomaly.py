@@ -1,0 +1,225 @@
+"""The chapter "The velocity-aiding anomaly": its tables, figure and the rewritten Chapter VI texts.
+
+Everything computed lives in :mod:`enrs.study.anomaly`; the functions here arrange an
+:class:`~enrs.study.anomaly.AnomalyResult` for the reader (:mod:`enrs.report.display` conventions)
+and write, from the same result, the verdict of claim C14 and the recommendation 6.2.1 that the
+conclusions chapter shows (:func:`c14_verdict`, :func:`recommendation_621`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from enrs.study import anomaly as A
+
+__all__ = [
+    "CHAPTER",
+    "chapter_link",
+    "hypotheses_table",
+    "pattern_display",
+    "fix_display",
+    "sampling_display",
+    "ratio_figure",
+    "c14_verdict",
+    "recommendation_621",
+]
+
+#: The chapter's page in the book (for links from other pages).
+CHAPTER = "executed/08_anomaly"
+
+_FAMILY = {"DGPS": "22-DGPS-1 / -P", "CIRIS": "46-CIRIS-1 / -P", "ENRS": "48-ENRS / -P"}
+_QTY = {"latitude": "Latitude", "longitude": "Longitude", "altitude": "Altitude",
+        "east_velocity": "East vel.", "north_velocity": "North vel.", "up_velocity": "Up vel."}
+
+
+def chapter_link(text: str = "The velocity-aiding anomaly") -> str:
+    """A MyST link to the chapter."""
+    return f"{{doc}}`{text} </{CHAPTER}>`"
+
+
+def _ratio(x: float) -> str:
+    """A ratio with three significant figures, or its order of magnitude when the filter diverged."""
+    from enrs.report.display import fmt_num
+
+    if not np.isfinite(x):
+        return ""
+    if x >= 100:
+        return f"{x:.0e}".replace("e+0", "e").replace("e+", "e") + " (diverges)"
+    return fmt_num(x, 3)
+
+
+def hypotheses_table() -> pd.DataFrame:
+    """The hypotheses: the issue's item, a title and what each changes (truth or filter)."""
+    rows = {h.key: {"Item": h.letter or "-", "Hypothesis": h.title, "What it changes": h.changes}
+            for h in A.HYPOTHESES.values()}
+    t = pd.DataFrame(rows).T
+    t.index.name = "Key"
+    return t
+
+
+def pattern_display(result: A.AnomalyResult) -> pd.DataFrame:
+    """Velocity-aided / position-only ratios per hypothesis (thesis first) and the verdict on the pattern."""
+    p = result.pattern
+    rows = {}
+    for h in p.index:
+        r = p.loc[h]
+        row = {f"{fam} position": _ratio(r[f"{fam}_position"]) for fam in A.PAIRS}
+        row.update({f"{fam} velocity": _ratio(r[f"{fam}_velocity"]) for fam in A.PAIRS})
+        row["Reproduces"] = "yes" if bool(r["reproduces"]) else "no"
+        rows[h] = row
+    t = pd.DataFrame(rows).T
+    t.index.name = "Hypothesis"
+    return t
+
+
+def fix_display(result: A.AnomalyResult) -> pd.DataFrame:
+    """Ratios per position and velocity quantity, with the thesis' (instantaneous) delta-range and the fix."""
+    f = result.fix
+    rows = {}
+    for (h, fam, model), r in f.iterrows():
+        key = f"{_FAMILY[fam]}, {h}, {model}"
+        rows[key] = {_QTY[q]: _ratio(r[q]) for q in _QTY}
+    t = pd.DataFrame(rows).T
+    t.index.name = "Filters, hypothesis, delta-range model"
+    return t
+
+
+def sampling_display(table: pd.DataFrame) -> pd.DataFrame:
+    """:func:`enrs.study.anomaly.sampling_table` for the reader."""
+    rows = {}
+    for fam, r in table.iterrows():
+        rows[_FAMILY[fam]] = {"Thesis": _ratio(r["thesis"]), "Exact (ours)": _ratio(r["exact"]),
+                              "Monte Carlo 5-95 %": f"{_ratio(r['low'])} - {_ratio(r['high'])}",
+                              "Monte Carlo range": f"{_ratio(r['min'])} - {_ratio(r['max'])}",
+                              "Thesis inside": "yes" if bool(r["inside"]) else "no"}
+    t = pd.DataFrame(rows).T
+    t.index.name = "Filters"
+    return t
+
+
+def ratio_figure(result: A.AnomalyResult):
+    """Horizontal-position ratio per hypothesis and family (log scale), the thesis' ratios as lines."""
+    import matplotlib.pyplot as plt
+
+    p = result.pattern.drop(index="thesis")
+    fams = list(A.PAIRS)
+    colors = {"DGPS": "tab:blue", "CIRIS": "tab:green", "ENRS": "tab:red"}
+    fig, ax = plt.subplots(figsize=(8.0, 3.4))
+    x = np.arange(len(p.index))
+    w = 0.26
+    for i, fam in enumerate(fams):
+        v = np.clip(p[f"{fam}_position"].to_numpy(float), 0.5, 20.0)
+        ax.bar(x + (i - 1) * w, v, w, color=colors[fam], label=f"{_FAMILY[fam]} (ours)")
+        ax.axhline(A.THESIS_RATIOS[fam][0], color=colors[fam], ls="--", lw=1.0)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_ylim(0.5, 20.0)
+    ax.set_xticks(x)
+    ax.set_xticklabels(p.index, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("position ratio (aided / position-only)")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _family_ratio(result: A.AnomalyResult, hypothesis: str, fam: str, model: str, qs) -> float:
+    f = result.fix.loc[(hypothesis, fam, model)]
+    return float(np.mean([f[q] for q in qs]))
+
+
+def c14_verdict(result: A.AnomalyResult) -> tuple[str, str]:
+    """Claim C14 ("velocity aiding corrupts the 48-state ENRS") judged from the study.
+
+    Returns
+    -------
+    verdict : str
+        ``"explained"`` when a hypothesis reproduces the thesis' pattern (its mechanism named),
+        else ``"not reproduced"`` (one of :data:`enrs.report.claims.VERDICTS`).
+    text : str
+        MyST text for Chapter VI, with the numbers and a link to the chapter.
+    """
+    p = result.pattern
+    base = p.loc["baseline"]
+    thesis = p.loc["thesis"]
+    found = result.reproducing
+    pos_fix = _family_ratio(result, "baseline", "ENRS", "delayed state", ("latitude", "longitude"))
+    vel_fix = _family_ratio(result, "baseline", "ENRS", "delayed state", ("east_velocity", "north_velocity"))
+    if found:
+        titles = "; ".join(A.HYPOTHESES[h].title for h in found)
+        return "explained", (
+            f"Our 48-ENRS has {base['ENRS_position']:.2f} times the horizontal position error of 48-ENRS-P "
+            f"(the thesis {thesis['ENRS_position']:.2f}); the thesis' pattern is reproduced by: {titles} "
+            f"({chapter_link()}). With the delta-range as a delayed-state measurement the ratio is "
+            f"{pos_fix:.2f} in position and {vel_fix:.2f} in velocity.")
+    sig = _signatures(result)
+    near_txt = f" Of the implementation errors tried, {sig}." if sig else ""
+    return "not reproduced", (
+        f"Our 48-ENRS has {base['ENRS_position']:.2f} times the horizontal position error of 48-ENRS-P "
+        f"(the thesis {thesis['ENRS_position']:.2f}, exact covariance analysis), and none of the "
+        f"{len(p.index) - 1} mechanisms tested in {chapter_link()} reproduces the thesis' pattern "
+        f"(48-ENRS about 30 % worse, 22-DGPS-1 slightly worse, 46-CIRIS-1 about equal)." + near_txt
+        + f" With the delta-range modelled as a delayed-state measurement, velocity aiding helps 48-ENRS: "
+        f"{pos_fix:.2f} of the position error and {vel_fix:.2f} of the velocity error of 48-ENRS-P.")
+
+
+def recommendation_621(result: A.AnomalyResult) -> str:
+    """Recommendation 6.2.1 rewritten from the study (MyST, with a link to the chapter)."""
+    p = result.pattern
+    a = p.loc["a_shared_noise"] if "a_shared_noise" in p.index else None
+    helps = result.fix_helps("baseline")
+    fams = ", ".join(_FAMILY[f] for f, ok in helps.items() if ok)
+    up_inst = _family_ratio(result, "baseline", "DGPS", "instantaneous", ("up_velocity",))
+    up_fix = _family_ratio(result, "baseline", "DGPS", "delayed state", ("up_velocity",))
+    base = p.loc["baseline"]
+    ratios = ", ".join(f"{base[f + '_position']:.2f} ({f})" for f in A.PAIRS)
+    worse = [f for f in A.PAIRS if base[f"{f}_position"] > 1.01]
+    head = ("**6.2.1 Velocity-aiding measurements** (rewritten from "
+            f"{chapter_link('the velocity-aiding study')}).")
+    if worse:
+        head += (f" Implemented as printed, velocity aiding degrades the horizontal position of "
+                 f"{', '.join(worse)} (aided / position-only: {ratios}).")
+    else:
+        head += (" The corruption the thesis saw is not a property of the models it describes: "
+                 "implemented as printed, delta-range and range-rate do not degrade the horizontal position "
+                 f"of any of the three filters (aided / position-only: {ratios}).")
+    parts = [head]
+    if a is not None:
+        parts.append(
+            f"Forming the truth delta-range from the same noisy pseudoranges the filter processes (the "
+            f"thesis-defense hypothesis) changes the position ratios to {a['DGPS_position']:.2f} (DGPS), "
+            f"{a['CIRIS_position']:.2f} (CIRIS) and {a['ENRS_position']:.2f} (ENRS): as Maybeck said, the "
+            "correlation does not explain it.")
+    if up_inst > 1.0:
+        parts.append(
+            "What the thesis' instantaneous delta-range model (eq. 4.19) does cost is vertical: it treats "
+            "an average over the 10-s interval as a rate at its end, and 22-DGPS-1's up-velocity error is "
+            f"{up_inst:.2f} times 22-DGPS-P's.")
+    parts.append(
+        "Modelled as a delayed-state measurement (the filter state augmented with the states at the "
+        "previous epoch, $H_k x_k + J x_{k-1}$, Brown and Hwang), the 22-DGPS up-velocity ratio is "
+        f"{up_fix:.2f}, and velocity aiding hurts no position or velocity quantity (by more than 1 %) of "
+        f"{fams or 'no filter'}.")
+    sig = _signatures(result)
+    if sig:
+        parts.append("Of the implementation errors tried, " + sig + ".")
+    parts.append(
+        "Recommendation: model delta-ranges as delayed-state measurements; delta-ranges formed from the "
+        "same code measurements as the pseudoranges add little to them; and look for the thesis' 30 % in "
+        "its implementation rather than in its models.")
+    return " ".join(parts)
+
+
+def _signatures(result: A.AnomalyResult) -> str:
+    """Which error hypotheses reproduce which part of the pattern (computed, in words)."""
+    p = result.pattern.drop(index=["thesis", "baseline"])
+    out = []
+    for h in p.index:
+        ok = [fam for fam, (lo, hi) in A.PATTERN.items() if lo <= p.loc[h, f"{fam}_position"] <= hi]
+        if "ENRS" in ok:
+            miss = [f for f in A.PAIRS if f not in ok]
+            miss_txt = ", ".join(f"{p.loc[h, f + '_position']:.2f}" for f in miss)
+            out.append(f"{h} gives the thesis' ENRS ratio ({p.loc[h, 'ENRS_position']:.2f})"
+                       + (f" but not its {' or '.join(miss)} one ({miss_txt})" if miss else ""))
+    return "; ".join(out)
