@@ -310,3 +310,70 @@ def test_state_copy_validation():
     p = _linear_delayed_problem()
     with pytest.raises(ValueError, match="no state"):
         type(p)(**{**p.__dict__, "copies": (StateCopy(1, ("MK_m",), ("nope",)),)})
+
+
+# ---------------------------------------------------------------------------
+# The study and its report (small: one minute of flight, two hypotheses)
+# ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_study(tmp_path_factory):
+    return A.run_study(duration_s=60.0, hypotheses=["baseline", "a_shared_noise"],
+                       directory=tmp_path_factory.mktemp("anomaly"))
+
+
+def test_run_study_tables(small_study):
+    r = small_study
+    assert list(r.pattern.index) == ["thesis", "baseline", "a_shared_noise"]
+    assert list(r.fix.index.get_level_values(0).unique()) == list(A.FIX_HYPOTHESES)
+    assert len(r.fix) == 2 * 3 * 2
+    # the fix changes only filters with a delta-range: CIRIS's two rows are the same
+    c = r.fix.xs("CIRIS", level="family")
+    assert np.array_equal(c.loc[("baseline", "instantaneous")], c.loc[("baseline", "delayed state")])
+    d = r.fix.xs("DGPS", level="family")
+    assert not np.array_equal(d.loc[("baseline", "instantaneous")], d.loc[("baseline", "delayed state")])
+    assert set(r.fix_helps()) == set(A.PAIRS)
+    # the delayed-state problem: 8 delayed copies (7 INS user states + the clock bias) in truth and filter
+    cfg = A.hypothesis_config("22-DGPS-1", "baseline", duration_s=60.0, fixed=True)
+    prob = build_problem(cfg)
+    assert len(prob.filt.states) == 22 + 8 and prob.copies[0].after == 1
+    assert all(n.startswith("prev_") for n in prob.copies[0].dst)
+
+
+def test_report_texts_follow_the_result(small_study):
+    from dataclasses import replace
+
+    from enrs.report import anomaly as R
+    from enrs.report.claims import VERDICTS
+
+    verdict, text = R.c14_verdict(small_study)
+    assert verdict == "not reproduced" and R.CHAPTER in text
+    # a result in which a hypothesis reproduces the pattern gets "explained", naming it
+    pat = small_study.pattern.copy()
+    pat.loc["a_shared_noise", "reproduces"] = True
+    verdict2, text2 = R.c14_verdict(replace(small_study, pattern=pat))
+    assert verdict2 == "explained" and A.HYPOTHESES["a_shared_noise"].title in text2
+    assert {verdict, verdict2} <= set(VERDICTS)
+    rec = R.recommendation_621(small_study)
+    assert rec.startswith("**6.2.1") and R.CHAPTER in rec and "delayed-state" in rec
+    t = R.pattern_display(small_study)
+    assert list(t.index) == ["thesis", "baseline", "a_shared_noise"]
+    assert t.loc["thesis", "Reproduces"] == "yes"
+    assert len(R.fix_display(small_study)) == 12 and len(R.hypotheses_table()) == len(A.HYPOTHESES)
+    fig = R.ratio_figure(small_study)
+    assert len(fig.axes[0].patches) == 3 * 2
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_sampling_ratios_small():
+    d = A.sampling_ratios(2, duration_s=60.0, families=("DGPS",))
+    assert d.shape == (2, 1) and list(d.index) == [1991, 1992] and (d > 0).all().all()
+    again = A.sampling_ratios(1, duration_s=60.0, families=("DGPS",))
+    assert again.iloc[0, 0] == d.iloc[0, 0]  # reproducible from its seeds
+    common = A.sampling_ratios(1, duration_s=60.0, families=("DGPS",), common_seed=True)
+    assert common.iloc[0, 0] != d.iloc[0, 0]
+    t = A.sampling_table(d, {"DGPS": 1.0})
+    assert list(t.columns) == ["thesis", "exact", "low", "high", "min", "max", "inside"]
+    with pytest.raises(ValueError, match="n_seeds"):
+        A.sampling_ratios(0)

@@ -112,6 +112,7 @@ def ratio_figure(result: A.AnomalyResult):
         v = np.clip(p[f"{fam}_position"].to_numpy(float), 0.5, 20.0)
         ax.bar(x + (i - 1) * w, v, w, color=colors[fam], label=f"{_FAMILY[fam]} (ours)")
         ax.axhline(A.THESIS_RATIOS[fam][0], color=colors[fam], ls="--", lw=1.0)
+    ax.plot([], [], color="0.3", ls="--", lw=1.0, label="the thesis' ratio (Tables 5.5-5.8)")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_yscale("log")
     ax.set_ylim(0.5, 20.0)
