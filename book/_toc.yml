@@ -25,6 +25,8 @@ parts:
       # Recommendations 6.2.2 and 6.2.4 and the smoothed reference (enrs.study.beyond, configs/*-T93,
       # 45-ENRS-P, 24-ENRS-P, sweeps/range_r_tuning.yaml, enrs.engine.smoother).
       - file: executed/07_beyond
+      # The velocity-aiding anomaly of sec. 5.4 / 6.2.1: hypotheses, the delayed-state fix (enrs.study.anomaly).
+      - file: executed/08_anomaly
   - caption: Appendices
     chapters:
       - file: executed/appendix_a_states

@@ -42,3 +42,8 @@ appendix_c_ins_comparison:
   exact_dt: 2.0
 sweep_summary:
   small: false
+08_anomaly:
+  duration_s: null           # the whole 2-hour profile (exact covariance analyses, stored)
+  n_seeds: 6                 # Monte Carlo draws of the sampling question
+  sampling_duration_s: null
+  workers: 2

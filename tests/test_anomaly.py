@@ -377,3 +377,10 @@ def test_sampling_ratios_small():
     assert list(t.columns) == ["thesis", "exact", "low", "high", "min", "max", "inside"]
     with pytest.raises(ValueError, match="n_seeds"):
         A.sampling_ratios(0)
+
+
+def test_covariance_workers_give_the_same_numbers(tmp_path):
+    one = A.run_hypotheses(["baseline"], filters=A.PAIRS["DGPS"], duration_s=60.0, directory=tmp_path / "1")
+    two = A.run_hypotheses(["baseline"], filters=A.PAIRS["DGPS"], duration_s=60.0, directory=tmp_path / "2",
+                           workers=2)
+    assert one.index.equals(two.index) and np.array_equal(one.to_numpy(), two.to_numpy())

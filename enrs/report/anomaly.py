@@ -159,7 +159,7 @@ def c14_verdict(result: A.AnomalyResult) -> tuple[str, str]:
     return "not reproduced", (
         f"Our 48-ENRS has {base['ENRS_position']:.2f} times the horizontal position error of 48-ENRS-P "
         f"(the thesis {thesis['ENRS_position']:.2f}, exact covariance analysis), and none of the "
-        f"{len(p.index) - 1} mechanisms tested in {chapter_link()} reproduces the thesis' pattern "
+        f"{len(p.index) - 2} mechanisms tested in {chapter_link()} reproduces the thesis' pattern "
         f"(48-ENRS about 30 % worse, 22-DGPS-1 slightly worse, 46-CIRIS-1 about equal)." + near_txt
         + f" With the delta-range modelled as a delayed-state measurement, velocity aiding helps 48-ENRS: "
         f"{pos_fix:.2f} of the position error and {vel_fix:.2f} of the velocity error of 48-ENRS-P.")

@@ -265,7 +265,7 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     duration_s, runs : optional
         Resize (None: the configuration's own).
     workers : int
-        Monte Carlo worker processes.
+        Worker processes: of each Monte Carlo, or (covariance) analyses run side by side.
     directory : path, optional
         Results store (default data/results).
     fixed : bool
@@ -281,15 +281,38 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     if mode not in ("covariance", "monte_carlo"):
         raise ValueError(f"mode must be 'covariance' or 'monte_carlo', got {mode!r}")
     keys = list(HYPOTHESES) if hypotheses is None else list(hypotheses)
+    cfgs = {(h, name): hypothesis_config(name, h, duration_s, runs, fixed=fixed)
+            for h in keys for name in filters}
     rows = {}
-    for h in keys:
-        for name in filters:
-            cfg = hypothesis_config(name, h, duration_s, runs, fixed=fixed)
-            if mode == "covariance":
-                res, _ = load_or_run_covariance(cfg, directory=directory)
-            else:
-                res, _ = load_or_run(cfg, workers=workers, directory=directory)
-            rows[(h, name)] = quantity_row(res)
+    if mode == "covariance" and workers > 1:
+        # one analysis per distinct configuration, in worker processes (each is exact: no seeds)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        todo = list({c.key(): c for c in cfgs.values()}.values())
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
+            done = dict(zip((c.key() for c in todo), pool.map(_covariance_row, todo, [directory] * len(todo)),
+                            strict=True))
+        return _frame({k: done[c.key()] for k, c in cfgs.items()})
+    for k, cfg in cfgs.items():
+        if mode == "covariance":
+            res, _ = load_or_run_covariance(cfg, directory=directory)
+        else:
+            res, _ = load_or_run(cfg, workers=workers, directory=directory)
+        rows[k] = quantity_row(res)
+    return _frame(rows)
+
+
+def _covariance_row(cfg: Config, directory) -> pd.Series:
+    from enrs.engine.threads import blas_threads
+    from enrs.study.results import load_or_run_covariance
+
+    with blas_threads(1):
+        res, _ = load_or_run_covariance(cfg, directory=directory)
+    return quantity_row(res)
+
+
+def _frame(rows: dict) -> pd.DataFrame:
     df = pd.DataFrame(rows).T
     df.index = pd.MultiIndex.from_tuples(df.index, names=["hypothesis", "filter"])
     return df
