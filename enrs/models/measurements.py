@@ -60,7 +60,14 @@ filter, tested in tests/test_anomaly.py):
   with the geometry of the interval's first epoch;
 * ``filter_velocity_frame`` (range-rate and delta-range, :data:`FILTER_VELOCITY_FRAMES`): a frame
   error in the filter's velocity-error map (wander angle omitted, axes read as NWU, a flipped
-  vertical or east axis); the truth keeps the exact map.
+  vertical or east axis); the truth keeps the exact map;
+* ``filter_drift_state`` (delta-range): the state the filter reads as the receiver clock drift (an
+  index error: ``rrs_bv`` is state #22 of the 48-state ENRS filter, where the 22-state DGPS filter
+  has ``dgps_clk_d``);
+* ``filter_model`` (delta-range, :data:`FILTER_DELTA_RANGE_MODELS`): ``"delayed_state"`` predicts
+  ``[g_k(x_k) - g_{k-1}(x_{k-1})] / T`` from the filter's pseudorange function at both epochs, the
+  previous one on the delayed copies ``prev_*`` (:func:`delayed_state_sources`; the engine's
+  ``StateCopy`` fills them), with H over both blocks (Brown and Hwang's delayed-state measurement).
 
 All three truth models are in ft/s (the printed R = 0.16 ft^2/s^2 is velocity-like). The filter's prediction
 is always the thesis' instantaneous form ``h_k(x_hat_k)``, a function of the current state.
@@ -783,11 +790,23 @@ class DGPSDeltaRange(_Measurement):
 
     Parameters
     ----------
-    delta_range_model : {"difference", "instantaneous"}
+    delta_range_model : {"difference", "instantaneous", "mixed"}
         Truth synthesis (module docstring). ``"difference"`` and ``"mixed"`` need the truth
         states at the previous epoch (``needs_previous`` is then True, and the engine skips a channel
         without a previous epoch or reset since it); :meth:`channels` then also drops a channel
         whose SV changed within the interval.
+    receiver_noise : {"engine", "state"}
+        Truth only: ``"state"`` forms the delta-range from pseudoranges that carry the receiver-noise
+        states (needs ``"difference"``).
+    time_tag : {"end", "start"}
+        Filter only: the epoch whose geometry the prediction uses.
+    filter_velocity_frame : str
+        Filter only: a frame error of the velocity map (:data:`FILTER_VELOCITY_FRAMES`).
+    filter_drift_state : str
+        Filter only: the state read as the clock drift (default ``"dgps_clk_d"``).
+    filter_model : {"instantaneous", "delayed_state"}
+        Filter only: eq. 4.19 at t_k, or the delayed-state difference of the pseudorange function
+        (needs the filter's ``prev_*`` copies; ``needs_previous`` is then True).
     """
 
     name = "dgps_delta_range"
