@@ -384,3 +384,34 @@ def test_covariance_workers_give_the_same_numbers(tmp_path):
     two = A.run_hypotheses(["baseline"], filters=A.PAIRS["DGPS"], duration_s=60.0, directory=tmp_path / "2",
                            workers=2)
     assert one.index.equals(two.index) and np.array_equal(one.to_numpy(), two.to_numpy())
+
+
+def test_delayed_state_prediction_is_the_difference_truth():
+    """Filter = truth states + their delayed copies: the prediction at (x_k, copies = x_{k-1}) is the
+    'difference' truth synthesis, and its H is the Jacobian over both blocks."""
+    from enrs.models.measurements import delayed_state_sources
+
+    src = delayed_state_sources(TRUTH)
+    full = StateSet.concat("with_prev", [TRUTH, dgps.delayed_copy_model(
+        [s for s in TRUTH.states if s.name in set(src)]).states])
+    dr = DGPSDeltaRange(SCEN, full, full, filter_model="delayed_state")
+    assert dr.needs_previous and len(src) == 7 + 1 + 4 * 5
+    k = 60
+    x, xp = sample_states(TRUTH, 3, RNG), sample_states(TRUTH, 3, RNG)
+    X = np.concatenate([x, xp[:, TRUTH.indices(src)]], axis=1)
+    Xp = np.concatenate([xp, np.zeros((3, len(src)))], axis=1)
+    for ch in dr.channels(k):
+        z, H = dr.predict(k, ch, X)
+        assert np.allclose(z, dr.synthesize(k, ch, X, Xp), rtol=1e-12, atol=1e-12)
+        step = 1e-4 * (np.abs(X).max(axis=0) + 1e-12)
+        for j in np.flatnonzero(H[0]):
+            Xa, Xb = X.copy(), X.copy()
+            Xa[:, j] += step[j]
+            Xb[:, j] -= step[j]
+            fd = (dr.predict(k, ch, Xa)[0] - dr.predict(k, ch, Xb)[0]) / (2 * step[j])
+            assert np.allclose(fd, H[:, j], rtol=1e-5, atol=1e-9 * np.abs(H).max())
+        zs, cols, Hs = dr.predict_sparse(k, ch, X)
+        assert np.array_equal(zs, z) and np.array_equal(Hs, H[:, cols])
+        assert not np.any(np.delete(H, cols, axis=1))
+    with pytest.raises(KeyError, match="prev_"):
+        DGPSDeltaRange(SCEN, TRUTH, TRUTH, filter_model="delayed_state")
