@@ -18,6 +18,15 @@ one place and touching only what it names:
   GPS SV clock and SV position states to 1e-3 ft^2/s;
 * ``nrs128_pr_variance``: ``sec_5_6`` gives the GPS pseudorange its own R (9 ft^2) in truth and
   filter instead of the file's 2 ft^2.
+
+And the measurement option ``receiver_noise: state`` (DGPS pseudorange, delta-range; the
+velocity-aiding study, :mod:`enrs.study.anomaly`): the truth model gets the receiver-noise states
+of :func:`enrs.models.dgps.receiver_noise_model` (variance: the pseudorange's truth R), and the
+engine's own noise of those measurements becomes :data:`STATE_NOISE_FLOOR` (the noise is in the
+states). The filter, its R and its H are unchanged. The delta-range option ``filter_model:
+delayed_state`` adds the delayed copies ``prev_*`` of the states the filter's pseudorange reads
+(:func:`enrs.models.dgps.delayed_copy_model`) to truth and filter, and the engine's copy after each
+delta-range epoch (:class:`enrs.engine.problem.StateCopy`).
 """
 
 from __future__ import annotations
@@ -39,6 +48,22 @@ SEC_5_2_1_BIAS_Q = 1.0e-3
 _SEC_5_2_1_STATES = re.compile(r"rrs_br|rrs_T\d+_[xyz]|gps_sv\d+_(clk|[xyz])")
 _ATM_STATE = re.compile(r"rrs_T\d+_atm")
 _LEVEL_ACCEL_MISALIGNMENT = ("sigma_1", "sigma_2")
+#: Engine noise variance of a measurement whose receiver noise is a truth state (``receiver_noise:
+#: state``): the engine requires R > 0; 1e-12 ft^2 is 1e-6 ft rms, nothing beside the 9 ft^2.
+STATE_NOISE_FLOOR = 1.0e-12
+_PR_DEFAULT_R = 9.0  # DGPS pseudorange truth R, ft^2 (eqs. 4.8-4.9), when the file gives none
+
+
+def _receiver_noise_block(cfg: Config):
+    """The truth block of the receiver-noise states, or None (no measurement reads them)."""
+    if not any(dict(ms.options).get("receiver_noise") == "state" for ms in cfg.measurements):
+        return None
+    from enrs.models import dgps
+
+    pr = [ms for ms in cfg.measurements if ms.name == "dgps_pr"]
+    var = float(pr[0].R_truth) if pr and pr[0].R_truth is not None else _PR_DEFAULT_R
+    return TunedModel(dgps.receiver_noise_model(var), channel_fn=dgps.receiver_noise_channel_states,
+                      channel_kind="sv")
 
 
 def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
@@ -64,6 +89,24 @@ def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
             if st.category == "compliance" or (st.category == "gyro" and "misalignment" in st.definition):
                 out[n] = 0.0
     return out
+
+
+def _delayed_state(cfg: Config, filt_blocks: list):
+    """(truth/filter copy block, StateCopy) of a delta-range with ``filter_model: delayed_state``, or None."""
+    from enrs.engine import StateCopy
+    from enrs.models import dgps
+    from enrs.models.measurements import delayed_state_sources
+
+    for slot, ms in enumerate(cfg.measurements):
+        opts = dict(ms.options)
+        if ms.name != "delta_range" or opts.get("filter_model") != "delayed_state":
+            continue
+        states = CompositeModel("filter", tuple(filt_blocks)).states
+        names = set(delayed_state_sources(states, opts.get("receiver_noise", "engine")))
+        src = [st for st in states.states if st.name in names]
+        block = dgps.delayed_copy_model(src, "DELAYED")
+        return block, StateCopy(slot, tuple(st.name for st in src), block.states.names)
+    return None
 
 
 def _make_block(spec: BlockSpec, cfg: Config | None = None):
@@ -181,6 +224,9 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     for spec in cfg.truth:
         m, mod = _make_block(spec, cfg)
         truth_blocks.append(_annotate(spec, m, mod, (), scale))
+    noise_block = _receiver_noise_block(cfg)
+    if noise_block is not None:
+        truth_blocks.append(noise_block)
     built = [_make_block(spec, cfg) for spec in cfg.filter]
     # the readings' filter Q first, the file's Q_filter over it (a file entry is explicit)
     qf = tuple({**dict(_reading_q(cfg, [n for m, _ in built for n in m.states.names])),
@@ -188,6 +234,12 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     filt_blocks = []
     for spec, (m, mod) in zip(cfg.filter, built, strict=True):
         filt_blocks.append(_annotate(spec, m, mod, qf, scale, tuple(cfg.Q_filter_add)))
+    delayed = _delayed_state(cfg, filt_blocks)
+    copies = ()
+    if delayed is not None:  # the delayed copies in truth and filter (filter states are truth states)
+        truth_blocks.append(delayed[0])
+        filt_blocks.append(delayed[0])
+        copies = (delayed[1],)
     truth = CompositeModel(f"{cfg.name} truth", tuple(truth_blocks))
     filt = CompositeModel(f"{cfg.name} filter", tuple(filt_blocks))
     for key, pairs in (("Q_filter", cfg.Q_filter), ("Q_filter_add", cfg.Q_filter_add)):
@@ -209,6 +261,8 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
             raise ValueError(f"measurement {ms.name}: bad options {dict(ms.options)} ({exc})") from None
         R_t = float(ms.R_truth) if ms.R_truth is not None else float(meas.R)
         R_f = float(ms.R_filter) if ms.R_filter is not None else R_t
+        if getattr(meas, "noise_in_state", False):
+            R_t = STATE_NOISE_FLOOR  # the receiver noise is the truth state's; the filter keeps its R
         if ms.name == "gps_pr" and cfg.reading("nrs128_pr_variance") == "sec_5_6":
             R_t = R_f = float(meas.R)  # sec. 5.6: the measurement's own 9 ft^2 in truth and filter
         slots.append(MeasurementSlot(meas, R_t, R_f))
@@ -216,7 +270,7 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
         name=cfg.name, traj=traj, truth=truth, filt=filt, measurements=tuple(slots), dt=float(cfg.dt),
         output_interval=float(cfg.output_interval), duration=cfg.duration, precision=cfg.precision,
         events=_sv_events(sc), output_fn=errormap.output_matrix, output_names=tuple(errormap.OUTPUT_NAMES),
-        check_psd=check_psd,
+        check_psd=check_psd, copies=copies,
     )
 
 
