@@ -18,6 +18,7 @@ parts:
         sections:
           - file: executed/05a_precision
           - file: executed/05b_sensitivities
+          - file: executed/05c_error_budget
           - file: executed/sweep_summary
       - file: executed/06_conclusions
   - caption: Beyond the thesis

@@ -11,6 +11,7 @@
   runs: null
   duration_s: null
   workers: 2
+05c_error_budget: *thesis_program
 06_conclusions: *thesis_program
 appendix_d_128nrs: *thesis_program
 appendix_e_97nrs: *thesis_program

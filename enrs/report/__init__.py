@@ -26,19 +26,35 @@
 """
 
 
-from enrs.report import beyond, display
+from enrs.report import beyond, budget, display
+from enrs.report.budget import (
+    budget_colours,
+    budget_figure,
+    budget_figure_item,
+    budget_fractions,
+    budget_values,
+    dominant_display,
+    dominant_table,
+    exact_table,
+    source_label,
+    thesis_covariance,
+)
 from enrs.report.claims import (
     CHECKS,
     QUANTITY_GROUPS,
     VERDICTS,
     accuracy_factor,
     best_margin,
+    binding_entry,
     claim_evidence,
+    claim_explanation,
     claim_verdicts,
+    claims_table,
     describe_claim,
     evaluate_claim,
     evidence_link,
     final_verdicts,
+    findings_counts,
     findings_html,
     load_claims,
     max_relative_difference,
@@ -81,9 +97,13 @@ from enrs.report.program import (
 )
 from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, QUANTITY_NAMES, QUANTITY_UNITS
 from enrs.report.tables import (
+    FAR_FACTOR,
+    FAR_MARK,
     OUTSIDE_MARK,
     aiding_tuning_display,
     comparison_table,
+    far_count,
+    far_from_exact,
     format_sig,
     ins_tuning_display,
     load_thesis_table,
@@ -103,7 +123,26 @@ from enrs.report.tuning import aiding_tuning_table, ins_tuning_table, r_tuning_t
 
 __all__ = [
     "beyond",
+    "budget",
     "display",
+    "thesis_covariance",
+    "exact_table",
+    "budget_values",
+    "budget_fractions",
+    "budget_colours",
+    "budget_figure",
+    "budget_figure_item",
+    "dominant_table",
+    "dominant_display",
+    "source_label",
+    "binding_entry",
+    "claim_explanation",
+    "claims_table",
+    "findings_counts",
+    "FAR_FACTOR",
+    "FAR_MARK",
+    "far_count",
+    "far_from_exact",
     "OUTSIDE_MARK",
     "QUANTITY_NAMES",
     "QUANTITY_UNITS",

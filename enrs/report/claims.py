@@ -137,8 +137,9 @@ def evaluate_claim(claim, table: pd.DataFrame, seconds=None) -> tuple[float, boo
     return value, bool(value >= thr)
 
 
-def claim_verdicts(ours: pd.DataFrame, seconds=None, thesis_seconds=None) -> pd.DataFrame:
-    """Every Chapter VI claim tested on our table and on the thesis' own table.
+def claim_verdicts(ours: pd.DataFrame, seconds=None, thesis_seconds=None,
+                   exact: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Every Chapter VI claim tested on our table, on the exact values and on the thesis' own table.
 
     Parameters
     ----------
@@ -146,31 +147,159 @@ def claim_verdicts(ours: pd.DataFrame, seconds=None, thesis_seconds=None) -> pd.
         :func:`our_table` (its ``seconds`` column is used for ``faster_than`` unless given).
     seconds, thesis_seconds : mapping filter -> float, optional
         Wall times behind our rows and the thesis' (section 5.2.1: 8 days for 128-NRS ...).
+    exact : DataFrame, optional
+        The exact (covariance-analysis) table, :func:`enrs.report.budget.exact_table`. Claims on
+        the tables are then judged on it (no sampling noise); the speed claim keeps the Monte
+        Carlo wall times.
 
     Returns
     -------
     DataFrame
-        Indexed by claim id: section, claim, check, threshold, ``ours`` and ``ours_holds``,
-        ``thesis`` and ``thesis_holds`` (the thesis' own numbers), and ``verdict``:
-        "reproduced" / "not reproduced" for computed checks, "" for judgment claims (written
-        in the notebook from the evidence).
+        Indexed by claim id: section, claim, check, filters, reference, quantities, threshold,
+        ``ours`` and ``ours_holds`` (the
+        Monte Carlo table), ``exact`` and ``exact_holds`` (NaN / None without ``exact``),
+        ``thesis`` and ``thesis_holds`` (the thesis' own numbers), ``mc_verdict`` (on ours) and
+        ``verdict``: on the exact values where they give one, else on ours; "reproduced" / "not
+        reproduced" for computed checks, "" for judgment claims (written in the notebook from
+        the evidence).
     """
     if seconds is None and "seconds" in ours.columns:
         seconds = ours["seconds"].to_dict()
     thesis = load_thesis_table()[list(QUANTITIES)].astype(float)
+    exact_q = None if exact is None else exact[list(QUANTITIES)].astype(float)
     rows = []
     for cid, c in load_claims().iterrows():
         v, h = evaluate_claim(c, ours, seconds)
         tv, th = evaluate_claim(c, thesis, thesis_seconds)
-        verdict = "" if h is None else ("reproduced" if h else "not reproduced")
+        ev, eh = (float("nan"), None) if exact_q is None else evaluate_claim(c, exact_q)
+        mc = "" if h is None else ("reproduced" if h else "not reproduced")
+        final = mc if eh is None else ("reproduced" if eh else "not reproduced")
         rows.append({"claim_id": cid, "section": c["section"], "claim": c["claim"], "check": c["check"],
-                     "threshold": c["threshold"], "ours": v, "ours_holds": h, "thesis": tv,
-                     "thesis_holds": th, "verdict": verdict})
+                     "filters": c["filters"], "reference": c["reference"], "quantities": c["quantities"],
+                     "threshold": c["threshold"], "ours": v, "ours_holds": h, "exact": ev, "exact_holds": eh,
+                     "thesis": tv, "thesis_holds": th, "mc_verdict": mc, "verdict": final})
     return pd.DataFrame(rows).set_index("claim_id")
 
 
+def binding_entry(claim, table: pd.DataFrame) -> dict | None:
+    """The table entry that decides a computed claim: where its statistic is attained.
+
+    ``better_than``: the (filter, reference, quantity) of the smallest ratio reference / filter;
+    ``alike``: the pair and quantity of the largest relative difference; ``best``: the runner-up
+    and quantity of the smallest margin. Returns a dict with ``filter`` (the claim's filter whose
+    entry is judged), ``other`` (the filter or CIRIS it is compared with), ``quantity`` and
+    ``value`` (the statistic, as :func:`evaluate_claim` gives it); None for judgment and speed
+    claims or when a row is missing.
+    """
+    check = claim["check"]
+    if check not in ("better_than", "alike", "best"):
+        return None
+    table = with_ciris(table)
+    f, r = _split(claim["filters"]), _split(claim["reference"])
+    if any(n not in table.index for n in f + r):
+        return None
+    q = list(QUANTITY_GROUPS[claim["quantities"]])
+    best = None
+    if check == "best":
+        others = [n for n in table.index if n != f[0] and n != "CIRIS"]
+        x = table.loc[f[0], q].astype(float)
+        for o in others:
+            for col in q:
+                val = float(table.loc[o, col]) / float(x[col])
+                if best is None or val < best["value"]:
+                    best = {"filter": f[0], "other": o, "quantity": col, "value": val}
+        return best
+    for a in f:
+        for b in r:
+            for col in q:
+                ta, tb = float(table.loc[a, col]), float(table.loc[b, col])
+                if check == "better_than":
+                    val = tb / ta
+                    better = best is None or val < best["value"]
+                else:
+                    val = abs(ta / tb - 1.0)
+                    better = best is None or val > best["value"]
+                if better:
+                    best = {"filter": a, "other": b, "quantity": col, "value": val}
+    return best
+
+
+def claim_explanation(claim, exact: pd.DataFrame, budgets: dict, ours: pd.DataFrame | None = None) -> str:
+    """Why a computed claim fails on the exact values, in numbers from the error budget.
+
+    Names the deciding entry (:func:`binding_entry` on ``exact``), its exact value against the
+    thesis' and its largest error sources (:func:`enrs.report.budget.budget_cause`); for an
+    ``alike`` claim, the source whose part differs most between the two filters. "" when the
+    claim holds on the exact values or is not a table claim. A claim that fails on the Monte Carlo
+    table (``ours``) but holds on the exact one is said to be a sampling miss.
+
+    Parameters
+    ----------
+    claim : mapping
+        A row of :func:`claim_verdicts` or :func:`load_claims`.
+    exact : DataFrame
+        :func:`enrs.report.budget.exact_table`.
+    budgets : mapping filter -> CovarianceResult
+        The covariance analyses with budget (:func:`enrs.report.budget.thesis_covariance`).
+    ours : DataFrame, optional
+        The Monte Carlo table (for the sampling remark).
+    """
+    from enrs.report.budget import budget_cause, budget_values, source_label
+    from enrs.report.display import fmt_num
+    from enrs.report.quantities import QUANTITY_NAMES, QUANTITY_UNITS
+
+    check = claim["check"]
+    if check == "faster_than" and ours is not None and "seconds" in ours.columns:
+        v, h = evaluate_claim(claim, ours, ours["seconds"].to_dict())
+        if h is False:
+            f, r = _split(claim["filters"]), _split(claim["reference"])
+            times = ", ".join(f"{n} {float(ours.loc[n, 'seconds']):.0f} s" for n in f + r)
+            need = float(claim["threshold"])
+            return (f"speed-up {v:.3g}\u00d7 (needs \u2265 {need:g}\u00d7): Monte Carlo wall times of this "
+                    f"build, {times}; a question of run time, not of an error source")
+        return ""
+    if check not in ("better_than", "alike", "best"):
+        return ""
+    ev, eh = evaluate_claim(claim, exact[list(QUANTITIES)].astype(float))
+    if eh is None:
+        return ""
+    thr = float(claim["threshold"])
+    if eh:
+        if ours is not None:
+            _, oh = evaluate_claim(claim, ours)
+            if oh is False:
+                ov = evaluate_claim(claim, ours)[0]
+                return (f"holds on the exact values ({ev:.3g} against {ov:.3g} on the Monte Carlo table): "
+                        "the Monte Carlo miss is sampling noise")
+        return ""
+    b = binding_entry(claim, exact)
+    thesis = load_thesis_table()
+    a, o, q = b["filter"], b["other"], b["quantity"]
+    unit = QUANTITY_UNITS[q]
+    ta = float(thesis.loc[a, q])
+    cause = budget_cause(budgets[a], a, q, ta) if a in budgets else ""
+    ref = "the CIRIS specification" if o == "CIRIS" else o
+    ov = float(with_ciris(exact[list(QUANTITIES)].astype(float)).loc[o, q])
+    qname = QUANTITY_NAMES[q].lower()
+    if check == "better_than":
+        head = f"{ref} / {a} in {qname} = {b['value']:.3g} (needs \u2265 {thr:g})"
+    elif check == "best":
+        head = f"{o} beats it in {qname}: {fmt_num(ov, 3)} {unit}, {b['value']:.3g} times {a}'s"
+    else:
+        head = f"{a} / {o} differ by {100 * b['value']:.0f} % (needs \u2264 {100 * thr:.0f} %)"
+        if a in budgets and o in budgets:
+            pa = budget_values(budgets[a]).loc[q].drop("total")
+            po = budget_values(budgets[o]).loc[q].drop("total")
+            diff = pa.sub(po, fill_value=0.0)
+            src = diff.abs().idxmax()
+            return (f"{head} in {QUANTITY_NAMES[q].lower()}: the largest difference is {source_label(src)} "
+                    f"({fmt_num(pa.get(src, 0.0), 2)} against "
+                    f"{fmt_num(po.get(src, 0.0), 2)} {unit}); " + cause)
+    return f"{head}; {cause}"
+
+
 def describe_claim(row) -> str:
-    """One line of evidence for a row of :func:`claim_verdicts` (ours and the thesis' own value)."""
+    """One line of evidence for a row of :func:`claim_verdicts` (ours, exact, the thesis' own)."""
     check, thr = row["check"], row["threshold"]
     if check == "judgment":
         return ""
@@ -181,10 +310,14 @@ def describe_claim(row) -> str:
             return f"{100 * v:.0f} %"
         return f"{v:.3g}\u00d7" if check == "faster_than" else f"{v:.3g}"
 
+    ex = row.get("exact", float("nan")) if hasattr(row, "get") else float("nan")
+    exact = f", exact {value(ex)}" if ex is not None and np.isfinite(ex) else ""
     what = {
-        "better_than": f"smallest accuracy ratio {value(row['ours'])} (needs \u2265 {thr})",
-        "alike": f"largest relative difference {value(row['ours'])} (needs \u2264 {100 * float(thr):.0f} %)",
-        "best": f"runner-up / this filter, smallest of the quantities {value(row['ours'])} (needs \u2265 1)",
+        "better_than": f"smallest accuracy ratio {value(row['ours'])}{exact} (needs \u2265 {thr})",
+        "alike": (f"largest relative difference {value(row['ours'])}{exact} "
+                  f"(needs \u2264 {100 * float(thr):.0f} %)"),
+        "best": (f"runner-up / this filter, smallest of the quantities {value(row['ours'])}{exact} "
+                 "(needs \u2265 1)"),
         "faster_than": f"speed-up {value(row['ours'])} (needs \u2265 {thr}\u00d7)",
     }[check]
     th = row["thesis"]
@@ -254,7 +387,23 @@ def evidence_link(target: tuple[str, str, str] | None) -> str:
     return f"{{doc}}`{text} </{page}>`"
 
 
-def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str) -> str:
+def findings_counts(verdicts: pd.DataFrame, judged: dict) -> dict:
+    """The numbers of the findings summary, all from the final verdicts (so they agree):
+
+    ``claims`` (all), ``computed`` (tested on a table), ``judged`` (judgment claims with a verdict
+    of reproduced, not reproduced or explained), ``tested`` (= computed + judged), ``held`` (final
+    verdict "reproduced", whether computed or judged) and one count per verdict of :data:`VERDICTS`.
+    """
+    final = final_verdicts(verdicts, judged)
+    computed = [c for c in final.index if verdicts.loc[c, "check"] != "judgment"]
+    tested = [c for c in final.index if final[c] != "not tested"]
+    out = {"claims": len(final), "computed": len(computed), "judged": len(tested) - len(computed),
+           "tested": len(tested), "held": int((final == "reproduced").sum())}
+    out.update({v: int((final == v).sum()) for v in VERDICTS})
+    return out
+
+
+def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str, basis: str = "") -> str:
     """The book's opening summary of the verdicts, as HTML for the root page (links from there).
 
     Parameters
@@ -265,13 +414,18 @@ def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str) ->
         Claim id -> verdict of the judgment claims.
     runs, span : str
         The run counts and the simulated span behind the verdicts, in words.
+    basis : str
+        What the table verdicts are judged on, in words (e.g. "the exact values of covariance
+        analysis"); "" for ours.
+
+    Every count is of the final verdicts (:func:`findings_counts`): the "hold" number is the
+    number under "Reproduced", judgment claims included.
     """
     from html import escape
 
     final = final_verdicts(verdicts, judged)
     groups = {v: [c for c in final.index if final[c] == v] for v in VERDICTS}
-    computed = [c for c in final.index if verdicts.loc[c, "check"] != "judgment"]
-    held = [c for c in computed if final[c] == "reproduced"]
+    n = findings_counts(verdicts, judged)
 
     def item(cid):
         claim = escape(str(verdicts.loc[cid, "claim"]))
@@ -283,9 +437,11 @@ def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str) ->
             link = f' (<a href="{escape(href)}">{escape(text)}</a>)'
         return f"<li><b>{cid}</b> {claim}{link}</li>"
 
-    parts = [f'<div class="enrs-findings"><p>The thesis draws {len(final)} conclusions in Chapter VI. '
-             f"{len(computed)} of them can be tested on a table of results; on ours "
-             f"({escape(runs)} over {escape(span)}) <b>{len(held)} of the {len(computed)} hold</b>. "
+    on = f"ours: {escape(runs)} over {escape(span)}" + (f", judged on {escape(basis)}" if basis else "")
+    parts = [f'<div class="enrs-findings"><p>The thesis draws {n["claims"]} conclusions in Chapter VI. '
+             f"{n['tested']} of them get a verdict here: {n['computed']} are tested on a table of results, "
+             f"({on}), and {n['judged']} are judged from other evidence. "
+             f"<b>{n['held']} of the {n['tested']} hold</b>. "
              'Every verdict, with its evidence, is in the <a href="executed/06_conclusions.html'
              '#table-conclusions-claims">claims table of Chapter VI</a>.</p>']
     titles = {"reproduced": "Reproduced", "not reproduced": "Not reproduced",
@@ -297,3 +453,53 @@ def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str) ->
                          + "".join(item(c) for c in groups[v]) + "</ul>")
     parts.append("</div>")
     return "".join(parts)
+
+
+def claims_table(verdicts: pd.DataFrame, judged: dict, exact: pd.DataFrame | None = None,
+                 budgets: dict | None = None, ours: pd.DataFrame | None = None,
+                 judged_evidence: dict | None = None, judged_why: dict | None = None) -> pd.DataFrame:
+    """The Chapter VI claims table for readers: claim, evidence, verdicts, why not reproduced.
+
+    Parameters
+    ----------
+    verdicts : DataFrame
+        :func:`claim_verdicts` (with ``exact`` given there, the verdict is the exact one).
+    judged : dict
+        Claim id -> verdict of the judgment claims.
+    exact, budgets, ours
+        The exact table, the covariance analyses with budget and our Monte Carlo table, for
+        :func:`claim_explanation` (no explanation column without ``exact`` and ``budgets``).
+    judged_evidence, judged_why : dict, optional
+        Claim id -> evidence text / explanation of a judgment claim (default "the evidence above").
+
+    Returns
+    -------
+    DataFrame of MyST cells indexed by claim: Section, The thesis says, Evidence, Verdict (exact and
+    Monte Carlo for the table claims), and "Why not reproduced (error budget)".
+    """
+    from enrs.report.display import MyST, md_escape
+
+    final = final_verdicts(verdicts, judged)
+    judged_evidence, judged_why = dict(judged_evidence or {}), dict(judged_why or {})
+    rows = []
+    for cid, r in verdicts.iterrows():
+        why = ""
+        if r["check"] != "judgment":
+            evidence = md_escape(describe_claim(r))
+            both = exact is not None and r["check"] != "faster_than"
+            verdict = (f"exact: {verdict_text(final[cid])}\\\nMonte Carlo: {verdict_text(r['mc_verdict'])}"
+                       if both else verdict_text(final[cid]))
+            if exact is not None and budgets is not None:
+                why = claim_explanation(r, exact, budgets, ours)
+        else:
+            evidence = "judgment: " + judged_evidence.get(cid, "the evidence above")
+            verdict = verdict_text(final[cid])
+            if final[cid] == "not reproduced":
+                why = judged_why.get(cid, "")
+        link = evidence_link(claim_evidence(cid, r))
+        row = {"Claim": cid, "Section": r["section"], "The thesis says": r["claim"],
+               "Evidence": MyST(evidence + (f" ({link})" if link else "")), "Verdict": MyST(verdict)}
+        if exact is not None and budgets is not None:
+            row["Why not reproduced (error budget)"] = md_escape(why)
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("Claim")

@@ -20,12 +20,14 @@ PANEL_STYLE = {
         "label": r"mean $\pm\,\sigma_{true}$ (D.2)",
     },
     "filter": {"color": "tab:red", "linestyle": "--", "linewidth": 1.0, "label": r"$0 \pm \sigma_{filter}$"},
+    "exact": {"color": "tab:green", "linestyle": "-", "linewidth": 1.4, "alpha": 0.85,
+              "label": r"exact $\pm\,\sigma_{true}$ (covariance analysis)"},
 }
 
 
 def plot_panel(ax, t_s, mean_error, sigma_true, sigma_filter, ylabel: str = "", minutes: bool = True,
-               settle_s: float = 300.0):
-    """Draw one appendix panel: mean error, mean +/- sigma_true, 0 +/- sigma_filter.
+               settle_s: float = 300.0, exact_sigma=None, exact_mean=None):
+    """Draw one appendix panel: mean error, mean +/- sigma_true, 0 +/- sigma_filter (and the exact curve).
 
     Parameters
     ----------
@@ -42,6 +44,9 @@ def plot_panel(ax, t_s, mean_error, sigma_true, sigma_filter, ylabel: str = "", 
         percentile), so that the initial uncertainty (often 10-100 times the settled errors), a
         slower transient or a spike at the end does not flatten the rest of the flight; the
         clipped parts are still drawn. 0 scales to everything.
+    exact_sigma, exact_mean : array (time,), optional
+        The covariance analysis' sigma_true and mean error at the same times: drawn as the exact
+        mean +/- sigma_true (solid green), the limit of the dotted traces for infinitely many runs.
     """
     t = np.asarray(t_s) / (60.0 if minutes else 1.0)
     m = np.asarray(mean_error)
@@ -56,11 +61,20 @@ def plot_panel(ax, t_s, mean_error, sigma_true, sigma_filter, ylabel: str = "", 
     ax.plot(t, sf, **style)
     style.pop("label")
     ax.plot(t, -sf, **style)
+    traces = [m + st, m - st, sf]
+    if exact_sigma is not None:
+        xs = np.asarray(exact_sigma)
+        xm = np.zeros_like(xs) if exact_mean is None else np.asarray(exact_mean)
+        style = dict(PANEL_STYLE["exact"])
+        ax.plot(t, xm + xs, **style)
+        style.pop("label")
+        ax.plot(t, xm - xs, **style)
+        traces += [xm + xs, xm - xs]
     later = np.asarray(t_s) - np.asarray(t_s)[0] >= settle_s
     if settle_s > 0 and later.any():
         # the 95th percentile, not the maximum: a late transient (the azimuth of a filter that settles
         # in ten minutes) or a spike at the end would otherwise set the scale for the whole flight
-        env = np.nanpercentile(np.abs(np.concatenate([(m + st)[later], (m - st)[later], sf[later]])), 95)
+        env = np.nanpercentile(np.abs(np.concatenate([tr[later] for tr in traces])), 95)
         if np.isfinite(env) and env > 0:
             ax.set_ylim(-1.25 * env, 1.25 * env)
     ax.set_xlabel("time (min)" if minutes else "time (s)")
@@ -159,11 +173,38 @@ def _atmosphere_reading(ds) -> str:
     return str(readings.get("rrs_atmosphere", "range_ft"))
 
 
-def panel_series(ds, panel: str) -> dict:
-    """The three traces of one panel: time, mean error, sigma_true, sigma_filter, labels.
+def _exact_trace(exact, panel: str, times) -> tuple[np.ndarray, np.ndarray] | None:
+    """(sigma_true, mean error) of ``panel`` from a covariance analysis, on the times ``times``."""
+    if exact is None:
+        return None
+    if panel.startswith("q:"):
+        names, sig, mean = exact.output_names, exact.q_sigma_true, exact.q_mean_error
+        key = panel[2:]
+    else:
+        names, sig, mean = exact.state_names, exact.sigma_true, exact.mean_error
+        key = panel
+    names = [str(n) for n in names]
+    if key not in names:
+        what = "output quantity" if panel.startswith("q:") else "state"
+        raise ValueError(f"the covariance analysis has no {what} {key!r}")
+    i = names.index(key)
+    te = np.asarray(exact.times, float)
+    t = np.asarray(times, float)
+    if te.shape == t.shape and np.allclose(te, t):
+        return sig[:, i], mean[:, i]
+    if t[0] < te[0] - 1e-6 or t[-1] > te[-1] + 1e-6:
+        raise ValueError(f"the covariance analysis spans {te[0]:g}-{te[-1]:g} s, "
+                         f"the result {t[0]:g}-{t[-1]:g} s")
+    return np.interp(t, te, sig[:, i]), np.interp(t, te, mean[:, i])
+
+
+def panel_series(ds, panel: str, exact=None) -> dict:
+    """The traces of one panel: time, mean error, sigma_true, sigma_filter, labels (and the exact ones).
 
     Uses eq. D.1 (:func:`enrs.engine.stats.mean_error`), eq. D.2 (:func:`enrs.engine.stats.sigma_true`)
-    and the run-averaged filter sigma, in display units.
+    and the run-averaged filter sigma, in display units. With ``exact`` (a
+    :class:`enrs.engine.CovarianceResult` of the same configuration), also ``exact_sigma`` and
+    ``exact_mean`` (None without it).
     """
     from enrs.engine.stats import mean_error, mean_sigma_filter, sigma_true
 
@@ -188,11 +229,14 @@ def panel_series(ds, panel: str) -> dict:
         fraction = _atmosphere_reading(ds).startswith("fraction")
         if panel.startswith("rrs_") and panel.endswith("_atm") and fraction:
             unit, scale = "PPM", 1.0e6  # the state is a dimensionless fraction of range
+    ex = _exact_trace(exact, panel, ds["time"].values)
     return {
         "t": ds["time"].values,
         "mean": scale * mean_error(e),
         "sigma_true": scale * sigma_true(e),
         "sigma_filter": scale * mean_sigma_filter(sf),
+        "exact_sigma": None if ex is None else scale * ex[0],
+        "exact_mean": None if ex is None else scale * ex[1],
         "title": title,
         "unit": unit,
     }
@@ -205,11 +249,12 @@ def _join(words: list[str]) -> str:
 
 def _legend(fig, ax) -> None:
     handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False, fontsize=9)
+    fig.legend(handles, labels, loc="outside lower center", ncol=2 if len(labels) > 3 else 3, frameon=False,
+               fontsize=9)
 
 
 def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2,
-                     title: bool = True) -> list[tuple[str, object]]:
+                     title: bool = True, exact=None) -> list[tuple[str, object]]:
     """The appendix figure set of one filter: one figure of three panels per thesis figure.
 
     Parameters
@@ -225,6 +270,8 @@ def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2,
         Number of the first figure (the thesis' figure 1 of each appendix is the profile).
     title : bool
         Draw the caption above the panels as well (the book gives it a real caption instead).
+    exact : enrs.engine.CovarianceResult, optional
+        The configuration's covariance analysis: every panel gets its exact sigma_true curve.
 
     Returns
     -------
@@ -237,12 +284,13 @@ def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2,
     runs = int(ds.sizes["run"])
     out = []
     for j, (_, panels) in enumerate(figure_plan(ds)):
-        series = [panel_series(ds, panel) for panel in panels]
+        series = [panel_series(ds, panel, exact) for panel in panels]
         what = _join([s["title"] for s in series]) + " errors"
         fig, axes = plt.subplots(len(panels), 1, figsize=(7.0, 2.3 * len(panels) + 0.8), sharex=True,
                                  squeeze=False, layout="constrained")
         for ax, s in zip(axes[:, 0], series, strict=True):
-            plot_panel(ax, s["t"], s["mean"], s["sigma_true"], s["sigma_filter"], s["unit"])
+            plot_panel(ax, s["t"], s["mean"], s["sigma_true"], s["sigma_filter"], s["unit"],
+                       exact_sigma=s["exact_sigma"], exact_mean=s["exact_mean"])
             ax.set_title(s["title"], fontsize=10, loc="left")
             if ax is not axes[-1, 0]:
                 ax.set_xlabel("")
@@ -595,18 +643,20 @@ def clock_sigma_figure(study):
     return fig
 
 
-def appendix_figure_set(ds, cfg, letter: str, first: int = 2) -> list[dict]:
+def appendix_figure_set(ds, cfg, letter: str, first: int = 2, exact=None) -> list[dict]:
     """The figures of one filter's appendix (section) for the book: number, label, caption, alt text.
 
     As :func:`appendix_figures` (the thesis' figures D.2 ... of the filter's states), without the
     title drawn into the image: each item is a dict with ``number`` ("D.2"), ``label``
     (``fig-d-2``, which gives the figure the thesis' number in the book), ``caption`` (MyST, the
     thesis' wording: the filter, the flight, the (a), (b), (c) panels) and ``alt``, and ``figure``.
+    With ``exact`` (the configuration's covariance analysis) every panel also shows the exact
+    sigma_true, and the caption and alt text say so.
     """
     out = []
     plan = figure_plan(ds)
     runs = int(ds.sizes["run"])
-    figures = appendix_figures(ds, cfg, letter, first, title=False)
+    figures = appendix_figures(ds, cfg, letter, first, title=False, exact=exact)
     for j, ((_, panels), (_, fig)) in enumerate(zip(plan, figures, strict=True)):
         n = first + j
         titles = [panel_series(ds, p)["title"] for p in panels]
@@ -614,10 +664,15 @@ def appendix_figure_set(ds, cfg, letter: str, first: int = 2) -> list[dict]:
         what = _join(parts) + " errors"
         caption = (f"{cfg.name}, {cfg.profile} flight, {runs} runs: {what}. Solid: mean error (eq. D.1); "
                    "dotted: mean $\\pm\\,\\sigma_{true}$ (eq. D.2); dashed: $0 \\pm \\sigma_{filter}$.")
+        if exact is not None:
+            caption += (" Solid green: the exact mean $\\pm\\,\\sigma_{true}$ from covariance analysis, the "
+                        "limit of the dotted traces for infinitely many runs.")
         plain = _join([t.replace("$", "").replace("\\delta ", "delta ").replace("\\delta", "delta")
                        for t in titles])
         alt = (f"{len(panels)} stacked panels against time in minutes, the {plain} errors of {cfg.name}: the "
-               "mean error, the mean plus and minus sigma_true, and zero plus and minus sigma_filter.")
+               "mean error, the mean plus and minus sigma_true, and zero plus and minus sigma_filter"
+               + (", with the exact sigma_true of covariance analysis over them." if exact is not None
+                  else "."))
         out.append({"number": f"{letter}.{n}", "label": f"fig-{letter.lower()}-{n}", "caption": caption,
                     "alt": alt, "figure": fig})
     return out
@@ -632,10 +687,12 @@ def profile_figure_item(profile: str, letter: str, number: int = 1) -> dict:
                    "against time in minutes.", "figure": fig}
 
 
-def appendix_items(ds, cfg, letter: str, first: int = 2) -> list[dict]:
+def appendix_items(ds, cfg, letter: str, first: int = 2, exact=None) -> list[dict]:
     """A filter's whole appendix section for the book: its flight profile (figure ``first - 1``, as
-    in the thesis: D.1, or I.7 for Section I.2) and :func:`appendix_figure_set` after it."""
-    return [profile_figure_item(cfg.profile, letter, first - 1)] + appendix_figure_set(ds, cfg, letter, first)
+    in the thesis: D.1, or I.7 for Section I.2) and :func:`appendix_figure_set` after it (with
+    ``exact``, the covariance analysis' sigma_true on every panel)."""
+    return ([profile_figure_item(cfg.profile, letter, first - 1)]
+            + appendix_figure_set(ds, cfg, letter, first, exact=exact))
 
 
 def consistency_display(cons: pd.DataFrame) -> pd.DataFrame:

@@ -20,6 +20,21 @@ from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, load_thesis_tabl
 DATA = Path(__file__).resolve().parents[2] / "data"
 #: The mark of a thesis value outside our 95 % interval, in the book's results tables.
 OUTSIDE_MARK = "\u2020"
+#: The mark of a thesis value far from the exact (covariance-analysis) value: more than
+#: :data:`FAR_FACTOR` times larger or smaller.
+FAR_MARK = "\u2021"
+#: A thesis value counts as far from the exact one beyond this factor either way (the CI of ten
+#: runs spans about -30 %/+80 %: a factor 2 is beyond what sampling can explain, and the factor
+#: within which a replication on public stand-in INS values can be expected to agree).
+FAR_FACTOR = 2.0
+
+
+def far_from_exact(thesis: float, exact: float, factor: float = FAR_FACTOR) -> bool:
+    """Whether ``thesis`` is more than ``factor`` times above or below ``exact`` (False if one is missing)."""
+    if not (np.isfinite(thesis) and np.isfinite(exact)) or thesis <= 0 or exact <= 0:
+        return False
+    r = thesis / exact
+    return bool(r > factor or r < 1.0 / factor)
 
 def comparison_table(ours: pd.DataFrame, runs: pd.Series | dict, level: float = 0.95) -> pd.DataFrame:
     """Our table rows beside the thesis' rows.
@@ -144,22 +159,36 @@ def new_filters(table: str) -> tuple[str, ...]:
     return tuple(n for n in table_filters(table) if first[n] == table)
 
 
-def _thesis_cell(printed: str, outside: bool) -> str:
+def _thesis_cell(printed: str, outside: bool, far: bool = False) -> str:
     if not printed:
         return ""
+    marks = (OUTSIDE_MARK if outside else "") + (FAR_MARK if far else "")
     if outside:
-        return f"[{printed}{OUTSIDE_MARK}]{{.thesis .outside}}"
-    return f"[{printed}]{{.thesis}}"
+        return f"[{printed}{marks}]{{.thesis .outside}}"
+    return f"[{printed}{marks}]{{.thesis}}"
+
+
+def _exact_cell(exact, name: str, q: str, digits: int) -> str:
+    """The exact value of a cell, in italics ("" without an exact table or row)."""
+    if exact is None or name not in exact.index:
+        return ""
+    return f"[*{fmt_num(float(exact.loc[name, q]), digits)}*]{{.exact}}"
+
+
+def _far(exact, name: str, q: str, thesis: float) -> bool:
+    return exact is not None and name in exact.index and far_from_exact(thesis, float(exact.loc[name, q]))
 
 
 def results_table(ours: pd.DataFrame, table: str, level: float = 0.95, digits: int = 3,
-                  names=None) -> pd.DataFrame:
+                  names=None, exact: pd.DataFrame | None = None) -> pd.DataFrame:
     """Thesis Table ``table`` (5.1-5.7) in the book's compact layout: its new rows beside the thesis'.
 
     One row per output quantity (label with unit), a column with the CIRIS specification, and one
     column per filter new in that table (or ``names``): each cell holds the thesis value as
-    printed, ours beneath it (``digits`` significant digits) and our 95 % interval beneath that.
-    A thesis value outside our interval carries :data:`OUTSIDE_MARK`.
+    printed, ours beneath it (``digits`` significant digits), our 95 % interval beneath that and,
+    with ``exact`` (:func:`enrs.report.budget.exact_table`), the covariance-analysis value in
+    italics last. A thesis value outside our interval carries :data:`OUTSIDE_MARK`; one more than
+    :data:`FAR_FACTOR` times from the exact value, :data:`FAR_MARK`.
 
     Returns
     -------
@@ -178,20 +207,25 @@ def results_table(ours: pd.DataFrame, table: str, level: float = 0.95, digits: i
         cells = []
         for q in QUANTITIES:
             r = sub.loc[q]
-            lines = [_thesis_cell(printed.loc[name, q], not r["thesis_in_ci"]),
+            far = _far(exact, name, q, r["thesis"])
+            lines = [_thesis_cell(printed.loc[name, q], not r["thesis_in_ci"], far),
                      f"[{fmt_num(r['ours'], digits)}]{{.ours}}",
-                     f"[{fmt_ci(r['ci_low'], r['ci_high'], digits)}]{{.ci}}"]
+                     f"[{fmt_ci(r['ci_low'], r['ci_high'], digits)}]{{.ci}}",
+                     _exact_cell(exact, name, q, digits)]
             cells.append(MyST("\\\n".join(line for line in lines if line)))
         out[name] = cells
     out.index.name = "quantity"
     return out
 
 
-def summary_table(ours: pd.DataFrame, level: float = 0.95, digits: int = 3, names=None) -> pd.DataFrame:
+def summary_table(ours: pd.DataFrame, level: float = 0.95, digits: int = 3, names=None,
+                  exact: pd.DataFrame | None = None) -> pd.DataFrame:
     """Thesis Table 5.8 in the book's layout: every filter (rows) and quantity (columns).
 
-    Each cell holds the thesis value as printed and ours beneath it; a thesis value outside our 95 %
-    interval carries :data:`OUTSIDE_MARK`. The first row is the CIRIS specification.
+    Each cell holds the thesis value as printed, ours beneath it and, with ``exact``, the
+    covariance-analysis value in italics last; a thesis value outside our 95 % interval carries
+    :data:`OUTSIDE_MARK`, one more than :data:`FAR_FACTOR` times from the exact value
+    :data:`FAR_MARK`. The first row is the CIRIS specification.
 
     Returns
     -------
@@ -206,11 +240,12 @@ def summary_table(ours: pd.DataFrame, level: float = 0.95, digits: int = 3, name
     rows = {"CIRIS spec.": [MyST(md_escape(printed.loc["CIRIS", q])) for q in QUANTITIES]}
     for name in names:
         sub = long[long["filter"] == name].set_index("quantity")
-        rows[name] = [
-            MyST(_thesis_cell(printed.loc[name, q], not sub.loc[q, "thesis_in_ci"])
-                 + f"\\\n[{fmt_num(sub.loc[q, 'ours'], digits)}]{{.ours}}")
-            for q in QUANTITIES
-        ]
+        rows[name] = []
+        for q in QUANTITIES:
+            lines = [_thesis_cell(printed.loc[name, q], not sub.loc[q, "thesis_in_ci"],
+                                  _far(exact, name, q, sub.loc[q, "thesis"])),
+                     f"[{fmt_num(sub.loc[q, 'ours'], digits)}]{{.ours}}", _exact_cell(exact, name, q, digits)]
+            rows[name].append(MyST("\\\n".join(line for line in lines if line)))
     out = pd.DataFrame.from_dict(rows, orient="index", columns=[QUANTITY_LABELS[q] for q in QUANTITIES])
     out.index.name = "filter"
     return out
@@ -256,8 +291,19 @@ def span_text(duration_s) -> str:
     return f"the first {fmt_num(float(duration_s), keep_zeros=False)} s of the flight"
 
 
-def results_caption(table: str, ours: pd.DataFrame, duration_s=None, level: float = 0.95) -> str:
-    """The caption of the book's Table ``table`` (5.1-5.8): what it shows, the runs and span behind ours."""
+def far_count(exact: pd.DataFrame, names=None, factor: float = FAR_FACTOR) -> tuple[int, int]:
+    """(entries whose thesis value is more than ``factor`` times from the exact one, entries compared)."""
+    thesis = load_thesis_table()
+    names = [n for n in (table_filters("5.8") if names is None else names) if n in exact.index]
+    flags = [far_from_exact(float(thesis.loc[n, q]), float(exact.loc[n, q]), factor)
+             for n in names for q in QUANTITIES]
+    return int(sum(flags)), len(flags)
+
+
+def results_caption(table: str, ours: pd.DataFrame, duration_s=None, level: float = 0.95,
+                    exact: pd.DataFrame | None = None) -> str:
+    """The caption of the book's Table ``table`` (5.1-5.8): what it shows, the runs and span behind
+    ours and, with ``exact``, the covariance-analysis value and the rule of :data:`FAR_MARK`."""
     if table not in THESIS_TABLE_TITLES:
         raise ValueError(f"unknown results table {table!r}")
     names = new_filters(table) if table != "5.8" else table_filters("5.8")
@@ -265,14 +311,29 @@ def results_caption(table: str, ours: pd.DataFrame, duration_s=None, level: floa
     pct = f"{100 * level:.0f} %"
     head = (f"Temporal average of the ensemble $\\sigma_{{true}}$ for {THESIS_TABLE_TITLES[table]}, thesis "
             f"units. ")
+    factor = fmt_num(FAR_FACTOR, keep_zeros=False)
+    if exact is not None:
+        far_rule = (f" {FAR_MARK} marks a thesis value more than {factor} times larger or smaller than the "
+                    "exact one")
     if table == "5.8":
         k, n = outside_count(ours, level=level)
-        return (head + f"Each cell: the thesis value as printed, ours beneath it ({runs} over "
-                f"{span_text(duration_s)}). {OUTSIDE_MARK} marks a thesis value outside our {pct} interval "
-                f"({k} of {n} entries).")
-    return (head + f"Each cell: the thesis value as printed, ours beneath it ({runs} over "
-            f"{span_text(duration_s)}) and our {pct} interval; {OUTSIDE_MARK} marks a thesis value outside "
-            "that interval.")
+        text = (head + f"Each cell: the thesis value as printed, ours beneath it ({runs} over "
+                f"{span_text(duration_s)})")
+        if exact is not None:
+            kf, nf = far_count(exact, [m for m in names if m in ours.index])
+            text += ", and in italics the exact value from covariance analysis (no sampling noise)"
+        text += f". {OUTSIDE_MARK} marks a thesis value outside our {pct} interval ({k} of {n} entries)"
+        if exact is not None:
+            text += f";{far_rule} ({kf} of {nf})"
+        return text + "."
+    text = (head + f"Each cell: the thesis value as printed, ours beneath it ({runs} over "
+            f"{span_text(duration_s)}), our {pct} interval")
+    if exact is not None:
+        text += " and, in italics, the exact value from covariance analysis (no sampling noise)"
+    text += f"; {OUTSIDE_MARK} marks a thesis value outside that interval"
+    if exact is not None:
+        text += f";{far_rule}"
+    return text + "."
 
 
 # ---------------------------------------------------------------------------
