@@ -59,8 +59,9 @@ def test_dominant_source_and_the_cause_name_the_largest_part(small):
     assert first.startswith(f"{100 * row['share']:.0f} % {report.source_label(row['source'])}")
     assert "east velocity" in text and "the thesis' 0.01" in text
     shown = report.dominant_display(cov)
-    assert shown.shape == (2, 9)
-    assert report.source_label(row["source"]) in str(shown.loc["22-DGPS-P", "East velocity (ft/s)"])
+    assert shown.shape == (2, 3)
+    line = str(shown.loc["22-DGPS-P", "Velocity"]).split("\\\n")[0]
+    assert line == f"East velocity: {report.source_label(row['source'])}, {100 * row['share']:.0f} %"
 
 
 def test_source_labels_and_stand_ins(small):

@@ -233,17 +233,31 @@ def dominant_table(results: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+#: The three column groups of :func:`dominant_display` (the thesis' position / velocity / attitude).
+DISPLAY_GROUPS = {
+    "Position": ("latitude_ft", "longitude_ft", "altitude_ft"),
+    "Velocity": ("east_vel_fps", "north_vel_fps", "up_vel_fps"),
+    "Attitude": ("east_tilt_arcsec", "north_tilt_arcsec", "azimuth_arcsec"),
+}
+
+
 def dominant_display(results: dict) -> pd.DataFrame:
-    """:func:`dominant_table` for readers: filters (rows) x quantities, "gravity noise 45 %" per cell."""
+    """:func:`dominant_table` for readers: one row per filter, one column per group of quantities
+    (:data:`DISPLAY_GROUPS`), one line per quantity ("East velocity: gravity noise, 45 %"), so that
+    the long source names fit a column."""
     from enrs.report.display import MyST, md_escape
 
     d = dominant_table(results)
     out = {}
     for name, sub in d.groupby("filter", sort=False):
         sub = sub.set_index("quantity")
-        out[name] = [MyST(f"{md_escape(source_label(sub.loc[q, 'source']))}"
-                          f"\\\n{100 * sub.loc[q, 'share']:.0f} %") for q in QUANTITIES]
-    t = pd.DataFrame.from_dict(out, orient="index", columns=[QUANTITY_LABELS[q] for q in QUANTITIES])
+
+        def line(q, sub=sub):
+            src = md_escape(source_label(sub.loc[q, "source"]))
+            return f"{QUANTITY_NAMES[q]}: {src}, {100 * sub.loc[q, 'share']:.0f} %"
+
+        out[name] = [MyST("\\\n".join(line(q) for q in qs)) for qs in DISPLAY_GROUPS.values()]
+    t = pd.DataFrame.from_dict(out, orient="index", columns=list(DISPLAY_GROUPS))
     t.index.name = "filter"
     return t
 
