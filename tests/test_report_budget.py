@@ -44,6 +44,17 @@ def test_exact_table_is_the_budget_total_and_is_stored_once(small):
     pd.testing.assert_frame_equal(report.exact_table(again), exact)
 
 
+def test_worker_processes_give_the_same_numbers(small, tmp_path):
+    _, cov = small
+    par = report.thesis_covariance(NAMES, runs=2, duration_s=300.0, directory=tmp_path, workers=2)
+    assert len(list(tmp_path.iterdir())) == 2
+    for name in NAMES:
+        for k, a in cov[name].arrays.items():
+            np.testing.assert_array_equal(par[name].arrays[k], a, err_msg=f"{name} {k}")
+    with pytest.raises(ValueError, match="workers.*0"):
+        report.thesis_covariance(NAMES, runs=2, duration_s=300.0, directory=tmp_path, workers=0)
+
+
 def test_dominant_source_and_the_cause_name_the_largest_part(small):
     _, cov = small
     d = report.dominant_table(cov)

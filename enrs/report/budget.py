@@ -44,8 +44,17 @@ MEASUREMENT_LABELS = {
 }
 
 
+def _compute_covariance(args) -> str:
+    """Worker of :func:`thesis_covariance`: compute and store one configuration (returns its name)."""
+    from enrs.study.results import load_or_run_covariance
+
+    cfg, directory = args
+    load_or_run_covariance(cfg, budget=True, directory=directory)
+    return cfg.name
+
+
 def thesis_covariance(names=None, runs: int | None = None, duration_s: float | None = None,
-                      directory=None) -> dict:
+                      directory=None, workers: int = 1) -> dict:
     """Covariance analysis with error budget of the thesis' filters, run once and stored.
 
     The same configurations as :func:`enrs.report.thesis_program` (``runs`` only enters the
@@ -53,16 +62,38 @@ def thesis_covariance(names=None, runs: int | None = None, duration_s: float | N
     (:func:`enrs.study.results.load_or_run_covariance` with ``budget=True``), so every notebook
     asking for it reuses one file.
 
+    Parameters
+    ----------
+    names, runs, duration_s
+        As :func:`enrs.report.thesis_configs`.
+    directory : path, optional
+        Results directory (default the store's).
+    workers : int
+        Worker processes for the configurations not yet stored (one configuration each; the
+        numbers do not depend on it). The results are then loaded from the store.
+
     Returns
     -------
     dict
         filter name -> :class:`enrs.engine.CovarianceResult` (with ``q_var_budget``).
     """
-    from enrs.report.program import thesis_configs
-    from enrs.study.results import load_or_run_covariance
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
+    from enrs.report.program import thesis_configs
+    from enrs.study.results import covariance_path, load_or_run_covariance
+
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    cfgs = thesis_configs(names, runs, duration_s)
+    todo = [cfg for cfg in cfgs.values() if not covariance_path(cfg, True, directory).is_file()]
+    if workers > 1 and len(todo) > 1:
+        # Table 5.8's order puts the slowest (128-NRS) first, so the pool ends evenly
+        ctx = mp.get_context("fork")
+        with ProcessPoolExecutor(max_workers=min(int(workers), len(todo)), mp_context=ctx) as ex:
+            list(ex.map(_compute_covariance, [(cfg, directory) for cfg in todo]))
     out = {}
-    for name, cfg in thesis_configs(names, runs, duration_s).items():
+    for name, cfg in cfgs.items():
         out[name], _ = load_or_run_covariance(cfg, budget=True, directory=directory)
     return out
 
