@@ -231,3 +231,27 @@ def test_findings_counts_agree_with_the_verdict_groups():
     n = report.findings_counts(v, judged)
     assert n["held"] == n["reproduced"] and n["tested"] == n["computed"] + n["judged"] == 15
     assert "judged on the exact values" in html
+
+
+def test_far_entries_are_the_double_dagger_entries_with_their_largest_source(small):
+    _, cov = small
+    exact = report.exact_table(cov)
+    thesis = report.load_thesis_table()
+    for factor in (1.2, 2.0):
+        f = report.budget.far_entries(cov, factor)
+        want = {(n, q) for n in exact.index for q in report.QUANTITIES
+                if report.far_from_exact(float(thesis.loc[n, q]), float(exact.loc[n, q]), factor)}
+        assert set(zip(f["filter"], f["quantity"], strict=True)) == want
+        d = report.dominant_table(cov).set_index(["filter", "quantity"])
+        for _, r in f.iterrows():
+            assert r["source"] == d.loc[(r["filter"], r["quantity"]), "source"]
+            n, q = r["filter"], r["quantity"]
+            assert r["ratio"] == pytest.approx(exact.loc[n, q] / thesis.loc[n, q])
+    f = report.budget.far_entries(cov, 1.2)
+    assert len(f) > 0  # the 300-s runs are far from the thesis' 2-hour values
+    text = report.budget.far_summary(cov, 1.2)
+    assert text.startswith(f"{len(f)} of the 18 thesis values are more than 1.2 times")
+    top = f["source"].value_counts().index[0]
+    assert f"is {report.source_label(top)} in {f['source'].value_counts().iloc[0]}" in text
+    shown = report.budget.far_entries_display(cov, 1.2)
+    assert len(shown) == len(f) and list(shown.columns)[-2:] == ["Largest source", "Second"]

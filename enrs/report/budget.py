@@ -32,6 +32,9 @@ __all__ = [
     "budget_cause",
     "covariance_seconds",
     "budget_summary",
+    "far_entries",
+    "far_entries_display",
+    "far_summary",
 ]
 
 #: Reader names of the measurements' R sources (Measurement.name of enrs.models.measurements).
@@ -341,3 +344,76 @@ def budget_summary(results: dict, span: str = "") -> str:
             f"dominate most entries: {most}. In {len(over)} of the {n} entries one source makes up "
             "half or more.")
     return text
+
+
+def far_entries(results: dict, factor: float | None = None) -> pd.DataFrame:
+    """The entries whose thesis value is more than ``factor`` times from the exact one, with their causes.
+
+    Parameters
+    ----------
+    results : mapping filter -> CovarianceResult
+        With budget (:func:`thesis_covariance`).
+    factor : float, optional
+        Default :data:`enrs.report.tables.FAR_FACTOR` (the rule of the tables' double dagger).
+
+    Returns
+    -------
+    DataFrame
+        One row per far entry (Table 5.8 order): ``filter``, ``quantity``, ``exact``, ``thesis``,
+        ``ratio`` (exact / thesis), ``source``, ``share``, ``second``, ``second_share`` and
+        ``stand_in`` (the largest source is an LN-93 stand-in).
+    """
+    from enrs.report.quantities import load_thesis_table
+    from enrs.report.tables import FAR_FACTOR, far_from_exact
+
+    factor = FAR_FACTOR if factor is None else float(factor)
+    thesis = load_thesis_table()
+    d = dominant_table(results)
+    rows = []
+    for _, r in d.iterrows():
+        t = float(thesis.loc[r["filter"], r["quantity"]]) if r["filter"] in thesis.index else float("nan")
+        if far_from_exact(t, r["total"], factor):
+            rows.append({"filter": r["filter"], "quantity": r["quantity"], "exact": r["total"], "thesis": t,
+                         "ratio": r["total"] / t, "source": r["source"], "share": r["share"],
+                         "second": r["second"], "second_share": r["second_share"],
+                         "stand_in": r["source"] in stand_in_sources(results[r["filter"]])})
+    cols = ["filter", "quantity", "exact", "thesis", "ratio", "source", "share", "second", "second_share",
+            "stand_in"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def far_entries_display(results: dict, factor: float | None = None) -> pd.DataFrame:
+    """:func:`far_entries` for readers: entry, exact, thesis, ratio and the two largest sources."""
+    from enrs.report.display import fmt_num
+
+    f = far_entries(results, factor)
+    out = pd.DataFrame({
+        "Quantity": [QUANTITY_LABELS[q] for q in f["quantity"]],
+        "Exact": [fmt_num(v, 3) for v in f["exact"]],
+        "Thesis": [fmt_num(v, 3, keep_zeros=False) for v in f["thesis"]],
+        "Exact / thesis": [f"{v:.2g}" for v in f["ratio"]],
+        "Largest source": [f"{source_label(s)}, {100 * p:.0f} %" + (" (stand-in)" if si else "")
+                           for s, p, si in zip(f["source"], f["share"], f["stand_in"], strict=True)],
+        "Second": [f"{source_label(s)}, {100 * p:.0f} %" for s, p in zip(f["second"], f["second_share"],
+                                                                       strict=True)],
+    }, index=pd.Index(f["filter"].to_numpy(), name="Filter"))
+    return out
+
+
+def far_summary(results: dict, factor: float | None = None) -> str:
+    """One computed sentence on :func:`far_entries`: how many, and which sources lead them."""
+    from enrs.report.display import fmt_num
+    from enrs.report.tables import FAR_FACTOR
+
+    factor = FAR_FACTOR if factor is None else float(factor)
+    f = far_entries(results, factor)
+    n = 9 * len(results)
+    if f.empty:
+        return (f"No thesis value is more than {fmt_num(factor, keep_zeros=False)} times from the exact one "
+                f"(of {n} entries).")
+    counts = f["source"].value_counts()
+    lead = ", ".join(f"{source_label(s)} in {c}" for s, c in counts.iloc[:3].items())
+    k = fmt_num(factor, keep_zeros=False)
+    return (f"{len(f)} of the {n} thesis values are more than {k} times from the exact one; the largest "
+            f"source of the exact value is {lead} of them, and a public stand-in "
+            f"(LN-93) source in {int(f['stand_in'].sum())} of the {len(f)}.")
