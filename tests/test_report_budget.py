@@ -255,3 +255,27 @@ def test_far_entries_are_the_double_dagger_entries_with_their_largest_source(sma
     assert f"is {report.source_label(top)} in {f['source'].value_counts().iloc[0]}" in text
     shown = report.budget.far_entries_display(cov, 1.2)
     assert len(shown) == len(f) and list(shown.columns)[-2:] == ["Largest source", "Second"]
+
+
+def test_claims_table_explains_exactly_the_claims_not_reproduced():
+    ours = _thesis_rows()
+    ours["seconds"] = 1.0
+    exact = ours[list(report.QUANTITIES)].copy()
+    pos = list(report.QUANTITY_GROUPS["position"])
+    exact.loc["48-ENRS-P", pos] *= 1.3  # C12 (10x CIRIS) fails on the exact values only
+    v = report.claim_verdicts(ours, exact=exact)
+    judged = {"C02": "explained", "C04": "not tested", "C08": "not tested", "C17": "not reproduced"}
+    t = report.claims_table(v, judged, exact, {}, ours, judged_why={"C17": "fails with C12"})
+    why = t["Why not reproduced (error budget)"].astype(str)
+    final = report.final_verdicts(v, judged)
+    table_claims = v.index[v["check"].isin(["better_than", "alike", "best"])]
+    for cid in table_claims:
+        assert bool(why[cid]) == (final[cid] == "not reproduced"), cid
+    assert why["C17"] == "fails with C12" and why["C02"] == ""
+    assert "48-ENRS-P in longitude" in why["C12"] or "48-ENRS-P in latitude" in why["C12"]
+    assert "Monte Carlo: [reproduced]" in str(t.loc["C12", "Verdict"])
+    assert "exact: [not reproduced]" in str(t.loc["C12", "Verdict"])
+    text = report.exact_flips_text(v)
+    assert text.startswith("On the exact values 1 of the 12 table claims change verdict: C12 (reproduced")
+    assert "change verdict" not in report.exact_flips_text(report.claim_verdicts(ours, exact=ours))
+    assert "Why not reproduced (error budget)" not in report.claims_table(v, judged).columns  # MC only

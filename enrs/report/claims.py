@@ -503,3 +503,22 @@ def claims_table(verdicts: pd.DataFrame, judged: dict, exact: pd.DataFrame | Non
             row["Why not reproduced (error budget)"] = md_escape(why)
         rows.append(row)
     return pd.DataFrame(rows).set_index("Claim")
+
+
+def exact_flips_text(verdicts: pd.DataFrame) -> str:
+    """A sentence on the table claims whose verdict on the exact values differs from the Monte Carlo one."""
+    from enrs.report.display import fmt_num
+
+    comp = verdicts[(verdicts["check"] != "judgment") & verdicts["exact_holds"].notna()]
+    flips = comp[comp["verdict"] != comp["mc_verdict"]]
+    if comp.empty:
+        return "No claim was judged on exact values."
+    if flips.empty:
+        return (f"On the exact values every one of the {len(comp)} table claims gets the verdict of "
+                "the Monte Carlo table.")
+    parts = [f"{cid} ({r['mc_verdict']} on the Monte Carlo table at {fmt_num(r['ours'], 3)}, {r['verdict']} "
+             f"on the exact value {fmt_num(r['exact'], 3)}, threshold {r['threshold']})"
+             for cid, r in flips.iterrows()]
+    return (f"On the exact values {len(flips)} of the {len(comp)} table claims change verdict: "
+            + "; ".join(parts) + ". The Monte Carlo value carries the sampling noise of its runs, the exact "
+            "one none, so the exact one decides.")
