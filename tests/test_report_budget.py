@@ -272,6 +272,8 @@ def test_claims_table_explains_exactly_the_claims_not_reproduced():
     for cid in table_claims:
         assert bool(why[cid]) == (final[cid] == "not reproduced"), cid
     assert why["C17"] == "fails with C12" and why["C02"] == ""
+    ok = report.claims_table(v, {**judged, "C17": "reproduced"}, exact, {}, ours, judged_why={"C17": "fails"})
+    assert ok.loc["C17", "Why not reproduced (error budget)"] == ""  # a reproduced judgment claim: no reason
     assert "48-ENRS-P in longitude" in why["C12"] or "48-ENRS-P in latitude" in why["C12"]
     assert "Monte Carlo: [reproduced]" in str(t.loc["C12", "Verdict"])
     assert "exact: [not reproduced]" in str(t.loc["C12", "Verdict"])
