@@ -281,3 +281,27 @@ def test_claims_table_explains_exactly_the_claims_not_reproduced():
     assert text.startswith("On the exact values 1 of the 12 table claims change verdict: C12 (reproduced")
     assert "change verdict" not in report.exact_flips_text(report.claim_verdicts(ours, exact=ours))
     assert "Why not reproduced (error budget)" not in report.claims_table(v, judged).columns  # MC only
+
+
+def test_a_study_can_explain_a_failing_table_claim_and_nothing_else():
+    ours = _thesis_rows()
+    ours["seconds"] = 1.0
+    v = report.claim_verdicts(ours, exact=ours[list(report.QUANTITIES)])
+    failing = v.index[v["verdict"] == "not reproduced"][0]
+    holding = v.index[v["verdict"] == "reproduced"][0]
+    out = report.with_study_verdict(v, failing, "explained")
+    assert out.loc[failing, "verdict"] == "explained" and v.loc[failing, "verdict"] == "not reproduced"
+    assert (out.drop(index=failing)["verdict"] == v.drop(index=failing)["verdict"]).all()
+    assert report.with_study_verdict(v, failing, "not reproduced") is v  # a study's failure changes nothing
+    with pytest.raises(ValueError, match=f"claim {holding}: a study cannot turn the table's 'reproduced'"):
+        report.with_study_verdict(v, holding, "explained")
+    with pytest.raises(ValueError, match=f"claim {failing}: a study cannot turn"):
+        report.with_study_verdict(v, failing, "reproduced")
+    with pytest.raises(ValueError, match="unknown claim 'C99'"):
+        report.with_study_verdict(v, "C99", "explained")
+    judged = {"C02": "explained", "C04": "not tested", "C08": "not tested", "C17": "not reproduced"}
+    t = report.claims_table(out, judged, ours[list(report.QUANTITIES)], {}, ours,
+                            study_why={failing: "see {doc}`the study </executed/08_anomaly>`"})
+    why = t["Why not reproduced (error budget)"]
+    assert str(why[failing]) == "see {doc}`the study </executed/08_anomaly>`"  # MyST kept, not escaped
+    assert "explained" in str(t.loc[failing, "Verdict"])

@@ -61,6 +61,7 @@ from enrs.report.claims import (
     max_relative_difference,
     verdict_text,
     with_ciris,
+    with_study_verdict,
 )
 from enrs.report.figures import (
     APPENDIX_FIGURES,
@@ -209,6 +210,7 @@ __all__ = [
     "max_relative_difference",
     "best_margin",
     "with_ciris",
+    "with_study_verdict",
     "evaluate_claim",
     "claim_verdicts",
     "describe_claim",

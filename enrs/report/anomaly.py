@@ -221,6 +221,7 @@ def _signatures(result: A.AnomalyResult) -> str:
         if "ENRS" in ok:
             miss = [f for f in A.PAIRS if f not in ok]
             miss_txt = ", ".join(f"{p.loc[h, f + '_position']:.2f}" for f in miss)
-            out.append(f"{h} gives the thesis' ENRS ratio ({p.loc[h, 'ENRS_position']:.2f})"
+            out.append(f"'{A.HYPOTHESES[h].title}' ({h}) gives the thesis' ENRS ratio "
+                       f"({p.loc[h, 'ENRS_position']:.2f})"
                        + (f" but not its {' or '.join(miss)} one ({miss_txt})" if miss else ""))
     return "; ".join(out)

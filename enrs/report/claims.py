@@ -455,9 +455,32 @@ def findings_html(verdicts: pd.DataFrame, judged: dict, runs: str, span: str, ba
     return "".join(parts)
 
 
+def with_study_verdict(verdicts: pd.DataFrame, cid: str, verdict: str) -> pd.DataFrame:
+    """``verdicts`` with table claim ``cid`` judged by a study of its own (e.g. C14, the anomaly study).
+
+    A study can only explain a failure: a table claim that is not reproduced may become
+    ``"explained"``; a study's ``"not reproduced"`` leaves the table verdict as it is. Anything else
+    (a study that would turn a failing claim into a reproduced one, or overrule a reproduced one) is
+    refused, so the verdict never contradicts the table.
+    """
+    if cid not in verdicts.index:
+        raise ValueError(f"unknown claim {cid!r}")
+    current = verdicts.loc[cid, "verdict"]
+    if verdict not in VERDICTS:
+        raise ValueError(f"claim {cid}: unknown verdict {verdict!r} (known: {', '.join(VERDICTS)})")
+    if verdict == "not reproduced" or verdict == current:
+        return verdicts
+    if not (verdict == "explained" and current == "not reproduced"):
+        raise ValueError(f"claim {cid}: a study cannot turn the table's {current!r} into {verdict!r}")
+    out = verdicts.copy()
+    out.loc[cid, "verdict"] = verdict
+    return out
+
+
 def claims_table(verdicts: pd.DataFrame, judged: dict, exact: pd.DataFrame | None = None,
                  budgets: dict | None = None, ours: pd.DataFrame | None = None,
-                 judged_evidence: dict | None = None, judged_why: dict | None = None) -> pd.DataFrame:
+                 judged_evidence: dict | None = None, judged_why: dict | None = None,
+                 study_why: dict | None = None) -> pd.DataFrame:
     """The Chapter VI claims table for readers: claim, evidence, verdicts, why not reproduced.
 
     Parameters
@@ -471,6 +494,9 @@ def claims_table(verdicts: pd.DataFrame, judged: dict, exact: pd.DataFrame | Non
         :func:`claim_explanation` (no explanation column without ``exact`` and ``budgets``).
     judged_evidence, judged_why : dict, optional
         Claim id -> evidence text / explanation of a judgment claim (default "the evidence above").
+    study_why : dict, optional
+        Claim id -> MyST explanation of a table claim from a study of its own (C14: the
+        velocity-aiding study), shown instead of the error-budget explanation.
 
     Returns
     -------
@@ -489,7 +515,9 @@ def claims_table(verdicts: pd.DataFrame, judged: dict, exact: pd.DataFrame | Non
             both = exact is not None and r["check"] != "faster_than"
             verdict = (f"exact: {verdict_text(final[cid])}\\\nMonte Carlo: {verdict_text(r['mc_verdict'])}"
                        if both else verdict_text(final[cid]))
-            if exact is not None and budgets is not None:
+            if study_why and cid in study_why:
+                why = MyST(study_why[cid])
+            elif exact is not None and budgets is not None:
                 why = claim_explanation(r, exact, budgets, ours)
         else:
             evidence = "judgment: " + judged_evidence.get(cid, "the evidence above")
@@ -500,7 +528,7 @@ def claims_table(verdicts: pd.DataFrame, judged: dict, exact: pd.DataFrame | Non
         row = {"Claim": cid, "Section": r["section"], "The thesis says": r["claim"],
                "Evidence": MyST(evidence + (f" ({link})" if link else "")), "Verdict": MyST(verdict)}
         if exact is not None and budgets is not None:
-            row["Why not reproduced (error budget)"] = md_escape(why)
+            row["Why not reproduced (error budget)"] = why if isinstance(why, MyST) else md_escape(why)
         rows.append(row)
     return pd.DataFrame(rows).set_index("Claim")
 
