@@ -55,6 +55,7 @@ dependencies:
       - latexcodec==3.0.1
       - lazy-importer==0.1.0
       - linkify-it-py==2.2.0
+      - llvmlite==0.50.0
       - locket==1.0.0
       - markdown-it-py==3.0.0
       - MarkupSafe==3.0.4
@@ -69,6 +70,7 @@ dependencies:
       - nbformat==5.11.1
       - nest-asyncio2==1.7.4
       - netCDF4==1.7.5.1.post1
+      - numba==0.68.1
       - numpy==2.4.6
       - packaging==26.4
       - pandas==3.1.2

@@ -522,3 +522,102 @@ def test_real_full_order_filter_is_consistent_with_its_truth():
     lo, hi = stats.nees_bounds(n, n_runs, level=0.99)
     assert np.mean((nees > lo) & (nees < hi)) > 0.8
     assert np.nanmin(mc.min_eig) > -1e-9 and np.all(mc.asymmetry == 0)
+
+
+# ---------------------------------------------------------------------------
+# The compiled scalar update (numba) against the numpy products
+# ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def enrs48():
+    """48-ENRS (RRS range/range-rate and GPS pseudoranges with the 3e5-ft clock prior), 10 minutes."""
+    from enrs.study import config, problem
+
+    cfg = config.load_config("48-ENRS").with_overrides(runs=3, duration=600.0)
+    return cfg, prepare(problem.build_problem(cfg))
+
+
+def _traced_priors(prep, limit=400):
+    """(x, P, H, r, R) before each of the first ``limit`` scalar updates of a 3-run block, state order."""
+    from enrs.engine.simulate import simulate_block
+
+    out = []
+
+    def trace(info):
+        if len(out) < limit:
+            R = prep.problem.measurements[info["slot"]].R_filter
+            out.append((info["x_prior"], info["P_prior"], info["H"],
+                        np.asarray(info["z"]) - np.asarray(info["z_hat"]), R))
+            names.add(info["name"])
+
+    names: set = set()
+    simulate_block(prep, 7, range(3), trace=trace)
+    assert names == {s.meas.name for s in prep.problem.measurements}, names  # every kind is checked
+    return out
+
+
+def test_compiled_scalar_update_equals_the_numpy_update_on_real_priors(enrs48):
+    """400 real updates (every measurement kind, the clock's huge prior cut) both ways, to round-off."""
+    from enrs.engine import kalman
+
+    if kalman.compiled_kernel() is None:
+        pytest.fail("numba is a dependency: the compiled kernel must build here")
+    _, prep = enrs48
+    n = prep.n_f
+    perm = np.random.default_rng(3).permutation(n)  # an internal order, as the engine's plan uses
+    iperm = np.argsort(perm)
+    for x, P, H, r, R in _traced_priors(prep):
+        cols = np.flatnonzero(np.any(H != 0, axis=0))
+        Pi = np.ascontiguousarray(P[:, perm][:, :, perm])
+        res = []
+        for compiled in (False, True):
+            upd = kalman.ScalarUpdater(x.shape[0], n, P.dtype, compiled=compiled)
+            xc, Pc = x.copy(), Pi.copy()
+            s = upd.update(xc, Pc, iperm[cols], np.take(H, cols, axis=1), r.copy(), R,
+                           np.empty_like(Pc), iperm)
+            res.append((xc, Pc, s))
+        (xn, Pn, sn), (xk, Pk, sk) = res
+        scale = np.sqrt(np.einsum("bii->bi", Pi))  # round-off of P_ij is relative to sigma_i sigma_j
+        bound = 64 * np.finfo(float).eps * (scale[:, :, None] * scale[:, None, :])
+        assert np.all(np.abs(Pk - Pn) <= bound)  # (exactly equal where a variance is zero)
+        np.testing.assert_allclose(sk, sn, rtol=1e-13)
+        dx = np.abs(xk - xn)
+        assert np.all(dx <= 64 * np.finfo(float).eps * (np.abs(xn) + scale[:, iperm])), dx.max()
+
+
+def test_compiled_and_numpy_engines_give_the_same_monte_carlo_to_round_off(monkeypatch):
+    """A whole 3-run, 30-minute 46-CIRIS-1 Monte Carlo (RRS only, well conditioned) both ways.
+
+    With the 3e5-ft clock prior of the GPS configurations a one-ulp change of P0 already moves
+    early sigmas by 1e-5 (tests/test_reference_rows.py), so the tight whole-run check is made
+    where round-off stays round-off; the update itself is checked on 48-ENRS's priors above.
+    """
+    from enrs.engine import kalman
+    from enrs.study import config, problem
+
+    cfg = config.load_config("46-CIRIS-1").with_overrides(runs=3, duration=1800.0)
+    prep = prepare(problem.build_problem(cfg))
+    calls = []
+    compiled = kalman.ScalarUpdater._compiled
+    monkeypatch.setattr(kalman.ScalarUpdater, "_compiled",
+                        lambda self, *a: calls.append(1) or compiled(self, *a))
+    out = {}
+    for flag in (False, True):
+        monkeypatch.setattr(kalman, "USE_COMPILED", flag)
+        out[flag] = run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed)
+        assert bool(calls) == flag  # the path under test really ran (and only in its turn)
+    a, b = out[False], out[True]
+    np.testing.assert_allclose(b.sigma_filter, a.sigma_filter, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(b.q_sigma_filter, a.q_sigma_filter, rtol=1e-9, atol=0)
+    # estimation errors: round-off relative to the filter's own sigma
+    assert np.max(np.abs(b.error - a.error) / np.where(a.sigma_filter > 0, a.sigma_filter, 1.0)) < 1e-9
+    np.testing.assert_allclose(b.nees, a.nees, rtol=1e-8)
+
+
+def test_scalar_updater_refuses_a_missing_compiled_kernel(monkeypatch):
+    from enrs.engine import kalman
+
+    monkeypatch.setitem(kalman._KERNEL, "kernel", None)
+    monkeypatch.setitem(kalman._KERNEL, "error", "ImportError('numba')")
+    with pytest.raises(RuntimeError, match="compiled kernel is unavailable"):
+        kalman.ScalarUpdater(2, 4, np.float64, compiled=True)
+    assert kalman.ScalarUpdater(2, 4, np.float64).kernel is None  # the default falls back to numpy

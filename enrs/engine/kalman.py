@@ -12,6 +12,8 @@ back to one run at a time when the runs disagree.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 
@@ -401,10 +403,28 @@ class ScalarUpdater:
     step's updates (P_0 + sum of rank-2 factors, one pass over P per step) was tried: no faster
     at 25 runs of 48 states, and 100 times the round-off where a huge prior (the 3e5-ft clock
     bias sigma) is cut at the first epoch.
+
+    Parameters
+    ----------
+    B, n : int
+        Runs in the block and filter states.
+    dtype : numpy dtype
+        The filter's precision.
+    compiled : bool or None
+        Use the compiled kernel (:func:`compiled_kernel`, numba) rather than the numpy
+        products: the same formula per run, summed in the same order, equal to round-off
+        (a product's FMA use may differ). None: :data:`USE_COMPILED` (the compiled kernel
+        when numba imports).
     """
 
-    def __init__(self, B: int, n: int, dtype):
+    def __init__(self, B: int, n: int, dtype, compiled: bool | None = None):
         self.rows = np.empty((B, 3, n), dtype=dtype)  # u, k, u - k s: the rank-2 factors, row-major
+        want = USE_COMPILED if compiled is None else compiled
+        self.kernel = compiled_kernel() if want else None
+        if compiled and self.kernel is None:
+            raise RuntimeError(f"compiled=True but the compiled kernel is unavailable: {_KERNEL['error']}")
+        self.s = np.empty(B, dtype=dtype)
+        self.ident: dict[int, np.ndarray] = {}
 
     def update(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
                R: float, work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
@@ -412,6 +432,8 @@ class ScalarUpdater:
 
         With ``iperm``, P is in a permuted order (``cols`` its positions; see :func:`_joseph_cols`).
         """
+        if self.kernel is not None and P.flags.c_contiguous and x.flags.c_contiguous:
+            return self._compiled(x, P, cols, h, r, R, iperm)
         return _joseph_cols(x, P, cols, h, r, R, work, self.rows, iperm)
 
     def update_runs(self, x: np.ndarray, P: np.ndarray, groups, r: np.ndarray, R: float,
@@ -421,6 +443,90 @@ class ScalarUpdater:
         for sl, cols, h in groups:
             s[sl] = _joseph_cols(x[sl], P[sl], cols, h, r[sl], R, work[sl], self.rows[sl], iperm)
         return s
+
+    def _compiled(self, x, P, cols, h, r, R, iperm):
+        dt = P.dtype
+        B, n = x.shape[0], P.shape[1]
+        if iperm is None:
+            iperm = self.ident.get(n)
+            if iperm is None:
+                iperm = self.ident[n] = np.arange(n, dtype=np.intp)
+        s = self.s[:B]
+        self.kernel(x, P, np.asarray(cols, dtype=np.intp), np.ascontiguousarray(h, dtype=dt),
+                    np.ascontiguousarray(r, dtype=dt), dt.type(R), np.asarray(iperm, dtype=np.intp),
+                    self.rows, s)
+        return s.copy()
+
+
+#: Whether :class:`ScalarUpdater` uses the compiled kernel by default (``ENRS_COMPILED=0`` turns it off).
+USE_COMPILED = os.environ.get("ENRS_COMPILED", "1") != "0"
+_KERNEL: dict = {}
+
+
+def compiled_kernel():
+    """The numba kernel of :func:`_joseph_cols` (compiled on first use per dtype), or None.
+
+    Built with ``cache=True`` and fastmath off (IEEE arithmetic, no reassociation, so a run's
+    numbers are reproducible and independent of its batch). numba caches the machine code in
+    ``enrs/engine/__pycache__`` beside this file, or, when that is read-only, in its user-wide
+    cache directory (``NUMBA_CACHE_DIR`` overrides both); when no cache location is writable the
+    kernel is compiled in memory each process. Without numba, None (the numpy path).
+    """
+    if "kernel" in _KERNEL:
+        return _KERNEL["kernel"]
+    try:
+        import numba
+    except ImportError as exc:  # numba is a dependency, but the numpy path stays complete without it
+        _KERNEL.update(kernel=None, error=repr(exc))
+        return None
+    try:
+        jit = numba.njit(cache=True, fastmath=False, nogil=True)
+        kernel = jit(_joseph_kernel)
+    except RuntimeError:  # "no locator available": nowhere to write the cache
+        kernel = numba.njit(cache=False, fastmath=False, nogil=True)(_joseph_kernel)
+    _KERNEL.update(kernel=kernel, error=None)
+    return kernel
+
+
+def _joseph_kernel(x, P, cols, h, r, R, iperm, rows, s_out):  # pragma: no cover - compiled
+    """:func:`_joseph_cols` run by run, in loops (compiled by :func:`compiled_kernel`).
+
+    The sums run in the order of the numpy products (over ``cols`` for u and s, the two terms
+    of the rank-2 product in turn), each run on its own numbers only.
+    """
+    B = P.shape[0]
+    n = P.shape[1]
+    m = cols.shape[0]
+    for b in range(B):
+        u = rows[b, 0]
+        k = rows[b, 1]
+        w = rows[b, 2]
+        Pb = P[b]
+        for j in range(n):
+            u[j] = 0.0
+        for c in range(m):  # u = h^T P[cols, :] (= (P h)^T, P symmetric)
+            hc = h[b, c]
+            row = Pb[cols[c]]
+            for j in range(n):
+                u[j] += hc * row[j]
+        acc = u[cols[0]] * h[b, 0]
+        for c in range(1, m):
+            acc += u[cols[c]] * h[b, c]
+        s = acc + R
+        s_out[b] = s
+        for j in range(n):
+            k[j] = u[j] / s
+        rb = r[b]
+        for i in range(n):
+            x[b, i] += k[iperm[i]] * rb
+        for j in range(n):
+            w[j] = u[j] - k[j] * s
+        for i in range(n):  # P -= k u^T + (u - k s) k^T
+            ki = k[i]
+            wi = w[i]
+            row = Pb[i]
+            for j in range(n):
+                row[j] -= ki * u[j] + wi * k[j]
 
 
 def _joseph_cols(x, P, cols, h, r, R, work, rows, iperm=None):
