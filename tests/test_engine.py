@@ -621,3 +621,49 @@ def test_scalar_updater_refuses_a_missing_compiled_kernel(monkeypatch):
     with pytest.raises(RuntimeError, match="compiled kernel is unavailable"):
         kalman.ScalarUpdater(2, 4, np.float64, compiled=True)
     assert kalman.ScalarUpdater(2, 4, np.float64).kernel is None  # the default falls back to numpy
+
+
+# ---------------------------------------------------------------------------
+# The discretization disk cache, as the study layer switches it on
+# ---------------------------------------------------------------------------
+def test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest(tmp_path, monkeypatch):
+    from enrs.engine import discretize
+    from enrs.study import config, problem
+    from enrs.study.version import MODEL_VERSION
+
+    monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
+    monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    cfg = config.load_config("46-CIRIS-1").with_overrides(runs=2, duration=300.0)
+    discretize.clear_cache()
+    first = prepare(problem.build_problem(cfg))
+    assert discretize.disk_cache() == (tmp_path / "discretization", MODEL_VERSION)
+    files = sorted((tmp_path / "discretization").rglob("*.npy"))
+    assert files and not list((tmp_path / "discretization").rglob("*.tmp*"))  # written, atomically
+    discretize.clear_cache()  # a fresh process: the memory cache empty, the disk cache filled
+    again = prepare(problem.build_problem(cfg))
+    for a, b in zip(first.truth_disc + first.filt_disc, again.truth_disc + again.filt_disc, strict=True):
+        assert np.array_equal(a.phi, b.phi) and np.array_equal(a.q, b.q)
+    assert any(isinstance(b.phi, np.memmap) or isinstance(b.phi.base, np.memmap)
+               for b in again.truth_disc + again.filt_disc if b.varying)  # read back, not recomputed
+    # another code digest is another key: nothing is reused across code versions
+    key = (("model",), "fighter")
+    before = discretize._disk_key(key)
+    monkeypatch.setattr(problem, "MODEL_VERSION", "0" * 16)
+    monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
+    problem.disk_cache_on()
+    assert discretize._disk_key(key) != before
+
+
+def test_a_callers_disk_cache_choice_is_kept_and_off_turns_it_off(tmp_path, monkeypatch):
+    from enrs.engine import discretize
+    from enrs.study import problem
+
+    monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
+    discretize.set_disk_cache(None, None)  # the caller: off
+    monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    problem.disk_cache_on()
+    assert discretize.disk_cache() == (None, None)
+    monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
+    monkeypatch.setenv("ENRS_CACHE_DIR", "off")
+    problem.disk_cache_on()
+    assert discretize.disk_cache() == (None, None)

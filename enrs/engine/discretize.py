@@ -89,11 +89,11 @@ __all__ += ["van_loan_batch", "step_indices", "discretize_along", "clear_cache",
 #: ((Phi, Qd) of the 41-state INS over 2 h at 2 s is 97 MB, of the 93-state 500 MB).
 _CACHE: OrderedDict = OrderedDict()
 _CACHE_BYTES = 2_000_000_000
-_DISK: dict = {"dir": None, "salt": None}
+_DISK: dict = {"dir": None, "salt": None, "chosen": False}
 _TRAJ_DIGEST: dict = {}
 
 
-def set_disk_cache(directory, salt: str | None) -> None:
+def set_disk_cache(directory, salt: str | None, *, default: bool = False) -> None:
     """Keep discretizations on disk under ``directory``, keyed by ``salt`` and their inputs.
 
     ``salt`` must change whenever the code or data that computes a model's F and Qc changes
@@ -102,7 +102,14 @@ def set_disk_cache(directory, salt: str | None) -> None:
     themselves: the model's ``cache_key()``, the trajectory's arrays, the step, the hold and
     this module's source. ``directory=None`` turns the disk cache off (the default). Files are
     written atomically, read memory-mapped (read-only, shared by forked workers).
+
+    ``default=True`` sets it only if no call without it has chosen already: the study layer
+    switches the cache on that way (``enrs.study.problem.build_problem``), so a caller's own
+    choice (a benchmark's directory, or off) is never overridden.
     """
+    if default and _DISK["chosen"]:
+        return
+    _DISK["chosen"] = _DISK["chosen"] or not default
     _DISK["dir"] = None if directory is None else Path(directory)
     _DISK["salt"] = None if directory is None else str(salt)
 

@@ -27,12 +27,13 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from enrs.engine import MeasurementSlot, Problem, TunedModel
+from enrs.engine import MeasurementSlot, Problem, TunedModel, discretize
 from enrs.models import errormap
 from enrs.models.base import CompositeModel
 from enrs.models.measurements import build_measurement
-from enrs.scenario.build import build_scenario
+from enrs.scenario.build import build_scenario, cache_dir
 from enrs.study.config import _CHANNEL_KIND, MEASUREMENTS, MODEL_BLOCKS, BlockSpec, Config
+from enrs.study.version import MODEL_VERSION
 
 #: Filter Q of the bias states of reading ``nrs_bias_q = sec_5_2_1`` (sec. 5.2.1), ft^2/s.
 SEC_5_2_1_BIAS_Q = 1.0e-3
@@ -163,6 +164,19 @@ def _sv_events(sc) -> tuple:
     return tuple(out)
 
 
+def disk_cache_on() -> None:
+    """Keep discretizations on disk beside the scenario cache (``data/cache/discretization``).
+
+    Keyed by :data:`enrs.study.version.MODEL_VERSION` (the results store's code digest) and the
+    inputs (:func:`enrs.engine.discretize.set_disk_cache`); ``ENRS_CACHE_DIR`` moves it with the
+    scenario cache, ``ENRS_CACHE_DIR=off`` turns both off. A caller that chose already (its own
+    ``set_disk_cache``) keeps its choice.
+    """
+    root = cache_dir()
+    discretize.set_disk_cache(None if root is None else root.parent / "discretization", MODEL_VERSION,
+                              default=True)
+
+
 def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     """Resolve ``cfg`` into an :class:`enrs.engine.problem.Problem`.
 
@@ -175,7 +189,13 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
         definiteness (:func:`enrs.engine.montecarlo.filter_health`).
     scenario : Scenario, optional
         Use this scenario instead of building the one of ``cfg.profile``.
+
+    Notes
+    -----
+    Switches the discretization disk cache on (:func:`disk_cache_on`) for the preparation
+    that follows.
     """
+    disk_cache_on()
     scale = float(cfg.clock_variance_scale)
     truth_blocks = []
     for spec in cfg.truth:
