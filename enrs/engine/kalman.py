@@ -488,6 +488,20 @@ def compiled_kernel():
     return kernel
 
 
+def warm_compiled(dtype) -> None:
+    """Compile (or load from numba's cache) the kernel for ``dtype`` now, if it is in use.
+
+    Called before forking workers, so that they inherit the machine code instead of each
+    loading or compiling it.
+    """
+    if not USE_COMPILED or compiled_kernel() is None:
+        return
+    dt = np.dtype(dtype)
+    P = np.eye(2, dtype=dt)[None].copy()
+    ScalarUpdater(1, 2, dt, compiled=True).update(np.zeros((1, 2), dt), P, np.array([0]), np.ones((1, 1), dt),
+                                                  np.ones(1, dt), 1.0, np.empty_like(P))
+
+
 def _joseph_kernel(x, P, cols, h, r, R, iperm, rows, s_out):  # pragma: no cover - compiled
     """:func:`_joseph_cols` run by run, in loops (compiled by :func:`compiled_kernel`).
 

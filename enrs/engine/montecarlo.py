@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from enrs.engine.kalman import warm_compiled
 from enrs.engine.prepare import Prepared, prepare
 from enrs.engine.problem import Problem
 from enrs.engine.simulate import simulate_block
@@ -282,6 +283,7 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
         for lo, block in zip(starts, blocks, strict=False):
             store(int(lo), simulate_block(prep, seed, block, progress=tick))
     else:
+        warm_compiled(prep.fdtype)  # the workers inherit the compiled update
         ctx = mp.get_context("fork")
         counter = ctx.Value("q", 0)
         _SHARED["prep"] = prep
