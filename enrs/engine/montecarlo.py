@@ -183,9 +183,11 @@ def filter_health(arrays: dict, times: np.ndarray, precision: str = "float64",
 
 _SHARED: dict[str, Any] = {}
 
-#: A block's covariance stack and its scratch copy should stay in a core's L2 cache (2 MB here):
-#: every scalar update sweeps them. Larger batches only amortize Python overhead further.
-_BLOCK_BYTES = 1_000_000
+#: A block's covariance stack (with its scratch copy: 16 n^2 bytes a run) should stay near a
+#: core's L2 cache (2 MB here): every scalar update sweeps it. With the compiled update (which
+#: needs no scratch) 2.4 MB pays: 48-ENRS at 64 runs a block 13 % faster per run than at 27;
+#: 128-NRS is as fast at 8 or 16 runs and 4 times slower at 32 (P 4 MB), measured at load 4-6.
+_BLOCK_BYTES = 2_400_000
 _BLOCK_RUNS = (8, 64)
 
 
