@@ -13,7 +13,7 @@ import os
 import shutil
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +29,21 @@ EXECUTED = "executed"
 #: Per-notebook limit when the book tests execute notebooks (each must run in < 60 s).
 NOTEBOOK_TIMEOUT_S = int(os.environ.get("ENRS_NOTEBOOK_TIMEOUT_S", "600"))
 BOOK_BUILD_TIMEOUT_S = 1800
+#: Seconds each notebook took at its small defaults (a test build on the 2-core machine,
+#: 2026-12-15, load about 8), to start the long ones first: two at a time in name order left one
+#: slot idle for about 20 s at the end. A notebook missing here counts 10 s; the order changes
+#: no output.
+EXPECTED_S = {
+    "07_beyond": 76, "sweep_summary": 49, "appendix_c_ins_comparison": 36, "05b_sensitivities": 34,
+    "05a_precision": 25, "05_results": 21, "appendix_d_128nrs": 18, "appendix_e_97nrs": 18,
+    "appendix_f_69nrs": 18, "appendix_g_89enrs": 17, "appendix_j_46ciris": 17, "appendix_i_22dgps": 17,
+    "experiment": 15, "03b_ins_model": 15, "appendix_h_48enrsp": 15, "appendix_k_48enrs": 13,
+    "04_enrs": 10, "03a_scenario": 8, "03_nrs": 7, "03c_aiding_models": 6, "06_conclusions": 6,
+    "appendix_b_dynamics": 6, "appendix_a_states": 5, "01_introduction": 5, "02_ekf": 4,
+}
+#: Runs the whole thesis program into the results store; the notebooks that read the program
+#: (they call ``thesis_program``) start only after it, so they load its results, never recompute them.
+PROGRAM_NOTEBOOK = "05_results"
 
 
 @dataclass(frozen=True)
@@ -110,6 +125,34 @@ def _execute(notebook: Path, out_dir: Path) -> tuple[str, str | None]:
     return notebook.stem, None
 
 
+def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple[str, str | None]]:
+    """Execute ``notebooks`` ``slots`` at a time, longest first (:data:`EXPECTED_S`).
+
+    The program notebook goes first; a notebook that reads the program waits until it has
+    finished (failed or not: it then computes what it needs itself, and fails on its own).
+    """
+    order = sorted(notebooks, key=lambda nb: (nb.stem != PROGRAM_NOTEBOOK, -EXPECTED_S.get(nb.stem, 10),
+                                              nb.name))
+    waits = {nb for nb in order if nb.stem != PROGRAM_NOTEBOOK and "thesis_program" in nb.read_text()}
+    program_done = not any(nb.stem == PROGRAM_NOTEBOOK for nb in order)
+    results: list[tuple[str, str | None]] = []
+    with ThreadPoolExecutor(max_workers=slots) as pool:
+        running: dict = {}
+        while order or running:
+            while order and len(running) < slots:
+                nb = next((n for n in order if program_done or n not in waits), None)
+                if nb is None:
+                    break
+                order.remove(nb)
+                running[pool.submit(_execute, nb, out_dir)] = nb
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                nb = running.pop(fut)
+                results.append(fut.result())
+                program_done = program_done or nb.stem == PROGRAM_NOTEBOOK
+    return sorted(results)
+
+
 @pytest.fixture(scope="session")
 def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
     """Execute all notebooks (small defaults) and build the book strictly into a temp dir."""
@@ -121,9 +164,7 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
     shutil.copytree(NOTES_SRC, work / "docs" / "notes")
     out_dir = root / EXECUTED
     out_dir.mkdir()
-    notebooks = sorted(NOTEBOOK_SRC.glob("*.ipynb"))
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(lambda nb: _execute(nb, out_dir), notebooks))
+    results = _execute_all(sorted(NOTEBOOK_SRC.glob("*.ipynb")), out_dir, slots=2)
     failures = {stem: err for stem, err in results if err is not None}
     cmd = [_bin("jupyter-book"), "build", "-W", "-n", "--keep-going", str(root)]
     proc = subprocess.run(
