@@ -70,6 +70,8 @@ def _subprocess(phase: str, cache_dir: Path | None, *extra: str) -> dict:
     """Run one phase of this script in a fresh interpreter; its last stdout line is JSON."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env["ENRS_CACHE_DIR"] = str(cache_dir) if cache_dir is not None else "off"
+    if cache_dir is not None:  # numba's machine code is a cache too: cold compiles it, warm loads it
+        env["NUMBA_CACHE_DIR"] = str(cache_dir / "numba")
     cmd = [sys.executable, str(Path(__file__).resolve()), "--phase", phase, *extra]
     t = time.perf_counter()
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
@@ -100,11 +102,12 @@ def phase_program(runs: int | None, duration: float | None, workers: int) -> dic
     _configure_caches()
     from enrs import engine
     from enrs.engine import stats
+    from enrs.report.program import THESIS_FILTERS
     from enrs.scenario.build import build_scenario
     from enrs.study import config, inscompare, problem, results
 
     rows = []
-    for name in config.list_configs():
+    for name in THESIS_FILTERS:  # the twelve of the thesis (configs/ also holds variants)
         cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
         t0 = time.perf_counter()
         sc = build_scenario(cfg.profile)

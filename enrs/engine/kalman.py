@@ -419,12 +419,25 @@ class ScalarUpdater:
 
     def __init__(self, B: int, n: int, dtype, compiled: bool | None = None):
         self.rows = np.empty((B, 3, n), dtype=dtype)  # u, k, u - k s: the rank-2 factors, row-major
-        want = USE_COMPILED if compiled is None else compiled
-        self.kernel = compiled_kernel() if want else None
-        if compiled and self.kernel is None:
-            raise RuntimeError(f"compiled=True but the compiled kernel is unavailable: {_KERNEL['error']}")
+        self.want = USE_COMPILED if compiled is None else bool(compiled)
+        self.strict = compiled is True  # asked for explicitly: no silent fallback to numpy
+        self._kernel = None  # numba is imported at the first update, not for a problem without any
+        if self.strict:
+            self.kernel  # noqa: B018 - fail now, not at the first update
         self.s = np.empty(B, dtype=dtype)
         self.ident: dict[int, np.ndarray] = {}
+
+    @property
+    def kernel(self):
+        """The compiled kernel when in use (None: the numpy products)."""
+        if self.want and self._kernel is None:
+            self._kernel = compiled_kernel()
+            if self._kernel is None:
+                if self.strict:
+                    raise RuntimeError("compiled=True but the compiled kernel is unavailable: "
+                                       f"{_KERNEL['error']}")
+                self.want = False  # the default without numba: the numpy path
+        return self._kernel
 
     def update(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
                R: float, work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:

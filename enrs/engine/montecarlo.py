@@ -285,7 +285,8 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
         for lo, block in zip(starts, blocks, strict=False):
             store(int(lo), simulate_block(prep, seed, block, progress=tick))
     else:
-        warm_compiled(prep.fdtype)  # the workers inherit the compiled update
+        if prep.n_updates:
+            warm_compiled(prep.fdtype)  # the workers inherit the compiled update
         ctx = mp.get_context("fork")
         counter = ctx.Value("q", 0)
         _SHARED["prep"] = prep
