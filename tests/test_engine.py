@@ -633,10 +633,11 @@ def test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest(tmp_
 
     monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
     monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(problem, "_PRUNED", set())
     cfg = config.load_config("46-CIRIS-1").with_overrides(runs=2, duration=300.0)
     discretize.clear_cache()
     first = prepare(problem.build_problem(cfg))
-    assert discretize.disk_cache() == (tmp_path / "discretization", MODEL_VERSION)
+    assert discretize.disk_cache() == (tmp_path / "discretization" / MODEL_VERSION, MODEL_VERSION)
     files = sorted((tmp_path / "discretization").rglob("*.npy"))
     assert files and not list((tmp_path / "discretization").rglob("*.tmp*"))  # written, atomically
     discretize.clear_cache()  # a fresh process: the memory cache empty, the disk cache filled
@@ -652,6 +653,26 @@ def test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest(tmp_
     monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
     problem.disk_cache_on()
     assert discretize._disk_key(key) != before
+
+
+def test_other_code_versions_discretizations_are_pruned_once_stale(tmp_path, monkeypatch):
+    import os
+    import time
+
+    from enrs.engine import discretize
+    from enrs.study import problem
+    from enrs.study.version import MODEL_VERSION
+
+    base = tmp_path / "discretization"
+    for name, age in (("0" * 16, 2 * problem.STALE_VERSION_S), ("1" * 16, 10.0), (MODEL_VERSION, 1e6)):
+        (base / name / "k").mkdir(parents=True)
+        (base / name / "k" / "disc.phi.npy").write_bytes(b"x")
+        os.utime(base / name, (time.time() - age,) * 2)
+    monkeypatch.setattr(discretize, "_DISK", {"dir": None, "salt": None, "chosen": False})
+    monkeypatch.setattr(problem, "_PRUNED", set())
+    monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    problem.disk_cache_on()
+    assert sorted(p.name for p in base.iterdir()) == sorted(["1" * 16, MODEL_VERSION])  # stale one gone
 
 
 def test_a_callers_disk_cache_choice_is_kept_and_off_turns_it_off(tmp_path, monkeypatch):

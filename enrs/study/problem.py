@@ -24,7 +24,10 @@ from __future__ import annotations
 
 import importlib
 import re
+import shutil
+import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from enrs.engine import MeasurementSlot, Problem, TunedModel, discretize
@@ -164,17 +167,44 @@ def _sv_events(sc) -> tuple:
     return tuple(out)
 
 
+#: Another code version's discretizations are deleted once none was written for this long (s).
+STALE_VERSION_S = 3600.0
+_PRUNED: set = set()
+
+
 def disk_cache_on() -> None:
     """Keep discretizations on disk beside the scenario cache (``data/cache/discretization``).
 
-    Keyed by :data:`enrs.study.version.MODEL_VERSION` (the results store's code digest) and the
-    inputs (:func:`enrs.engine.discretize.set_disk_cache`); ``ENRS_CACHE_DIR`` moves it with the
-    scenario cache, ``ENRS_CACHE_DIR=off`` turns both off. A caller that chose already (its own
-    ``set_disk_cache``) keeps its choice.
+    Keyed by :data:`enrs.study.version.MODEL_VERSION` (the results store's code digest), in a
+    folder of that version, and by the inputs (:func:`enrs.engine.discretize.set_disk_cache`);
+    ``ENRS_CACHE_DIR`` moves it with the scenario cache, ``ENRS_CACHE_DIR=off`` turns both off.
+    A caller that chose already (its own ``set_disk_cache``) keeps its choice. Once per process,
+    other versions' folders unwritten for :data:`STALE_VERSION_S` are deleted: every edit of the
+    code makes a new version, and a thesis-size book's discretizations take gigabytes.
     """
     root = cache_dir()
-    discretize.set_disk_cache(None if root is None else root.parent / "discretization", MODEL_VERSION,
-                              default=True)
+    base = None if root is None else root.parent / "discretization"
+    here = None if base is None else base / MODEL_VERSION
+    discretize.set_disk_cache(here, MODEL_VERSION, default=True)
+    if here is not None and discretize.disk_cache()[0] == here and base not in _PRUNED:
+        _PRUNED.add(base)
+        _prune_versions(base, MODEL_VERSION, STALE_VERSION_S)
+
+
+def _prune_versions(base: Path, keep: str, age_s: float) -> None:
+    """Delete the folders of ``base`` other than ``keep`` not modified for ``age_s`` seconds.
+
+    A process of an old version still reading one finds its files gone and recomputes them.
+    """
+    if not base.is_dir():
+        return
+    now = time.time()
+    for d in base.iterdir():
+        try:
+            if d.is_dir() and d.name != keep and now - d.stat().st_mtime > age_s:
+                shutil.rmtree(d, ignore_errors=True)
+        except OSError:  # raced with another process's pruning, or read-only: nothing to do
+            pass
 
 
 def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
