@@ -30,16 +30,16 @@ EXECUTED = "executed"
 NOTEBOOK_TIMEOUT_S = int(os.environ.get("ENRS_NOTEBOOK_TIMEOUT_S", "600"))
 BOOK_BUILD_TIMEOUT_S = 1800
 #: Seconds each notebook took at its small defaults (a test build on the 2-core machine,
-#: 2026-12-15, load about 8), to start the long ones first: two at a time in name order left one
+#: 2026-12-15, load 1-3), to start the long ones first: two at a time in name order left one
 #: slot idle for about 20 s at the end. A notebook missing here counts 10 s; the order changes
 #: no output.
 EXPECTED_S = {
-    "07_beyond": 76, "sweep_summary": 49, "appendix_c_ins_comparison": 36, "05b_sensitivities": 34,
-    "05a_precision": 25, "05_results": 21, "appendix_d_128nrs": 18, "appendix_e_97nrs": 18,
-    "appendix_f_69nrs": 18, "appendix_g_89enrs": 17, "appendix_j_46ciris": 17, "appendix_i_22dgps": 17,
-    "experiment": 15, "03b_ins_model": 15, "appendix_h_48enrsp": 15, "appendix_k_48enrs": 13,
-    "04_enrs": 10, "03a_scenario": 8, "03_nrs": 7, "03c_aiding_models": 6, "06_conclusions": 6,
-    "appendix_b_dynamics": 6, "appendix_a_states": 5, "01_introduction": 5, "02_ekf": 4,
+    "07_beyond": 72, "05b_sensitivities": 70, "05_results": 26, "sweep_summary": 22, "05a_precision": 18,
+    "appendix_c_ins_comparison": 17, "appendix_d_128nrs": 16, "appendix_k_48enrs": 15, "appendix_e_97nrs": 15,
+    "03b_ins_model": 13, "appendix_h_48enrsp": 12, "appendix_j_46ciris": 11, "appendix_f_69nrs": 11,
+    "03a_scenario": 11, "appendix_i_22dgps": 10, "appendix_g_89enrs": 9, "experiment": 8,
+    "03c_aiding_models": 8, "03_nrs": 8, "06_conclusions": 6, "04_enrs": 6, "02_ekf": 6,
+    "01_introduction": 6, "appendix_b_dynamics": 4, "appendix_a_states": 4,
 }
 #: Runs the whole thesis program into the results store; the notebooks that read the program
 #: (they call ``thesis_program``) start only after it, so they load its results, never recompute them.
