@@ -72,6 +72,15 @@ $(SWEEP_STAMP): $(SWEEPS) notebooks/experiment.ipynb $(MODEL_INPUTS) $(STAMP)
 
 $(EXEC_DIR)/sweep_summary.ipynb: $(SWEEP_STAMP)
 
+# Readers of stored results wait for the notebook that computes them, so that under `make -j2`
+# they load its files instead of computing the same Monte Carlo and covariance runs a second time
+# (order-only: a reader is not re-executed because its writer was).
+PROGRAM_READERS := $(filter $(EXEC_DIR)/appendix_%.ipynb,$(EXECUTED)) \
+                   $(EXEC_DIR)/05c_error_budget.ipynb $(EXEC_DIR)/06_conclusions.ipynb
+$(filter-out $(EXEC_DIR)/appendix_a_states.ipynb $(EXEC_DIR)/appendix_b_dynamics.ipynb \
+   $(EXEC_DIR)/appendix_c_ins_comparison.ipynb,$(PROGRAM_READERS)): | $(EXEC_DIR)/05_results.ipynb
+$(EXEC_DIR)/06_conclusions.ipynb: | $(EXEC_DIR)/08_anomaly.ipynb
+
 notebooks: $(EXECUTED)
 
 # ---- book ------------------------------------------------------------------------------------

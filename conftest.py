@@ -40,10 +40,12 @@ EXPECTED_S = {
     "03a_scenario": 11, "appendix_i_22dgps": 10, "appendix_g_89enrs": 9, "experiment": 8,
     "03c_aiding_models": 8, "03_nrs": 8, "06_conclusions": 6, "04_enrs": 6, "02_ekf": 6,
     "01_introduction": 6, "appendix_b_dynamics": 4, "appendix_a_states": 4,
+    "08_anomaly": 50, "05c_error_budget": 10,  # added by hand, not yet measured
 }
-#: Runs the whole thesis program into the results store; the notebooks that read the program
-#: (they call ``thesis_program``) start only after it, so they load its results, never recompute them.
-PROGRAM_NOTEBOOK = "05_results"
+#: Notebooks that fill the results store, with the call that marks a reader of what they store:
+#: the thesis program (05_results) and the velocity-aiding study (08_anomaly). A reader starts
+#: only after its writers, so it loads their results and never computes them a second time.
+WRITERS = {"05_results": "thesis_program", "08_anomaly": "run_study"}
 
 
 @dataclass(frozen=True)
@@ -130,19 +132,20 @@ def _execute(notebook: Path, out_dir: Path) -> tuple[str, str | None]:
 def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple[str, str | None]]:
     """Execute ``notebooks`` ``slots`` at a time, longest first (:data:`EXPECTED_S`).
 
-    The program notebook goes first; a notebook that reads the program waits until it has
-    finished (failed or not: it then computes what it needs itself, and fails on its own).
+    The writers (:data:`WRITERS`) go first; a notebook that reads what a writer stores waits until
+    it has finished (failed or not: it then computes what it needs itself, and fails on its own).
     """
-    order = sorted(notebooks, key=lambda nb: (nb.stem != PROGRAM_NOTEBOOK, -EXPECTED_S.get(nb.stem, 10),
-                                              nb.name))
-    waits = {nb for nb in order if nb.stem != PROGRAM_NOTEBOOK and "thesis_program" in nb.read_text()}
-    program_done = not any(nb.stem == PROGRAM_NOTEBOOK for nb in order)
+    order = sorted(notebooks, key=lambda nb: (nb.stem not in WRITERS, -EXPECTED_S.get(nb.stem, 10), nb.name))
+    present = {nb.stem for nb in order}
+    waits = {nb: {w for w, marker in WRITERS.items()
+                  if w in present and w != nb.stem and marker in nb.read_text()} for nb in order}
+    finished: set[str] = set()
     results: list[tuple[str, str | None]] = []
     with ThreadPoolExecutor(max_workers=slots) as pool:
         running: dict = {}
         while order or running:
             while order and len(running) < slots:
-                nb = next((n for n in order if program_done or n not in waits), None)
+                nb = next((n for n in order if waits[n] <= finished), None)
                 if nb is None:
                     break
                 order.remove(nb)
@@ -151,7 +154,7 @@ def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple
             for fut in done:
                 nb = running.pop(fut)
                 results.append(fut.result())
-                program_done = program_done or nb.stem == PROGRAM_NOTEBOOK
+                finished.add(nb.stem)
     return sorted(results)
 
 
