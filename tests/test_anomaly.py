@@ -353,6 +353,12 @@ def test_report_texts_follow_the_result(small_study):
     verdict2, text2 = R.c14_verdict(replace(small_study, pattern=pat))
     assert verdict2 == "explained" and A.HYPOTHESES["a_shared_noise"].title in text2
     assert {verdict, verdict2} <= set(VERDICTS)
+    f = R.finding_text(small_study)
+    base = small_study.pattern.loc["baseline", "ENRS_position"]
+    assert f.startswith("**The velocity-aiding anomaly does not follow")
+    assert f"{base:.2f}" in f and R.CHAPTER in f
+    explained = R.finding_text(replace(small_study, pattern=pat))
+    assert explained.startswith("**The velocity-aiding anomaly, explained.**")
     rec = R.recommendation_621(small_study)
     assert rec.startswith("**6.2.1") and R.CHAPTER in rec and "delayed-state" in rec
     t = R.pattern_display(small_study)

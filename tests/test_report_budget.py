@@ -250,6 +250,9 @@ def test_far_entries_are_the_double_dagger_entries_with_their_largest_source(sma
     f = report.budget.far_entries(cov, 1.2)
     assert len(f) > 0  # the 300-s runs are far from the thesis' 2-hour values
     text = report.budget.far_summary(cov, 1.2)
+    finding = report.budget.finding_text(cov, 1.2)
+    assert finding.startswith("**Where our numbers are far")
+    assert text in finding and "05c_error_budget" in finding
     assert text.startswith(f"{len(f)} of the 18 thesis values are more than 1.2 times")
     top = f["source"].value_counts().index[0]
     assert f"is {report.source_label(top)} in {f['source'].value_counts().iloc[0]}" in text
@@ -305,3 +308,13 @@ def test_a_study_can_explain_a_failing_table_claim_and_nothing_else():
     why = t["Why not reproduced (error budget)"]
     assert str(why[failing]) == "see {doc}`the study </executed/08_anomaly>`"  # MyST kept, not escaped
     assert "explained" in str(t.loc[failing, "Verdict"])
+
+
+def test_inline_html_renders_bold_and_doc_links_and_escapes_the_rest():
+    from enrs.report.display import inline_html
+
+    h = inline_html("**Found.** 3 < 4 & {doc}`Error budgets </executed/05c_error_budget>`; {doc}`x <y>`")
+    assert h == ('<b>Found.</b> 3 &lt; 4 &amp; <a href="executed/05c_error_budget.html">Error budgets</a>; '
+                 '<a href="y.html">x</a>')
+    assert inline_html("a {doc}`t </p>`", root="../") == 'a <a href="../p.html">t</a>'
+    assert inline_html("<script>") == "&lt;script&gt;"

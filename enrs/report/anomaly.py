@@ -29,6 +29,7 @@ __all__ = [
 CHAPTER = "executed/08_anomaly"
 
 _FAMILY = {"DGPS": "22-DGPS-1 / -P", "CIRIS": "46-CIRIS-1 / -P", "ENRS": "48-ENRS / -P"}
+_AIDED = {"DGPS": "22-DGPS-1", "CIRIS": "46-CIRIS-1", "ENRS": "48-ENRS"}
 _QTY = {"latitude": "Latitude", "longitude": "Longitude", "altitude": "Altitude",
         "east_velocity": "East vel.", "north_velocity": "North vel.", "up_velocity": "Up vel."}
 
@@ -163,6 +164,29 @@ def c14_verdict(result: A.AnomalyResult) -> tuple[str, str]:
         f"(48-ENRS about 30 % worse, 22-DGPS-1 slightly worse, 46-CIRIS-1 about equal)." + near_txt
         + f" With the delta-range modelled as a delayed-state measurement, velocity aiding helps 48-ENRS: "
         f"{pos_fix:.2f} of the position error and {vel_fix:.2f} of the velocity error of 48-ENRS-P.")
+
+
+def finding_text(result: A.AnomalyResult) -> str:
+    """The book's opening finding on the anomaly (MyST, one paragraph, computed, linking the chapter)."""
+    p = result.pattern
+    base, thesis = p.loc["baseline"], p.loc["thesis"]
+    n = len(p.index) - 2
+    pos_fix = _family_ratio(result, "baseline", "ENRS", "delayed state", ("latitude", "longitude"))
+    helps = result.fix_helps("baseline")
+    fams = [f for f, ok in helps.items() if ok]
+    found = result.reproducing
+    if found:
+        head = ("**The velocity-aiding anomaly, explained.** "
+                + "; ".join(A.HYPOTHESES[h].title for h in found) + " reproduces the thesis' pattern")
+    else:
+        head = ("**The velocity-aiding anomaly does not follow from the thesis' models.** None of the "
+                f"{n} mechanisms tested reproduces its pattern")
+    fix = (f"modelled as a delayed-state measurement, velocity aiding helps or is neutral in every "
+           f"position and velocity quantity of {' and '.join(_AIDED[f] for f in fams)}"
+           if fams else "the delayed-state model does not remove the degradation")
+    return (f"{head}: implemented as printed, velocity aiding multiplies the 48-state ENRS horizontal "
+            f"position error by {base['ENRS_position']:.2f} (the thesis: {thesis['ENRS_position']:.2f}); "
+            f"{fix} (48-ENRS position {pos_fix:.2f}; {chapter_link()}).")
 
 
 def recommendation_621(result: A.AnomalyResult) -> str:

@@ -18,6 +18,7 @@ from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, QUANTITY_NAMES
 
 __all__ = [
     "thesis_covariance",
+    "finding_text",
     "exact_table",
     "source_label",
     "budget_fractions",
@@ -398,6 +399,13 @@ def far_entries_display(results: dict, factor: float | None = None) -> pd.DataFr
                                                                        strict=True)],
     }, index=pd.Index(f["filter"].to_numpy(), name="Filter"))
     return out
+
+
+def finding_text(results: dict, factor: float | None = None) -> str:
+    """The book's opening finding on the error budgets (MyST, one paragraph, computed, linking the page)."""
+    return ("**Where our numbers are far from the thesis', the error budget names the cause.** "
+            + far_summary(results, factor)
+            + " ({doc}`Error budgets </executed/05c_error_budget>`).")
 
 
 def far_summary(results: dict, factor: float | None = None) -> str:

@@ -317,6 +317,24 @@ def glue_html(key: str, html: str) -> None:
     glue(key, HTML(html), display=False)
 
 
+def inline_html(text: str, root: str = "") -> str:
+    """One paragraph of simple MyST (``**bold**``, ``{doc}`text </path>```) as HTML, for a page
+    that pastes it (the root page pastes HTML; links relative to ``root``). Anything else is
+    escaped and shown as written."""
+    import html
+    import re
+
+    out = html.escape(text, quote=False)
+    out = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", out)
+    return re.sub(r"\{doc\}`([^`<]+?)\s*&lt;/?([^`>]+?)&gt;`",
+                  lambda m: f'<a href="{root}{m.group(2)}.html">{m.group(1).strip()}</a>', out)
+
+
+def glue_finding(key: str, text: str) -> None:
+    """Glue a finding (simple MyST, :func:`inline_html`) as an HTML paragraph for the root page."""
+    glue_html(key, f"<p>{inline_html(text)}</p>")
+
+
 def show_markdown(text: str) -> None:
     """Display MyST text (the book renders notebook Markdown outputs as MyST)."""
     from IPython.display import Markdown, display
