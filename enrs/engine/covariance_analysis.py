@@ -316,6 +316,19 @@ class _Update:
     b: float  # residual at the nominal (h_t(0) - h_f(0))
 
 
+@dataclass
+class _Batch:
+    """The scalar updates of one step together: ``a_i`` as the columns of A on the joint support ``nz``."""
+
+    nz: np.ndarray  # union of the updates' joint supports
+    A: np.ndarray  # (len(nz), m): a_i on nz
+    a_e: np.ndarray  # rows of A on the filter errors e ...
+    e_idx: np.ndarray  # ... and their filter-state indices
+    b: np.ndarray  # (m,) residuals at the nominal
+    R_t: np.ndarray  # (m,) truth measurement noise variances
+    source: np.ndarray  # (m,) the (compressed) source of each R_t
+
+
 class _Analysis:
     """The joint system of one Prepared problem (and optionally a source partition).
 
@@ -364,6 +377,20 @@ class _Analysis:
         self._build_noise()
         self._build_resets()
         self._compress()
+        self.batches = {j: self._batch(lst) for j, lst in self.updates.items()}
+
+    def _batch(self, ups: list[_Update]) -> _Batch:
+        """The updates of one step as one block (joint support, a's as columns, b, R_t, sources)."""
+        nz = np.unique(np.concatenate([up.nz for up in ups]))
+        A = np.zeros((len(nz), len(ups)))
+        for i, up in enumerate(ups):
+            A[np.searchsorted(nz, up.nz), i] = up.a
+        ein = (nz >= self.e_sl.start) & (nz < self.e_sl.stop)
+        slots = self.prep.problem.measurements
+        Rt = np.array([float(slots[up.slot].R_truth) for up in ups])
+        return _Batch(nz, A, np.flatnonzero(ein), nz[ein] - self.n_x,
+                      np.array([up.b for up in ups], float), Rt,
+                      np.array([self.r_of[up.slot] for up in ups], int))
 
     # --- linearization at the nominal --------------------------------------
     def _linearize(self) -> dict:
@@ -1070,7 +1097,7 @@ class _Jacobian:
 
 def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
                             progress: Callable[[int], None] | None = None,
-                            reduce: bool = True) -> CovarianceResult:
+                            reduce: bool = True, batched: bool = True) -> CovarianceResult:
     """Covariance analysis of ``problem``: exact sigma_true, sigma_filter and mean at every stored time.
 
     Parameters
@@ -1088,16 +1115,65 @@ def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Sourc
         Carry only the truth states the estimation errors depend on, and each delayed state only
         over the states its measurement's previous epoch reads (the same numbers, faster).
         False carries all of them (for tests).
+    batched : bool
+        Apply the scalar updates of each step to the joint covariance as one low-rank update
+        (:func:`_epoch_update`; the same numbers to round-off, faster). False applies them one
+        at a time (the reference form, for tests).
 
     Returns
     -------
     CovarianceResult
     """
     with blas_threads(1):
-        return _run(problem, sources, progress, reduce)
+        return _run(problem, sources, progress, reduce, batched)
 
 
-def _run(problem, sources, progress, reduce) -> CovarianceResult:
+def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, bt: _Batch,
+                  R_f: list) -> tuple:
+    """All m scalar updates of one step at once: C (in place), the mean and the filter's P.
+
+    The filter's own Joseph updates stay sequential (they give the gains k_i). With
+    ``K_i = [0; k_i; 0]``, update i maps ``y <- y + K_i (b_i + a_i^T y + v_i)``; in sequence
+    ``y+ = y + F (A^T y + b + v)``, ``F = K G``, ``G = (I - L)^-1`` with the strictly lower
+    ``L_il = a_i^T K_l`` (l < i): the residual of update i sees the corrections of the earlier
+    ones. Hence ``C+ = C + F U^T + U F^T + F (A^T U + R_t) F^T``, ``U = C A``, applied as the
+    symmetric rank-2m update ``C + F V^T + V F^T``, ``V = U + F M / 2`` -- the sequential
+    rank-2 updates' numbers to round-off, with one product per step instead of four passes
+    over the stack per update.
+    """
+    e_sl = an.e_sl
+    m = len(ups)
+    kk = np.empty((an.n_f, m))
+    for i, up in enumerate(ups):  # eqs. 2.14-2.16, as enrs.engine.kalman
+        u_f = P[:, up.hz] @ up.h
+        s_f = float(u_f[up.hz] @ up.h) + R_f[up.slot]
+        k = u_f / s_f
+        P += np.stack([-k, k * s_f - u_f], axis=1) @ np.stack([u_f, k])
+        kk[:, i] = k
+    if m > 1:
+        L = np.tril(bt.A[bt.a_e].T @ kk[bt.e_idx], -1)  # L[i, l] = a_i^T K_l
+        G = np.eye(m)
+        for i in range(1, m):  # unit lower triangular inverse by forward substitution
+            G[i, :i] = L[i, :i] @ G[:i, :i]
+        F = kk @ G
+    else:
+        F = kk
+    U = np.matmul(C[:, :, bt.nz], bt.A)  # (S, n, m)
+    M = np.matmul(bt.A.T, U[:, bt.nz, :])  # (S, m, m): A^T C A
+    ii = np.arange(m)
+    M[bt.source, ii, ii] += bt.R_t  # each R_t only in its own source
+    V = U
+    V[:, e_sl, :] += 0.5 * np.matmul(F, M)
+    C[:, e_sl, :] += np.matmul(F, np.swapaxes(V, 1, 2))
+    C[:, :, e_sl] += np.matmul(V, F.T)
+    if mean is None and np.any(bt.b != 0.0):
+        mean = np.zeros(an.n)
+    if mean is not None:
+        mean[e_sl] += F @ (bt.b + bt.A.T @ mean[bt.nz])
+    return P, mean
+
+
+def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem)
     t_prep = _time.perf_counter() - t_start
@@ -1153,7 +1229,11 @@ def _run(problem, sources, progress, reduce) -> CovarianceResult:
         P = an.propagate_filter(P, j - 1)
         for rm in an.resets.get(j, ()):
             C, mean, P = an.reset(C, mean, P, rm)
-        for up in an.updates.get(j, ()):
+        ups = an.updates.get(j, ()) if batched else ()
+        if ups:
+            P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
+            n_upd += len(ups)
+        for up in (() if batched else an.updates.get(j, ())):
             m = up.slot
             # filter gain and Joseph update (eqs. 2.14-2.16, as enrs.engine.kalman), rank 2
             u_f = P[:, up.hz] @ up.h
