@@ -119,6 +119,7 @@ JACOBIAN_STEP = 1e-4
 
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
+_COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
 
 
 @dataclass(frozen=True)
@@ -338,9 +339,11 @@ class _Analysis:
     resets and source partition on them.
     """
 
-    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce: bool = True):
+    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce: bool = True,
+                 batched: bool = True):
         p = prep.problem
         self.prep = prep
+        self.sparse_ops = batched  # False: the reference forms (per-call Jacobians, dense step operations)
         n_t, n_f = prep.n_t, prep.n_f
         self.n_t, self.n_f = n_t, n_f
         self.map = np.asarray(prep.map, int)
@@ -421,6 +424,7 @@ class _Analysis:
         self.jac_diff = 0.0
         self.n_exact = 0
         zf = np.zeros((1, n_f))
+        pairs = []  # (step, slot, sample, channel, has_prev), in the engine's order
         for j in range(1, prep.n_steps + 1):
             for rs in prep.resets.get(j, ()):
                 for m in range(len(slots)):
@@ -430,37 +434,53 @@ class _Analysis:
                 continue
             for ep in epochs:
                 m = ep.slot
-                meas = slots[m].meas
                 for ch in ep.channels:
                     if needs_prev[m] and (not has_prev[m] or ch not in prev_chans[m] or ch in stale[m]):
                         continue  # as simulate_block: a delayed measurement needs this channel before
-                    z0, Ht, Hp = jac[m](meas, ep.k, ch, sig, sig if needs_prev[m] else None)
-                    zh, Hf = meas.predict(ep.k, ch, zf, zf if (needs_prev[m] or has_prev[m]) else None)
-                    Hf = np.asarray(Hf, np.float64).reshape(-1)
-                    b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
-                    # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
-                    # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
-                    if abs(b) <= b_tol[m]:
-                        b = 0.0
-                    if not needs_prev[m]:
-                        hm = Ht[self.map]
-                        err = np.abs(hm - Hf) * w
-                        scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
-                        same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale))
-                        if scale > 0:
-                            self.jac_diff = max(self.jac_diff, float(err.max()) / scale)
-                        if same and scale > 0:
-                            Ht = Ht.copy()
-                            Ht[self.map] = Hf
-                            self.n_exact += 1
-                    a_t = Ht if Hp is None else Ht + Hp
-                    a_t = a_t.copy()
-                    a_t[self.map] -= Hf
-                    out.setdefault(j, []).append((m, ch, a_t, Hp, Hf, b))
+                    pairs.append((j, m, ep.k, ch, has_prev[m]))
             for ep in epochs:
                 has_prev[ep.slot] = True
                 prev_chans[ep.slot] = set(ep.channels)
                 stale[ep.slot] = set()
+        # The truth Jacobians of each slot in one batch where the measurement offers synthesize_many
+        jacs: list = [None] * len(pairs)
+        for m, s in enumerate(slots):
+            idx = [q for q, pr in enumerate(pairs) if pr[1] == m]
+            if not idx:
+                continue
+            sp = sig if needs_prev[m] else None
+            if self.sparse_ops and hasattr(s.meas, "synthesize_many"):
+                ks, chs = [pairs[q][2] for q in idx], [pairs[q][3] for q in idx]
+                z0, Ht, Hp = jac[m].many(s.meas, ks, chs, sig, sp)
+                for r, q in enumerate(idx):
+                    jacs[q] = (z0[r], Ht[r], None if Hp is None else Hp[r])
+            else:
+                for q in idx:
+                    jacs[q] = jac[m](s.meas, pairs[q][2], pairs[q][3], sig, sp)
+        for (j, m, k, ch, hp), (z0, Ht, Hp) in zip(pairs, jacs, strict=True):
+            meas = slots[m].meas
+            zh, Hf = meas.predict(k, ch, zf, zf if (needs_prev[m] or hp) else None)
+            Hf = np.asarray(Hf, np.float64).reshape(-1)
+            b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
+            # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
+            # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
+            if abs(b) <= b_tol[m]:
+                b = 0.0
+            if not needs_prev[m]:
+                hm = Ht[self.map]
+                err = np.abs(hm - Hf) * w
+                scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
+                same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale))
+                if scale > 0:
+                    self.jac_diff = max(self.jac_diff, float(err.max()) / scale)
+                if same and scale > 0:
+                    Ht = Ht.copy()
+                    Ht[self.map] = Hf
+                    self.n_exact += 1
+            a_t = Ht if Hp is None else Ht + Hp
+            a_t = a_t.copy()
+            a_t[self.map] -= Hf
+            out.setdefault(j, []).append((m, ch, a_t, Hp, Hf, b))
         return out
 
     def _needed(self, raw: dict) -> tuple[np.ndarray, dict]:
@@ -906,11 +926,37 @@ class _Analysis:
         a diagonal M given as a vector; ``"copy"`` W[out] = X[in]. The operations of
         time-invariant blocks are built once; those of time-varying blocks (the INS) every step.
         """
-        if getattr(self, "_ops", None) is None:
-            self._ops = self._block_ops(0, varying=False)
-        return self._ops + self._block_ops(j, varying=True)
+        if not self.sparse_ops:  # the reference form: dense blocks, built every step
+            if getattr(self, "_ops", None) is None:
+                self._ops = self._block_ops(0, varying=False)
+            return self._ops + self._block_ops(j, varying=True)
+        if getattr(self, "_cops", None) is None:
+            self._compile_ops()
+        const, var = self._cops
+        return const + [(out, inp, M[j], mode) for out, inp, M, mode in var]
 
-    def _block_ops(self, j: int, varying: bool) -> list:
+    def _compile_ops(self) -> None:
+        """The operations of :meth:`_block_ops` restricted to their structural nonzeros, once.
+
+        A block's Phi has dense rows only where states couple (the INS core); its Markov, bias
+        and random-walk rows are diagonal (as :class:`~enrs.engine.kalman.PropagationPlan`
+        exploits). A "set" becomes a "set_diag" over the block plus a "set" of the dense rows
+        over the columns they read; an "add" (D, the delayed states) keeps only its nonzero rows
+        and columns. The structure is the union over every step, and the time-varying matrices
+        are stacked once, so a step only indexes them. The products then skip exact zeros: the
+        same numbers to round-off.
+        """
+        const = []
+        for op in self._block_ops(0, varying=False):
+            const.extend(_sparsify(*op, [op[2]]))
+        var = []
+        per = [self._block_ops(j, varying=True, skip_zero=False) for j in range(self.prep.n_steps)]
+        for i, op in enumerate(per[0] if per else ()):
+            for out, inp, M, mode in _sparsify(*op, [ops[i][2] for ops in per]):
+                var.append((out, inp, M, mode))
+        self._cops = const, var
+
+    def _block_ops(self, j: int, varying: bool, skip_zero: bool = True) -> list:
         n_x = self.n_x
         ops = []
         for rs, _loc, phi, bvar, bdiag, _b in self.tred:  # x_t' = Phi_t x_t
@@ -949,7 +995,7 @@ class _Analysis:
                 continue
             if D is None:
                 D = self._dmatrix(fi, tb, j)[0][:, loc]
-                if not D.any():
+                if skip_zero and not D.any():
                     continue
             ops.append((rows_e, rsl, D, "add"))
         return ops
@@ -962,17 +1008,85 @@ class _Analysis:
             if mode == "set":
                 W[:, out] = np.matmul(M, X[:, inp])
             elif mode == "set_diag":
-                W[:, out] = M[:, None] * X[:, inp]
+                W[:, out] = M[..., None] * X[:, inp]
             elif mode == "add":
                 W[:, out] += np.matmul(M, X[:, inp])
             elif mode == "add_diag":
-                W[:, out] += M[:, None] * X[:, inp]
+                W[:, out] += M[..., None] * X[:, inp]
             else:
                 W[:, out] = X[:, inp]
         return W
 
+    def _compile_transition(self) -> None:
+        """T_j in the split form: its dense rows ``sd`` over the columns ``cd`` they read, and its diagonal.
+
+        Every other row of T is diagonal at every step (the truth's and the filter's Markov,
+        bias and random-walk states; T's structure is the union over the steps of the block
+        operations' nonzeros, all of one sign, so nothing cancels in finding it). The dense
+        rows are formed for all steps at once, in chunks, by applying the operations to the
+        identity: ``T_S`` (n_steps, g, c) and ``phi`` (n_steps, n), 1 on the dense rows.
+        """
+        if getattr(self, "_cops", None) is None:
+            self._compile_ops()
+        const, var = self._cops
+        n, n_steps = self.n, self.prep.n_steps
+        eye = np.eye(n)[None]
+        struct = [(o, i, None if M is None else (M != 0).astype(float), md) for o, i, M, md in const]
+        struct += [(o, i, np.any(M != 0, axis=0).astype(float), md) for o, i, M, md in var]
+        Z = self.rows(eye, struct)[0] != 0
+        off = Z & ~np.eye(n, dtype=bool)
+        sd = np.flatnonzero(off.any(axis=1))
+        cd = np.flatnonzero(Z[sd].any(axis=0))
+        self.sd, self.cd = sd, cd
+        self.cd_in_sd = np.searchsorted(cd, sd)  # sd is inside cd (a dense row reads its diagonal)
+        self.T_S = np.zeros((n_steps, len(sd), len(cd)))
+        self.phi = np.ones((n_steps, n))
+        diag = np.ones(n, bool)
+        diag[sd] = False
+        dense = np.zeros(n, bool)
+        dense[sd] = True
+        # T[:, cd] from the operations writing a dense row; the diagonal rows' phi as T's row sums
+        on_s = [k for k, op in enumerate(const + var) if dense[_as_index(op[0])].any()]
+        Icd = eye[:, :, cd]
+        ones = np.ones((1, n, 1))
+        for a in range(0, n_steps, _CHUNK):
+            b = min(a + _CHUNK, n_steps)
+            ops = const + [(o, i, M[a:b], md) for o, i, M, md in var]
+            T = self.rows(np.broadcast_to(Icd, (b - a, n, len(cd))), [ops[k] for k in on_s])
+            self.T_S[a:b] = T[:, sd, :]
+            self.phi[a:b, diag] = self.rows(np.broadcast_to(ones, (b - a, n, 1)), ops)[:, diag, 0]
+
+    def propagate_split(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
+        """C <- T C T^T + Gamma Qd Gamma^T in place over step j, with T split (:meth:`_compile_transition`).
+
+        With the dense rows S, the diagonal rows D (diagonal phi): ``C'[D, D] = phi phi^T * C``
+        (one elementwise pass), ``W = T[S, c] C[c, :]`` (the only product), ``C'[S, S] = W[:, c]
+        T[S, c]^T`` (symmetrized), ``C'[S, D] = W[:, D] phi_D``, ``C'[D, S]`` its transpose: exactly
+        symmetric, as :class:`~enrs.engine.kalman.PropagationPlan` propagates the filter.
+        """
+        if getattr(self, "T_S", None) is None:
+            self._compile_transition()
+        sd, cd, TS, ph = self.sd, self.cd, self.T_S[j], self.phi[j]
+        W = np.matmul(TS, C[:, cd, :])  # (S, g, n), before C changes
+        C *= np.multiply.outer(ph, ph)
+        SS = np.matmul(W[:, :, cd], TS.T)
+        W *= ph
+        W[:, :, sd] = 0.5 * (SS + np.swapaxes(SS, 1, 2))
+        C[:, sd, :] = W
+        C[:, :, sd] = np.swapaxes(W, 1, 2)
+        for nz in self.noise:
+            q = nz.get(j)
+            C[nz.source][nz.ix] += nz.sign2 * q[nz.ix_src]
+        if mean is not None:
+            ms = TS @ mean[cd]
+            mean = mean * ph
+            mean[sd] = ms
+        return C, mean
+
     def propagate(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
         """C <- T C T^T + Gamma Qd Gamma^T (and the mean <- T mean) over step j."""
+        if self.sparse_ops:
+            return self.propagate_split(C, j, mean)
         ops = self.step_ops(j)
         W = self.rows(C, ops)
         W = self.rows(np.swapaxes(W, 1, 2), ops)  # (T (T C)^T) = (T C T^T)^T
@@ -1049,6 +1163,52 @@ class _Analysis:
         return C2, mean, P
 
 
+def _as_index(sel) -> np.ndarray:
+    if isinstance(sel, slice):
+        return np.arange(sel.start, sel.stop)
+    return np.asarray(sel, int)
+
+
+def _compact(idx: np.ndarray):
+    """A slice where the indices are contiguous (a view, not a gather), else the indices."""
+    if len(idx) and idx[-1] - idx[0] + 1 == len(idx) and np.all(np.diff(idx) == 1):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
+def _sparsify(out, inp, M, mode, mats: list) -> list:
+    """One block operation of :meth:`_Analysis._block_ops` on its structural nonzeros.
+
+    ``mats``: the operation's matrix at every step (one entry if constant). Returns operations
+    ``(out, inp, M, mode)`` whose ``M`` is a stack over the steps if ``len(mats) > 1``.
+    """
+    stack = len(mats) > 1
+
+    def pack(f):
+        return np.stack([f(a) for a in mats]) if stack else f(mats[0])
+
+    if mode not in ("set", "add"):
+        return [(out, inp, pack(lambda a: a) if M is not None else None, mode)]
+    Z = np.zeros(mats[0].shape, bool)
+    for a in mats:
+        Z |= a != 0
+    oi, ii = _as_index(out), _as_index(inp)
+    if mode == "add":
+        r, c = np.flatnonzero(Z.any(axis=1)), np.flatnonzero(Z.any(axis=0))
+        if not len(r):
+            return []
+        return [(_compact(oi[r]), _compact(ii[c]), pack(lambda a: a[np.ix_(r, c)]), "add")]
+    offd = Z & ~np.eye(Z.shape[0], dtype=bool)
+    r = np.flatnonzero(offd.any(axis=1))
+    c = np.flatnonzero(Z[r].any(axis=0))
+    if len(r) == Z.shape[0] and len(c) == Z.shape[1]:
+        return [(out, inp, pack(lambda a: a), "set")]
+    ops = [(out, inp, pack(lambda a: np.diagonal(a).copy()), "set_diag")]
+    if len(r):  # the dense rows after the diagonal ones: they overwrite them
+        ops.append((_compact(oi[r]), _compact(ii[c]), pack(lambda a: a[np.ix_(r, c)]), "set"))
+    return ops
+
+
 def _reach(adj: np.ndarray, start: np.ndarray) -> np.ndarray:
     """States reachable from ``start`` when state c feeds state r wherever adj[r, c]."""
     seen = np.zeros(adj.shape[0], bool)
@@ -1093,6 +1253,27 @@ class _Jacobian:
         Ht = (z[:n] - z[n:2 * n]) / (2.0 * h)
         Hp = (z[2 * n + 1:3 * n + 1] - z[3 * n + 1:]) / (2.0 * hp)
         return z[2 * n], Ht, Hp
+
+    def many(self, meas, ks: Sequence[int], chs: Sequence[int], sig_now: np.ndarray,
+             sig_prev: np.ndarray | None, chunk: int = 512):
+        """:meth:`__call__` for many (sample, channel) pairs via ``synthesize_many``: (E,), (E, n), (E, n)."""
+        n = self.n
+        self(meas, int(ks[0]), int(chs[0]), sig_now, sig_prev)  # sets the perturbations X, Xp
+        h = JACOBIAN_STEP * np.where(sig_now > 0, sig_now, 1.0)
+        ks, chs = np.asarray(ks, np.intp), np.asarray(chs, np.intp)
+        X = self.X[None]
+        Xp = None if not self.delayed else self.Xp[None]
+        z = np.empty((len(ks), self.X.shape[0]))
+        for a in range(0, len(ks), chunk):
+            b = min(a + chunk, len(ks))
+            zero = np.zeros(b - a, np.intp)
+            z[a:b] = meas.synthesize_many(ks[a:b], chs[a:b], X, zero, Xp, None if Xp is None else zero)
+        Ht = (z[:, :n] - z[:, n:2 * n]) / (2.0 * h)
+        if not self.delayed:
+            return z[:, 2 * n], Ht, None
+        hp = JACOBIAN_STEP * np.where(sig_prev > 0, sig_prev, 1.0)
+        Hp = (z[:, 2 * n + 1:3 * n + 1] - z[:, 3 * n + 1:]) / (2.0 * hp)
+        return z[:, 2 * n], Ht, Hp
 
 
 def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
@@ -1144,12 +1325,18 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     e_sl = an.e_sl
     m = len(ups)
     kk = np.empty((an.n_f, m))
+    before = np.diagonal(P).copy()
     for i, up in enumerate(ups):  # eqs. 2.14-2.16, as enrs.engine.kalman
         u_f = P[:, up.hz] @ up.h
         s_f = float(u_f[up.hz] @ up.h) + R_f[up.slot]
         k = u_f / s_f
         P += np.stack([-k, k * s_f - u_f], axis=1) @ np.stack([u_f, k])
         kk[:, i] = k
+    if m > 1 and np.any(np.diagonal(P) < _COLLAPSE * before):
+        # A variance collapsing by orders of magnitude (the receiver clock's 9e14 ft^2 P0 at the
+        # first epochs, eq. 4.3): one rank-2m sum of terms that large would lose digits the
+        # sequential rank-2 updates keep, each cancelling against what the previous one left.
+        return P, _sequential_update(an, C, mean, ups, kk, bt)
     if m > 1:
         L = np.tril(bt.A[bt.a_e].T @ kk[bt.e_idx], -1)  # L[i, l] = a_i^T K_l
         G = np.eye(m)
@@ -1173,12 +1360,30 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     return P, mean
 
 
+def _sequential_update(an: _Analysis, C: np.ndarray, mean, ups: list, kk: np.ndarray, bt: _Batch):
+    """The updates of one step one at a time, with the gains ``kk`` (C in place; returns the mean)."""
+    e_sl = an.e_sl
+    for i, up in enumerate(ups):
+        k = kk[:, i]
+        u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
+        g = u[:, up.nz] @ up.a  # (S,)
+        g[bt.source[i]] += bt.R_t[i]
+        u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
+        C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
+        C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
+        if up.b != 0.0 and mean is None:
+            mean = np.zeros(an.n)
+        if mean is not None:
+            mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
+    return mean
+
+
 def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem)
     t_prep = _time.perf_counter() - t_start
     p = prep.problem
-    an = _Analysis(prep, sources, reduce)
+    an = _Analysis(prep, sources, reduce, batched)
     t_setup = _time.perf_counter() - t_start - t_prep
     n_f, S = an.n_f, an.S
     e_sl = an.e_sl
