@@ -119,6 +119,7 @@ JACOBIAN_STEP = 1e-4
 
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
+_CHUNK_ELEMENTS = 2e5  # composite noise of this many entries at a time (in cache)
 _COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
 
 
@@ -508,8 +509,9 @@ class _Analysis:
             if D is not None:
                 cols |= D.any(axis=0)
             else:
-                for j in range(prep.n_steps):
-                    cols |= self._dmatrix(fi, tb, j)[0].any(axis=0)
+                if prep.n_steps:
+                    Dall = self._dmatrix(fi, tb, slice(None))[0]
+                    cols |= Dall.reshape(-1, Dall.shape[-1]).any(axis=0)
             need[tsl] |= cols
         if prep.M_f is not None:
             for i in range(len(prep.out_steps)):
@@ -582,9 +584,9 @@ class _Analysis:
 
     def _dmatrix(self, fi: int, tb: int, j: int) -> tuple[np.ndarray, slice]:
         fsl, fphi, _q, fvar, fdiag = self.fblocks[fi]
-        phi_f = fphi[j] if fvar else fphi
+        phi_f = fphi[j] if fvar else fphi  # j may be slice(None): every step's D at once
         if fdiag:
-            phi_f = np.diag(np.diagonal(phi_f))
+            phi_f = np.diagonal(phi_f, axis1=-2, axis2=-1)[..., :, None] * np.eye(phi_f.shape[-1])
         tix = self.map[fsl]
         if tb >= 0:
             b = self.tblocks[tb]
@@ -592,15 +594,17 @@ class _Analysis:
             tsl = b.sl
             loc = tix - tsl.start
         else:
-            phi_t = np.zeros((self.n_t, self.n_t))
+            lead = np.broadcast_shapes(*[b.at(j)[0].shape[:-2] for b in self.tblocks])
+            phi_t = np.zeros(lead + (self.n_t, self.n_t))
             for b in self.tblocks:
                 ph, _ = b.at(j)
-                phi_t[b.sl, b.sl] = ph
+                phi_t[..., b.sl, b.sl] = ph
             tsl = slice(0, self.n_t)
             loc = tix
-        D = np.zeros((len(tix), tsl.stop - tsl.start))
-        D[:, loc] = phi_f
-        D -= phi_t[loc, :]
+        lead = np.broadcast_shapes(phi_f.shape[:-2], phi_t.shape[:-2])
+        D = np.zeros(lead + (len(tix), tsl.stop - tsl.start))
+        D[..., :, loc] = phi_f
+        D -= phi_t[..., loc, :]
         return D, tsl
 
     def _reduce_blocks(self) -> None:
@@ -948,12 +952,11 @@ class _Analysis:
         """
         const = []
         for op in self._block_ops(0, varying=False):
-            const.extend(_sparsify(*op, [op[2]]))
+            const.extend(_sparsify(*op, stack=False))
         var = []
-        per = [self._block_ops(j, varying=True, skip_zero=False) for j in range(self.prep.n_steps)]
-        for i, op in enumerate(per[0] if per else ()):
-            for out, inp, M, mode in _sparsify(*op, [ops[i][2] for ops in per]):
-                var.append((out, inp, M, mode))
+        if self.prep.n_steps:
+            for op in self._block_ops(slice(None), varying=True, skip_zero=False):  # stacks over the steps
+                var.extend(_sparsify(*op, stack=True))
         self._cops = const, var
 
     def _block_ops(self, j: int, varying: bool, skip_zero: bool = True) -> list:
@@ -963,13 +966,15 @@ class _Analysis:
             if bvar != varying:
                 continue
             ph = phi[j] if bvar else phi
-            ops.append((rs, rs, np.diagonal(ph) if bdiag else ph, "set_diag" if bdiag else "set"))
+            ops.append((rs, rs, np.diagonal(ph, axis1=-2, axis2=-1) if bdiag else ph,
+                        "set_diag" if bdiag else "set"))
         for fsl, fphi, _q, fvar, fdiag in self.fblocks:  # e' = Phi_f e (+ D x_t below)
             if fvar != varying:
                 continue
             phi = fphi[j] if fvar else fphi
             es = slice(n_x + fsl.start, n_x + fsl.stop)
-            ops.append((es, es, np.diagonal(phi) if fdiag else phi, "set_diag" if fdiag else "set"))
+            ops.append((es, es, np.diagonal(phi, axis1=-2, axis2=-1) if fdiag else phi,
+                        "set_diag" if fdiag else "set"))
         for m in self.delayed:  # d' = d + (Phi_t - I)[U, :] x_t
             o, U, pos = self.d_off[m], self.d_sup[m], self.d_pos[m]
             if not varying and len(U):
@@ -984,17 +989,18 @@ class _Analysis:
                 dsb = slice(o + int(pos[Ub[0]]), o + int(pos[Ub[-1]]) + 1)
                 rows_in = np.searchsorted(loc, Ub - b.sl.start)  # U is inside N
                 if bdiag:
-                    ops.append((dsb, self.tpos[Ub], np.diagonal(ph)[rows_in] - 1.0, "add_diag"))
+                    ops.append((dsb, self.tpos[Ub], np.diagonal(ph, axis1=-2, axis2=-1)[..., rows_in] - 1.0,
+                                "add_diag"))
                 else:
-                    M = ph[rows_in, :].copy()
-                    M[np.arange(len(rows_in)), rows_in] -= 1.0
+                    M = ph[..., rows_in, :].copy()
+                    M[..., np.arange(len(rows_in)), rows_in] -= 1.0
                     ops.append((dsb, rs, M, "add"))
         # D terms last: they add to rows the "set" operations above have written
         for rows_e, rsl, D, loc, fi, tb in self.dred:
             if (D is None) != varying:
                 continue
             if D is None:
-                D = self._dmatrix(fi, tb, j)[0][:, loc]
+                D = self._dmatrix(fi, tb, j)[0][..., loc]
                 if skip_zero and not D.any():
                     continue
             ops.append((rows_e, rsl, D, "add"))
@@ -1055,6 +1061,60 @@ class _Analysis:
             T = self.rows(np.broadcast_to(Icd, (b - a, n, len(cd))), [ops[k] for k in on_s])
             self.T_S[a:b] = T[:, sd, :]
             self.phi[a:b, diag] = self.rows(np.broadcast_to(ones, (b - a, n, 1)), ops)[:, diag, 0]
+
+    def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray) -> None:
+        """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
+
+        See :meth:`propagate_split`; the leading axes broadcast (intervals, sources).
+        """
+        sd, cd = self.sd, self.cd
+        W = np.matmul(TS, X[..., cd, :])  # (..., g, n), before X changes
+        X *= ph[..., :, None]
+        X *= ph[..., None, :]
+        SS = np.matmul(W[..., cd], np.swapaxes(TS, -1, -2))
+        W *= ph[..., None, :]
+        W[..., sd] = 0.5 * (SS + np.swapaxes(SS, -1, -2))
+        X[..., sd, :] = W
+        X[..., :, sd] = np.swapaxes(W, -1, -2)
+
+    def _add_noise_steps(self, Q: np.ndarray, ts: np.ndarray) -> None:
+        """Q[k] += Gamma Qd(ts[k]) Gamma^T for every source (Q (K, S, n, n))."""
+        for nz in self.noise:
+            qs = np.stack([nz.get(int(t)) for t in ts])
+            add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
+            Q[:, nz.source, nz.ext[:, None], nz.ext[None, :]] += add
+
+    def composite(self, starts: np.ndarray, lengths: np.ndarray) -> tuple:
+        """The joint transition and noise over intervals of steps [s, s + L): (T_S, phi, Q) per interval.
+
+        ``T_c = T_{s+L-1} ... T_s`` keeps the split form (a diagonal row of every factor is one of
+        the product; the dense rows read the same columns), built by ``T_S <- T_S(t) E``, E the
+        composite's rows ``cd`` over its columns ``cd``; ``Q_c <- T_t Q_c T_t^T + Gamma Qd_t
+        Gamma^T`` per source, from zero. Vectorized over the intervals, as
+        :func:`enrs.engine.kalman._composite` composes the filter's blocks.
+        """
+        if getattr(self, "T_S", None) is None:
+            self._compile_transition()
+        K = len(starts)
+        TS = self.T_S[starts].copy()
+        ph = self.phi[starts].copy()
+        Q = np.zeros((K, self.S, self.n, self.n))
+        self._add_noise_steps(Q, starts)
+        cs = self.cd_in_sd
+        cdiag = np.setdiff1d(np.arange(len(self.cd)), cs)
+        for r in range(1, int(lengths.max(initial=1))):
+            m = np.flatnonzero(lengths > r)
+            t = starts[m] + r
+            E = np.zeros((len(m), len(self.cd), len(self.cd)))
+            E[:, cs, :] = TS[m]
+            E[:, cdiag, cdiag] = ph[m][:, self.cd[cdiag]]
+            TS[m] = np.matmul(self.T_S[t], E)
+            ph[m] *= self.phi[t]
+            Qm = Q[m]
+            self.split_apply(Qm, self.T_S[t][:, None], self.phi[t][:, None])
+            self._add_noise_steps(Qm, t)
+            Q[m] = Qm
+        return TS, ph, Q
 
     def propagate_split(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
         """C <- T C T^T + Gamma Qd Gamma^T in place over step j, with T split (:meth:`_compile_transition`).
@@ -1176,36 +1236,33 @@ def _compact(idx: np.ndarray):
     return idx
 
 
-def _sparsify(out, inp, M, mode, mats: list) -> list:
+def _sparsify(out, inp, M, mode, stack: bool) -> list:
     """One block operation of :meth:`_Analysis._block_ops` on its structural nonzeros.
 
-    ``mats``: the operation's matrix at every step (one entry if constant). Returns operations
-    ``(out, inp, M, mode)`` whose ``M`` is a stack over the steps if ``len(mats) > 1``.
+    ``M``: the operation's matrix, a stack over the steps if ``stack``. Returns operations
+    ``(out, inp, M, mode)`` of the same kind (the structure is the union over the steps).
     """
-    stack = len(mats) > 1
-
-    def pack(f):
-        return np.stack([f(a) for a in mats]) if stack else f(mats[0])
-
     if mode not in ("set", "add"):
-        return [(out, inp, pack(lambda a: a) if M is not None else None, mode)]
-    Z = np.zeros(mats[0].shape, bool)
-    for a in mats:
-        Z |= a != 0
+        return [(out, inp, M, mode)]
+    Z = (M != 0).any(axis=0) if stack else M != 0
     oi, ii = _as_index(out), _as_index(inp)
+
+    def sub(r, c):
+        return np.ascontiguousarray(M[..., r[:, None], c[None, :]])
+
     if mode == "add":
         r, c = np.flatnonzero(Z.any(axis=1)), np.flatnonzero(Z.any(axis=0))
         if not len(r):
             return []
-        return [(_compact(oi[r]), _compact(ii[c]), pack(lambda a: a[np.ix_(r, c)]), "add")]
+        return [(_compact(oi[r]), _compact(ii[c]), sub(r, c), "add")]
     offd = Z & ~np.eye(Z.shape[0], dtype=bool)
     r = np.flatnonzero(offd.any(axis=1))
     c = np.flatnonzero(Z[r].any(axis=0))
     if len(r) == Z.shape[0] and len(c) == Z.shape[1]:
-        return [(out, inp, pack(lambda a: a), "set")]
-    ops = [(out, inp, pack(lambda a: np.diagonal(a).copy()), "set_diag")]
+        return [(out, inp, M, "set")]
+    ops = [(out, inp, np.diagonal(M, axis1=-2, axis2=-1).copy(), "set_diag")]
     if len(r):  # the dense rows after the diagonal ones: they overwrite them
-        ops.append((_compact(oi[r]), _compact(ii[c]), pack(lambda a: a[np.ix_(r, c)]), "set"))
+        ops.append((_compact(oi[r]), _compact(ii[c]), sub(r, c), "set"))
     return ops
 
 
@@ -1378,6 +1435,75 @@ def _sequential_update(an: _Analysis, C: np.ndarray, mean, ups: list, kk: np.nda
     return mean
 
 
+def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progress) -> tuple:
+    """The run from needed step to needed step: composite transitions between them.
+
+    Only the steps with an event (reset, update, epoch, copy) or an output are looked at; the
+    joint covariance goes there by the composite transition and noise of the interval
+    (:meth:`_Analysis.composite`, built for a chunk of intervals at a time), the filter's P by
+    :class:`~enrs.engine.kalman.PropagationPlan` (the Monte Carlo's composites).
+    """
+    from enrs.engine.kalman import PropagationPlan
+    from enrs.engine.prepare import _BlockDisc
+
+    n_steps = prep.n_steps
+    keys = set(an.resets) | set(an.updates) | set(prep.schedule) | set(prep.copies) | set(prep.out_index)
+    ends = np.array(sorted({j for j in keys if 1 <= j <= n_steps} | {n_steps}), np.intp)
+    if n_steps == 0:
+        return 0, C, mean, P
+    starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
+    lengths = ends - starts
+    f64 = [_BlockDisc(b.sl, np.asarray(b.phi, np.float64), np.asarray(b.q, np.float64), b.varying, b.diag)
+           for b in prep.filt_disc]
+    plan = PropagationPlan(f64, an.n_f, ends)
+    x_dummy = np.zeros((1, an.n_f))
+    Wf, SSf = np.empty((1, plan.g, an.n_f)), np.empty((1, plan.g, plan.g))
+    chunk = max(1, int(_CHUNK_ELEMENTS // (an.S * an.n * an.n)))
+    n_upd = 0
+    tick = 0
+    for i0 in range(0, len(ends), chunk):
+        i1 = min(i0 + chunk, len(ends))
+        TSc, phc, Qc = an.composite(starts[i0:i1], lengths[i0:i1])
+        for i in range(i0, i1):
+            j = int(ends[i])
+            an.split_apply(C, TSc[i - i0], phc[i - i0])
+            C += Qc[i - i0]
+            if mean is not None:
+                ms = TSc[i - i0] @ mean[an.cd]
+                mean = mean * phc[i - i0]
+                mean[an.sd] = ms
+            Pi = plan.to_internal(P[None])
+            plan.propagate(Pi, x_dummy, i, Wf, SSf)
+            P = plan.to_states(Pi)[0]
+            for rm in an.resets.get(j, ()):
+                C, mean, P = an.reset(C, mean, P, rm)
+            ups = an.updates.get(j, ())
+            if ups:
+                P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
+                n_upd += len(ups)
+            epochs = prep.schedule.get(j)
+            if epochs:
+                P = 0.5 * (P + P.T)
+                C = 0.5 * (C + np.swapaxes(C, 1, 2))
+                for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
+                    if ep.slot in an.d_off:
+                        ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
+                        C[:, ds, :] = 0.0
+                        C[:, :, ds] = 0.0
+                        if mean is not None:
+                            mean[ds] = 0.0
+            for cp in prep.copies.get(j, ()):  # delayed-state copies after the epoch's updates
+                C, mean, P = an.copy(C, mean, P, cp)
+            k = prep.out_index.get(j)
+            if k is not None:
+                record(k, C, mean, P)
+            tick += int(lengths[i])
+            if progress is not None and (tick >= 25 or j == n_steps):
+                progress(tick)
+                tick = 0
+    return n_upd, C, mean, P
+
+
 def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem)
@@ -1410,7 +1536,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     mean = None  # the mean of y stays exactly zero until a residual at the nominal is not (b != 0)
     P = np.asarray(prep.P0_filt, np.float64).copy()
 
-    def record(i):
+    def record(i, C, mean, P):
         var[:, i] = np.diagonal(C[:, e_sl, e_sl], axis1=1, axis2=2)
         if mean is not None:
             mean_e[i] = mean[e_sl]
@@ -1427,9 +1553,11 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     R_t = [float(s.R_truth) for s in slots]
     R_f = [float(s.R_filter) for s in slots]
     n_upd = 0
-    record(0)
+    record(0, C, mean, P)
     tick = 0
-    for j in range(1, prep.n_steps + 1):
+    if batched:
+        n_upd, C, mean, P = _run_intervals(an, prep, C, mean, P, R_f, record, progress)
+    for j in range(1, prep.n_steps + 1) if not batched else ():
         C, mean = an.propagate(C, j - 1, mean)
         P = an.propagate_filter(P, j - 1)
         for rm in an.resets.get(j, ()):
@@ -1481,7 +1609,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
             C, mean, P = an.copy(C, mean, P, cp)
         i = prep.out_index.get(j)
         if i is not None:
-            record(i)
+            record(i, C, mean, P)
         tick += 1
         if progress is not None and (tick == 25 or j == prep.n_steps):
             progress(tick)
