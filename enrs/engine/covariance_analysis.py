@@ -747,13 +747,16 @@ class _Analysis:
                 i, j = np.argwhere(off)[0]
                 raise ValueError(f"truth Qc correlates {names[gidx[i]]!r} and {names[gidx[j]]!r} of "
                                  "different sources")
+            groups = []
             for s in sorted({int(v) for v in loc_of[noisy]}):
                 g = noisy[loc_of[noisy] == s]
                 if b.diag:
                     self._add_noise(s, gidx[g], self._sqrt_getter(b, g))
                 else:
-                    sup = _reach(Fs, g)
-                    self._add_noise(s, gidx[sup], self._group_qd(block, b, g, sup, nb))
+                    groups.append((s, g, _reach(Fs, g)))
+            if groups:  # one pass over the block's step means for all its groups
+                for (s, _g, sup), get in zip(groups, self._group_qd(block, b, groups, nb), strict=True):
+                    self._add_noise(s, gidx[sup], get)
 
     def _steps(self):
         """Trajectory samples of the problem's steps on the discretization grid, and the stride."""
@@ -802,8 +805,11 @@ class _Analysis:
         q = s @ s.T
         return lambda j: q
 
-    def _group_qd(self, block, b, g: np.ndarray, sup: np.ndarray, nb: int):
+    def _group_qd(self, block, b, groups: list, nb: int) -> list:
         """Step -> Qd of the block's Qc restricted to local states ``g``, on the states ``sup`` it reaches.
+
+        ``groups``: (source, g, sup) of the block; returns one getter per group (the block's step
+        means are formed once per chunk of steps for all of them).
 
         Qd = int_0^dt Phi(s) Qc Phi(s)^T ds (van Loan 1978) is linear in Qc, so the groups' Qd add
         up to the block's. The noise of g reaches only ``sup``, the states connected to g through
@@ -814,23 +820,30 @@ class _Analysis:
         traj = self.prep.problem.traj
         dt = float(self.prep.problem.dt)
         k0 = int(self.prep.k_grid[0])
-        mask = np.zeros(nb, bool)
-        mask[g] = True
-        mask2 = np.outer(mask, mask)[np.ix_(sup, sup)]
+        masks = []
+        for _s, g, sup in groups:
+            mask = np.zeros(nb, bool)
+            mask[g] = True
+            masks.append(np.outer(mask, mask)[np.ix_(sup, sup)])
         if not b.varying:
-            F0 = np.asarray(block.F(traj, k0), float)[np.ix_(sup, sup)]
-            Qc = np.asarray(block.Qc(traj, k0), float)[np.ix_(sup, sup)] * mask2
-            _, qd = van_loan(F0, Qc, dt)
-            return lambda j, q=qd: q
+            F0 = np.asarray(block.F(traj, k0), float)
+            Q0 = np.asarray(block.Qc(traj, k0), float)
+            out = []
+            for (_s, _g, sup), mask2 in zip(groups, masks, strict=True):
+                _, qd = van_loan(F0[np.ix_(sup, sup)], Q0[np.ix_(sup, sup)] * mask2, dt)
+                out.append(lambda j, q=qd: q)
+            return out
         ks, stride = self._steps()
-        chunks = []
+        chunks: list[list] = [[] for _ in groups]
         for c in range(0, len(ks), _CHUNK):
             Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
-            Fm = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
-            Qm = np.ascontiguousarray(np.asarray(Qm)[:, sup[:, None], sup[None, :]] * mask2)
-            chunks.append(van_loan_batch(Fm, Qm, dt)[1])
-        stack = np.concatenate(chunks)
-        return lambda j: stack[j]
+            Qm = np.asarray(Qm)
+            for q, ((_s, _g, sup), mask2) in enumerate(zip(groups, masks, strict=True)):
+                F = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
+                Qg = np.ascontiguousarray(Qm[:, sup[:, None], sup[None, :]] * mask2)
+                chunks[q].append(van_loan_batch(F, Qg, dt)[1])
+        stacks = [np.concatenate(ch) for ch in chunks]
+        return [lambda j, st=st: st[j] for st in stacks]
 
     # --- resets ------------------------------------------------------------
     def _build_resets(self) -> None:
@@ -893,14 +906,19 @@ class _Analysis:
                     _ResetMap(idx, A, B, P0s, fidx, np.asarray(rs.filt_P0, np.float64)))
 
     def _compress(self) -> None:
-        """Propagate only the sources with an input (P0, Qd, R or a redraw); the others stay zero."""
-        live = set(self.p0_source) | {nz.source for nz in self.noise} | set(self.r_of)
+        """Propagate only the sources with an input (P0, Qd, R or a redraw); the others stay zero.
+
+        The sources with process noise come first (``noisy``, a leading slice of the stack): only
+        they need the composite noise between the needed steps; the others go by the composite
+        transition alone.
+        """
+        noisy = {nz.source for nz in self.noise}
+        live = set(self.p0_source) | noisy | set(self.r_of)
         for lst in self.resets.values():
             for rm in lst:
                 live |= {s for s in range(self.S) if rm.P0[s].any()}
-        self.active = np.array(sorted(live), int)
-        if len(self.active) == self.S:
-            return
+        self.active = np.array(sorted(live & noisy) + sorted(live - noisy), int)
+        self.noisy = slice(0, len(noisy))
         pos = {int(s): i for i, s in enumerate(self.active)}
         self.p0_source = [pos[s] for s in self.p0_source]
         self.p0_of = np.array([pos.get(int(v), -1) for v in self.p0_of])
@@ -1098,7 +1116,7 @@ class _Analysis:
         K = len(starts)
         TS = self.T_S[starts].copy()
         ph = self.phi[starts].copy()
-        Q = np.zeros((K, self.S, self.n, self.n))
+        Q = np.zeros((K, self.noisy.stop, self.n, self.n))
         self._add_noise_steps(Q, starts)
         cs = self.cd_in_sd
         cdiag = np.setdiff1d(np.arange(len(self.cd)), cs)
@@ -1458,7 +1476,7 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
     plan = PropagationPlan(f64, an.n_f, ends)
     x_dummy = np.zeros((1, an.n_f))
     Wf, SSf = np.empty((1, plan.g, an.n_f)), np.empty((1, plan.g, plan.g))
-    chunk = max(1, int(_CHUNK_ELEMENTS // (an.S * an.n * an.n)))
+    chunk = max(1, int(_CHUNK_ELEMENTS // (max(an.noisy.stop, 1) * an.n * an.n)))
     n_upd = 0
     tick = 0
     for i0 in range(0, len(ends), chunk):
@@ -1467,7 +1485,7 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
         for i in range(i0, i1):
             j = int(ends[i])
             an.split_apply(C, TSc[i - i0], phc[i - i0])
-            C += Qc[i - i0]
+            C[an.noisy] += Qc[i - i0]
             if mean is not None:
                 ms = TSc[i - i0] @ mean[an.cd]
                 mean = mean * phc[i - i0]
@@ -1543,7 +1561,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
         sig_f[i] = np.sqrt(np.clip(np.diag(P), 0.0, None))
         if nq:
             Q, nz = qmaps[i]
-            qvar[:, i] = np.einsum("qa,sab,qb->sq", Q, C[:, nz[:, None], nz[None, :]], Q)
+            qvar[:, i] = np.sum(np.matmul(Q, C[:, nz[:, None], nz[None, :]]) * Q, axis=-1)
             if mean is not None:
                 mean_q[i] = Q @ mean[nz]
             Mf = prep.M_f[i]
@@ -1616,7 +1634,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
             tick = 0
     tot = var.sum(axis=0)
     qtot = qvar.sum(axis=0)
-    if sources is not None and S < len(an.sources):  # inert sources: exactly zero parts
+    if sources is not None:  # back to the sources' order; inert sources: exactly zero parts
         full = np.zeros((len(an.sources),) + var.shape[1:])
         full[an.active] = var
         var = full
