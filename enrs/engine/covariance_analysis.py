@@ -1060,9 +1060,10 @@ class _Analysis:
         Z = self.rows(eye, struct)[0] != 0
         off = Z & ~np.eye(n, dtype=bool)
         sd = np.flatnonzero(off.any(axis=1))
-        cd = np.flatnonzero(Z[sd].any(axis=0))
+        cd = np.union1d(np.flatnonzero(Z[sd].any(axis=0)), sd)  # with sd: E below has every dense row
         self.sd, self.cd = sd, cd
-        self.cd_in_sd = np.searchsorted(cd, sd)  # sd is inside cd (a dense row reads its diagonal)
+        self.cd_in_sd = np.searchsorted(cd, sd)
+        self._noise_supports(Z)
         self.T_S = np.zeros((n_steps, len(sd), len(cd)))
         self.phi = np.ones((n_steps, n))
         diag = np.ones(n, bool)
@@ -1080,12 +1081,30 @@ class _Analysis:
             self.T_S[a:b] = T[:, sd, :]
             self.phi[a:b, diag] = self.rows(np.broadcast_to(ones, (b - a, n, 1)), ops)[:, diag, 0]
 
-    def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray) -> None:
+    def _noise_supports(self, Z: np.ndarray) -> None:
+        """Per noisy source, the joint states its noise reaches through T (``Z[r, c]``: r reads c).
+
+        The composite noise of source s is zero outside them, so it is built on them alone:
+        ``(T Q T^T)[R, R] = T[R, R] Q[R, R] T[R, R]^T`` when Q vanishes outside the closed set R.
+        """
+        self.nsup = []  # (R, local dense rows, local columns, rows of T_S, columns of T_S, noise entries)
+        for src in range(self.noisy.stop):
+            mine = [nz for nz in self.noise if nz.source == src]
+            R = _reach(Z, np.unique(np.concatenate([nz.ext for nz in mine])))
+            sdR = self.sd[np.isin(self.sd, R)]
+            cdR = self.cd[np.isin(self.cd, R)]
+            ents = [(np.searchsorted(R, nz.ext), nz) for nz in mine]
+            self.nsup.append((R, np.searchsorted(R, sdR), np.searchsorted(R, cdR),
+                              np.searchsorted(self.sd, sdR), np.searchsorted(self.cd, cdR), ents))
+
+    def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None) -> None:
         """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
 
-        See :meth:`propagate_split`; the leading axes broadcast (intervals, sources).
+        See :meth:`propagate_split`; the leading axes broadcast (intervals, sources). ``sd``,
+        ``cd``: the dense rows and their columns in X's coordinates (default the joint ones).
         """
-        sd, cd = self.sd, self.cd
+        sd = self.sd if sd is None else sd
+        cd = self.cd if cd is None else cd
         W = np.matmul(TS, X[..., cd, :])  # (..., g, n), before X changes
         X *= ph[..., :, None]
         X *= ph[..., None, :]
@@ -1094,13 +1113,6 @@ class _Analysis:
         W[..., sd] = 0.5 * (SS + np.swapaxes(SS, -1, -2))
         X[..., sd, :] = W
         X[..., :, sd] = np.swapaxes(W, -1, -2)
-
-    def _add_noise_steps(self, Q: np.ndarray, ts: np.ndarray) -> None:
-        """Q[k] += Gamma Qd(ts[k]) Gamma^T for every source (Q (K, S, n, n))."""
-        for nz in self.noise:
-            qs = np.stack([nz.get(int(t)) for t in ts])
-            add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
-            Q[:, nz.source, nz.ext[:, None], nz.ext[None, :]] += add
 
     def composite(self, starts: np.ndarray, lengths: np.ndarray) -> tuple:
         """The joint transition and noise over intervals of steps [s, s + L): (T_S, phi, Q) per interval.
@@ -1116,8 +1128,8 @@ class _Analysis:
         K = len(starts)
         TS = self.T_S[starts].copy()
         ph = self.phi[starts].copy()
-        Q = np.zeros((K, self.noisy.stop, self.n, self.n))
-        self._add_noise_steps(Q, starts)
+        Qs = [np.zeros((K, len(sup[0]), len(sup[0]))) for sup in self.nsup]
+        self._add_noise_local(Qs, np.arange(K), starts)
         cs = self.cd_in_sd
         cdiag = np.setdiff1d(np.arange(len(self.cd)), cs)
         for r in range(1, int(lengths.max(initial=1))):
@@ -1128,11 +1140,21 @@ class _Analysis:
             E[:, cdiag, cdiag] = ph[m][:, self.cd[cdiag]]
             TS[m] = np.matmul(self.T_S[t], E)
             ph[m] *= self.phi[t]
-            Qm = Q[m]
-            self.split_apply(Qm, self.T_S[t][:, None], self.phi[t][:, None])
-            self._add_noise_steps(Qm, t)
-            Q[m] = Qm
-        return TS, ph, Q
+            Tt, pt = self.T_S[t], self.phi[t]
+            for Q, (R, sdl, cdl, rs, cs_, _e) in zip(Qs, self.nsup, strict=True):
+                Qm = Q[m]
+                self.split_apply(Qm, Tt[:, rs[:, None], cs_[None, :]], pt[:, R], sdl, cdl)
+                Q[m] = Qm
+            self._add_noise_local(Qs, m, t)
+        return TS, ph, Qs
+
+    def _add_noise_local(self, Qs: list, m: np.ndarray, ts: np.ndarray) -> None:
+        """Qs[s][m[k]] += Gamma Qd(ts[k]) Gamma^T on each noisy source's support."""
+        for Q, (_R, _sdl, _cdl, _rs, _cs, ents) in zip(Qs, self.nsup, strict=True):
+            for loc, nz in ents:
+                qs = np.stack([nz.get(int(t)) for t in ts])
+                add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
+                Q[m[:, None, None], loc[None, :, None], loc[None, None, :]] += add
 
     def propagate_split(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
         """C <- T C T^T + Gamma Qd Gamma^T in place over step j, with T split (:meth:`_compile_transition`).
@@ -1476,7 +1498,9 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
     plan = PropagationPlan(f64, an.n_f, ends)
     x_dummy = np.zeros((1, an.n_f))
     Wf, SSf = np.empty((1, plan.g, an.n_f)), np.empty((1, plan.g, plan.g))
-    chunk = max(1, int(_CHUNK_ELEMENTS // (max(an.noisy.stop, 1) * an.n * an.n)))
+    if getattr(an, "T_S", None) is None:
+        an._compile_transition()
+    chunk = max(1, int(_CHUNK_ELEMENTS // max(sum(len(sup[0]) ** 2 for sup in an.nsup), an.n)))
     n_upd = 0
     tick = 0
     for i0 in range(0, len(ends), chunk):
@@ -1485,7 +1509,8 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
         for i in range(i0, i1):
             j = int(ends[i])
             an.split_apply(C, TSc[i - i0], phc[i - i0])
-            C[an.noisy] += Qc[i - i0]
+            for src, (Qs, sup) in enumerate(zip(Qc, an.nsup, strict=True)):
+                C[src][sup[0][:, None], sup[0][None, :]] += Qs[i - i0]
             if mean is not None:
                 ms = TSc[i - i0] @ mean[an.cd]
                 mean = mean * phc[i - i0]
