@@ -1046,9 +1046,8 @@ class _Analysis:
 
         Every other row of T is diagonal at every step (the truth's and the filter's Markov,
         bias and random-walk states; T's structure is the union over the steps of the block
-        operations' nonzeros, all of one sign, so nothing cancels in finding it). The dense
-        rows are formed for all steps at once, in chunks, by applying the operations to the
-        identity: ``T_S`` (n_steps, g, c) and ``phi`` (n_steps, n), 1 on the dense rows.
+        operations' nonzeros, all of one sign, so nothing cancels in finding it). ``T_S``
+        (n_steps, g, c) and ``phi`` (n_steps, n), 1 on the dense rows.
         """
         if getattr(self, "_cops", None) is None:
             self._compile_ops()
@@ -1066,20 +1065,33 @@ class _Analysis:
         self._noise_supports(Z)
         self.T_S = np.zeros((n_steps, len(sd), len(cd)))
         self.phi = np.ones((n_steps, n))
-        diag = np.ones(n, bool)
-        diag[sd] = False
-        dense = np.zeros(n, bool)
-        dense[sd] = True
-        # T[:, cd] from the operations writing a dense row; the diagonal rows' phi as T's row sums
-        on_s = [k for k, op in enumerate(const + var) if dense[_as_index(op[0])].any()]
-        Icd = eye[:, :, cd]
-        ones = np.ones((1, n, 1))
-        for a in range(0, n_steps, _CHUNK):
-            b = min(a + _CHUNK, n_steps)
-            ops = const + [(o, i, M[a:b], md) for o, i, M, md in var]
-            T = self.rows(np.broadcast_to(Icd, (b - a, n, len(cd))), [ops[k] for k in on_s])
-            self.T_S[a:b] = T[:, sd, :]
-            self.phi[a:b, diag] = self.rows(np.broadcast_to(ones, (b - a, n, 1)), ops)[:, diag, 0]
+        # Assembled from the operations (W[out] = / += M X[in], so T[out, in] = / += M), all steps
+        # at once: the dense rows into T_S over the columns cd, the diagonal rows' entry into phi.
+        prow = np.full(n, -1, int)
+        prow[sd] = np.arange(len(sd))
+        pcol = np.full(n, -1, int)
+        pcol[cd] = np.arange(len(cd))
+        TS, ph = self.T_S, self.phi
+        for o, i, M, md in const + var:
+            oi, ii = _as_index(o), _as_index(i)
+            rs = prow[oi] >= 0  # this operation's dense rows
+            r_s, r_d = prow[oi[rs]], oi[~rs]
+            if md in ("set", "set_diag", "copy"):
+                TS[:, r_s, :] = 0.0
+                ph[:, r_d] = 0.0
+            if md in ("set", "add"):
+                if rs.any():
+                    TS[:, r_s[:, None], pcol[ii][None, :]] += M[..., rs, :]
+                for q in np.flatnonzero(~rs):  # a diagonal row's only entry: its own column
+                    c = np.flatnonzero(ii == oi[q])
+                    if len(c):
+                        ph[:, oi[q]] += M[..., q, c[0]]
+            else:
+                v = np.ones(len(oi)) if md == "copy" else M
+                if rs.any():
+                    TS[:, r_s, pcol[ii[rs]]] += v[..., rs]
+                ph[:, r_d] += v[..., ~rs]
+        ph[:, sd] = 1.0
 
     def _noise_supports(self, Z: np.ndarray) -> None:
         """Per noisy source, the joint states its noise reaches through T (``Z[r, c]``: r reads c).
