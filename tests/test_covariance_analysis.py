@@ -523,3 +523,74 @@ def test_real_budget_adds_up_and_its_table_matches_the_table_row():
     # what the store gives back serves the CLI the same way
     assert budget.covariance_table_row(ds) == row
     assert budget.budget_json(ds, top=3) == js
+
+
+def _rel_dev(fast, ref) -> float:
+    """Largest |fast - ref| over the outputs relative to ref (the budget: to the total variance)."""
+    dev = 0.0
+    for k in ("sigma_true", "q_sigma_true", "sigma_filter", "q_sigma_filter"):
+        a, b = fast.arrays[k], ref.arrays[k]
+        dev = max(dev, float(np.max(np.abs(a - b) / np.where(b > 0, b, 1.0))))
+    for k, tot in (("var_budget", "sigma_true"), ("q_var_budget", "q_sigma_true")):
+        if k in ref.arrays:
+            scale = np.where(ref.arrays[tot] > 0, ref.arrays[tot] ** 2, 1.0)[None]
+            dev = max(dev, float(np.max(np.abs(fast.arrays[k] - ref.arrays[k]) / scale)))
+    return dev
+
+
+@pytest.fixture(scope="module")
+def fast_vs_reference():
+    """22-DGPS-1 (delta-range: delayed states; the SV change at 2280 s) and a 48-ENRS-P budget,
+    each by the fast path and by the sequential per-step reference (``batched=False``).
+
+    The receiver-clock P0 is scaled by 1e-8: at the thesis' 9e14 ft^2 (eq. 4.3) its collapse at
+    the first epochs costs either form ~1e-4 relative (see the full-order test above), which
+    would hide a 1e-10 comparison; the structure exercised is the same.
+    """
+    from dataclasses import replace
+
+    from enrs.study import budget
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    out = {}
+    for name, duration, with_budget in (("22-DGPS-1", 2400.0, False), ("48-ENRS-P", 240.0, True)):
+        cfg = replace(load_config(name).with_overrides(duration=duration), clock_variance_scale=1e-8)
+        prep = prepare(build_problem(cfg))
+        src = budget.thesis_sources(prep.problem) if with_budget else None
+        out[name] = (prep, src, run_covariance_analysis(prep, sources=src, batched=False))
+    return out
+
+
+def test_fast_path_equals_the_sequential_reference(fast_vs_reference):
+    prep, src, ref = fast_vs_reference["22-DGPS-1"]
+    assert prep.resets and any(getattr(s.meas, "needs_previous", False) for s in prep.problem.measurements)
+    fast = run_covariance_analysis(prep)
+    assert fast.n_updates == ref.n_updates
+    # Measured 9e-13 (22-DGPS-1) and 5e-13 (48-ENRS-P budget): round-off of the reordered sums.
+    assert _rel_dev(fast, ref) < 1e-10
+    prep, src, ref = fast_vs_reference["48-ENRS-P"]
+    fast = run_covariance_analysis(prep, sources=src)
+    assert fast.source_names == ref.source_names
+    assert _rel_dev(fast, ref) < 1e-10
+
+
+@pytest.mark.parametrize("broken", ["no_sequence_coupling", "noise_of_first_step_only"])
+def test_a_broken_fast_path_fails_the_reference_check(fast_vs_reference, monkeypatch, broken):
+    from enrs.engine import covariance_analysis as ca
+
+    if broken == "no_sequence_coupling":  # the updates of a step as if each saw none of the others
+        monkeypatch.setattr(ca, "_sequence_gain", lambda L: np.eye(L.shape[0]))
+    else:  # the composite noise of an interval from its first step alone
+        orig = ca._Analysis._add_noise_local
+
+        def first_step_only(self, Qs, m, ts):  # the first call of a chunk holds every first step
+            if id(Qs) in seen:
+                return None
+            seen.add(id(Qs))
+            return orig(self, Qs, m, ts)
+
+        seen: set = set()
+        monkeypatch.setattr(ca._Analysis, "_add_noise_local", first_step_only)
+    prep, src, ref = fast_vs_reference["22-DGPS-1"]
+    assert _rel_dev(run_covariance_analysis(prep), ref) > 1e-6

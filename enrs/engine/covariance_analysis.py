@@ -1447,11 +1447,7 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
         # sequential rank-2 updates keep, each cancelling against what the previous one left.
         return P, _sequential_update(an, C, mean, ups, kk, bt)
     if m > 1:
-        L = np.tril(bt.A[bt.a_e].T @ kk[bt.e_idx], -1)  # L[i, l] = a_i^T K_l
-        G = np.eye(m)
-        for i in range(1, m):  # unit lower triangular inverse by forward substitution
-            G[i, :i] = L[i, :i] @ G[:i, :i]
-        F = kk @ G
+        F = kk @ _sequence_gain(np.tril(bt.A[bt.a_e].T @ kk[bt.e_idx], -1))  # L[i, l] = a_i^T K_l
     else:
         F = kk
     U = np.matmul(C[:, :, bt.nz], bt.A)  # (S, n, m)
@@ -1467,6 +1463,15 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     if mean is not None:
         mean[e_sl] += F @ (bt.b + bt.A.T @ mean[bt.nz])
     return P, mean
+
+
+def _sequence_gain(L: np.ndarray) -> np.ndarray:
+    """G = (I - L)^-1 for a strictly lower triangular L, by forward substitution (G = I + L G)."""
+    m = L.shape[0]
+    G = np.eye(m)
+    for i in range(1, m):
+        G[i, :i] = L[i, :i] @ G[:i, :i]
+    return G
 
 
 def _sequential_update(an: _Analysis, C: np.ndarray, mean, ups: list, kk: np.ndarray, bt: _Batch):
