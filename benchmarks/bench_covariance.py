@@ -1,0 +1,95 @@
+"""Covariance-analysis benchmark: the speed targets of issue 13 item 1, each printed with its measured value.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_covariance.py             # the four configurations, 2-hour profiles
+    .venv/bin/python benchmarks/bench_covariance.py --quick     # a smoke test: 1,200 s
+    .venv/bin/python benchmarks/bench_covariance.py --only 22-DGPS-1 --json cov.json
+
+Targets (measured here, never in a timed test; single process, BLAS on one thread as the
+analysis runs; the three timings of a configuration are taken side by side in this process,
+so that their *ratios* survive a shared machine, whose load average is printed beside them):
+
+1. The plain covariance analysis (:func:`enrs.engine.run_covariance_analysis`, one propagation of
+   the joint covariance) takes no longer than the 10-run Monte Carlo of the same configuration
+   (:func:`enrs.engine.run_monte_carlo`, the same ``Prepared``): ratio CA / MC10 <= 1.
+2. The error budget (:func:`enrs.study.budget.error_budget`, one joint covariance per error
+   source) within about 3x of the plain analysis: ratio budget / CA <= 3.
+
+Each timing is the best of ``--repeat`` (default 1; the budget once); ``prepare`` (the
+discretization, shared by all three) is outside the timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+CONFIGS = ("128-NRS", "89-ENRS", "22-DGPS-1", "48-ENRS")
+TARGETS = {1: "plain covariance analysis <= the 10-run Monte Carlo", 2: "budget <= 3x the plain analysis"}
+
+
+def _load() -> str:
+    return "load average {:.1f} {:.1f} {:.1f}".format(*os.getloadavg())
+
+
+def _best(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench(name: str, duration: float, repeat: int) -> dict:
+    """MC10, plain covariance analysis and budget of one configuration, side by side."""
+    from enrs import engine
+    from enrs.engine.covariance_analysis import run_covariance_analysis
+    from enrs.engine.prepare import prepare
+    from enrs.study import budget
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    cfg = load_config(name).with_overrides(duration=duration)
+    prep = prepare(build_problem(cfg))
+    load0 = os.getloadavg()[0]
+    mc = _best(lambda: engine.run_monte_carlo(prep, 10, cfg.seed), repeat)
+    ca = _best(lambda: run_covariance_analysis(prep), repeat)
+    bud = _best(lambda: budget.error_budget(prep), 1)
+    return {"config": name, "duration": duration, "mc10_s": mc, "ca_s": ca, "budget_s": bud,
+            "ca_over_mc10": ca / mc, "budget_over_ca": bud / ca,
+            "load_before": load0, "load_after": os.getloadavg()[0]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1,200-s profiles instead of 2 hours")
+    ap.add_argument("--only", nargs="+", default=list(CONFIGS), help="configurations")
+    ap.add_argument("--repeat", type=int, default=1, help="best of this many (MC10 and plain analysis)")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args(argv)
+    duration = 1200.0 if args.quick else 7200.0
+    print(f"covariance-analysis benchmark, {duration:.0f}-s profiles ({_load()})")
+    for k, v in TARGETS.items():
+        print(f"  target {k}: {v}")
+    rows = []
+    for name in args.only:
+        r = bench(name, duration, args.repeat)
+        rows.append(r)
+        ok1 = "met" if r["ca_over_mc10"] <= 1.0 else "NOT met"
+        ok2 = "met" if r["budget_over_ca"] <= 3.0 else "NOT met"
+        print(f"{name:>10}: MC10 {r['mc10_s']:6.2f} s  CA {r['ca_s']:6.2f} s  "
+              f"budget {r['budget_s']:6.2f} s | "
+              f"CA/MC10 {r['ca_over_mc10']:.2f} ({ok1})  budget/CA {r['budget_over_ca']:.2f} ({ok2}) | "
+              f"load {r['load_before']:.1f} -> {r['load_after']:.1f}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"duration": duration, "results": rows}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
