@@ -458,30 +458,44 @@ class _Analysis:
             else:
                 for q in idx:
                     jacs[q] = jac[m](s.meas, pairs[q][2], pairs[q][3], sig, sp)
-        for (j, m, k, ch, hp), (z0, Ht, Hp) in zip(pairs, jacs, strict=True):
-            meas = slots[m].meas
-            zh, Hf = meas.predict(k, ch, zf, zf if (needs_prev[m] or hp) else None)
-            Hf = np.asarray(Hf, np.float64).reshape(-1)
-            b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
+        # Per slot, vectorized over its pairs: the filter's H at the nominal, b, and where truth and
+        # filter are one function, predict's exact H on the shared states.
+        res: list = [None] * len(pairs)
+        for m, s in enumerate(slots):
+            idx = [q for q, pr in enumerate(pairs) if pr[1] == m]
+            if not idx:
+                continue
+            Hf = np.empty((len(idx), n_f))
+            zh = np.empty(len(idx))
+            for r, q in enumerate(idx):
+                _j, _m, k, ch, hp = pairs[q]
+                z, H = s.meas.predict(k, ch, zf, zf if (needs_prev[m] or hp) else None)
+                zh[r] = float(np.asarray(z, np.float64).reshape(-1)[0])
+                Hf[r] = np.asarray(H, np.float64).reshape(-1)
+            z0 = np.array([jacs[q][0] for q in idx], np.float64)
+            Ht = np.stack([jacs[q][1] for q in idx]).astype(np.float64)
+            Hp = None if not needs_prev[m] else np.stack([jacs[q][2] for q in idx]).astype(np.float64)
             # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
             # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
-            if abs(b) <= b_tol[m]:
-                b = 0.0
+            b = z0 - zh
+            b[np.abs(b) <= b_tol[m]] = 0.0
             if not needs_prev[m]:
-                hm = Ht[self.map]
+                hm = Ht[:, self.map]
                 err = np.abs(hm - Hf) * w
-                scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
-                same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale))
-                if scale > 0:
-                    self.jac_diff = max(self.jac_diff, float(err.max()) / scale)
-                if same and scale > 0:
-                    Ht = Ht.copy()
-                    Ht[self.map] = Hf
-                    self.n_exact += 1
+                scale = np.sqrt(np.sum((Hf * w) ** 2, axis=1))
+                same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale[:, None]), axis=1)
+                pos = scale > 0
+                if pos.any():
+                    self.jac_diff = max(self.jac_diff, float(np.max(err.max(axis=1)[pos] / scale[pos])))
+                ex = np.flatnonzero(same & pos)
+                Ht[ex[:, None], self.map[None, :]] = Hf[ex]
+                self.n_exact += len(ex)
             a_t = Ht if Hp is None else Ht + Hp
-            a_t = a_t.copy()
-            a_t[self.map] -= Hf
-            out.setdefault(j, []).append((m, ch, a_t, Hp, Hf, b))
+            a_t[:, self.map] -= Hf
+            for r, q in enumerate(idx):
+                res[q] = (m, pairs[q][3], a_t[r], None if Hp is None else Hp[r], Hf[r], float(b[r]))
+        for (j, *_rest), item in zip(pairs, res, strict=True):
+            out.setdefault(j, []).append(item)
         return out
 
     def _needed(self, raw: dict) -> tuple[np.ndarray, dict]:
@@ -510,8 +524,7 @@ class _Analysis:
                 cols |= D.any(axis=0)
             else:
                 if prep.n_steps:
-                    Dall = self._dmatrix(fi, tb, slice(None))[0]
-                    cols |= Dall.reshape(-1, Dall.shape[-1]).any(axis=0)
+                    cols |= self._dstructure(fi, tb)[1]
             need[tsl] |= cols
         if prep.M_f is not None:
             for i in range(len(prep.out_steps)):
@@ -581,6 +594,20 @@ class _Analysis:
                     self.dterms.append((rows, tsl, D, fi, tb))
             else:
                 self.dterms.append((rows, tsl, None, fi, tb))
+
+    def _dstructure(self, fi: int, tb: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns where a time-varying D is non-zero at some step (in chunks of steps:
+        the full stack of a 72-state block would be 150 MB, and is zero for a full-order filter)."""
+        key = (fi, tb)
+        memo = self.__dict__.setdefault("_dstruct", {})
+        if key not in memo:
+            rows = cols = None
+            for a in range(0, self.prep.n_steps, _CHUNK):
+                nzm = self._dmatrix(fi, tb, slice(a, min(a + _CHUNK, self.prep.n_steps)))[0] != 0
+                r, c = nzm.any(axis=(0, 2)), nzm.any(axis=(0, 1))
+                rows, cols = (r, c) if rows is None else (rows | r, cols | c)
+            memo[key] = rows, cols
+        return memo[key]
 
     def _dmatrix(self, fi: int, tb: int, j: int) -> tuple[np.ndarray, slice]:
         fsl, fphi, _q, fvar, fdiag = self.fblocks[fi]
@@ -1016,6 +1043,17 @@ class _Analysis:
         # D terms last: they add to rows the "set" operations above have written
         for rows_e, rsl, D, loc, fi, tb in self.dred:
             if (D is None) != varying:
+                continue
+            if D is None and isinstance(j, slice):  # every step: only the rows and columns ever non-zero
+                r, c = self._dstructure(fi, tb)
+                r, c = np.flatnonzero(r), np.flatnonzero(c[loc])
+                if not len(r) or not len(c):
+                    continue
+                cols = loc[c]
+                D = np.concatenate([self._dmatrix(fi, tb, slice(a, min(a + _CHUNK, self.prep.n_steps)))[0]
+                                    [:, r[:, None], cols[None, :]]
+                                    for a in range(0, self.prep.n_steps, _CHUNK)])
+                ops.append((_compact(rows_e[r]), _compact(_as_index(rsl)[c]), D, "add"))
                 continue
             if D is None:
                 D = self._dmatrix(fi, tb, j)[0][..., loc]
@@ -1510,9 +1548,14 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
         return 0, C, mean, P
     starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
     lengths = ends - starts
-    f64 = [_BlockDisc(b.sl, np.asarray(b.phi, np.float64), np.asarray(b.q, np.float64), b.varying, b.diag)
-           for b in prep.filt_disc]
-    plan = PropagationPlan(f64, an.n_f, ends)
+    rp = prep.plan  # the Monte Carlo's composites, when they are over the same intervals in double
+    prop = getattr(rp, "prop", None)
+    if prop is not None and prep.fdtype == np.float64 and np.array_equal(getattr(rp, "needed", ()), ends):
+        plan = prop
+    else:
+        f64 = [_BlockDisc(b.sl, np.asarray(b.phi, np.float64), np.asarray(b.q, np.float64), b.varying, b.diag)
+               for b in prep.filt_disc]
+        plan = PropagationPlan(f64, an.n_f, ends)
     x_dummy = np.zeros((1, an.n_f))
     Wf, SSf = np.empty((1, plan.g, an.n_f)), np.empty((1, plan.g, plan.g))
     if getattr(an, "T_S", None) is None:
