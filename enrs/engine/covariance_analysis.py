@@ -1146,6 +1146,22 @@ class _Analysis:
             ents = [(np.searchsorted(R, nz.ext), nz) for nz in mine]
             self.nsup.append((R, np.searchsorted(R, sdR), np.searchsorted(R, cdR),
                               np.searchsorted(self.sd, sdR), np.searchsorted(self.cd, cdR), ents))
+        # The filter's own P goes by T on e: T[e, e] = Phi_f (e reads no truth or delayed state
+        # but through D, which P does not see; nothing feeds e from outside e), with its Qd_f.
+        n_x, e = self.n_x, np.arange(self.n_x, self.n_x + self.n_f)
+        ents = []
+        for fsl, _phi, fq, fvar, fdiag in self.fblocks:
+            loc = np.arange(fsl.start, fsl.stop)
+            if fdiag:
+                qd = np.diagonal(fq, axis1=-2, axis2=-1)
+                qconst = None if fvar else np.diag(qd)
+                get = (lambda j, qd=qd: np.diag(qd[j])) if fvar else (lambda j, q=qconst: q)
+            else:
+                get = (lambda j, fq=fq: fq[j]) if fvar else (lambda j, q=fq: q)
+            ents.append((loc, _Noise(-1, n_x + loc, np.arange(len(loc)), np.ones((len(loc), len(loc))), get)))
+        sdE, cdE = self.sd[np.isin(self.sd, e)], self.cd[np.isin(self.cd, e)]
+        self.fsup = (e, sdE - n_x, cdE - n_x, np.searchsorted(self.sd, sdE), np.searchsorted(self.cd, cdE),
+                     ents)
 
     def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None) -> None:
         """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
@@ -1178,7 +1194,7 @@ class _Analysis:
         K = len(starts)
         TS = self.T_S[starts].copy()
         ph = self.phi[starts].copy()
-        Qs = [np.zeros((K, len(sup[0]), len(sup[0]))) for sup in self.nsup]
+        Qs = [np.zeros((K, len(sup[0]), len(sup[0]))) for sup in self.nsup + [self.fsup]]
         self._add_noise_local(Qs, np.arange(K), starts)
         cs = self.cd_in_sd
         cdiag = np.setdiff1d(np.arange(len(self.cd)), cs)
@@ -1191,7 +1207,7 @@ class _Analysis:
             TS[m] = np.matmul(self.T_S[t], E)
             ph[m] *= self.phi[t]
             Tt, pt = self.T_S[t], self.phi[t]
-            for Q, (R, sdl, cdl, rs, cs_, _e) in zip(Qs, self.nsup, strict=True):
+            for Q, (R, sdl, cdl, rs, cs_, _e) in zip(Qs, self.nsup + [self.fsup], strict=True):
                 Qm = Q[m]
                 self.split_apply(Qm, Tt[:, rs[:, None], cs_[None, :]], pt[:, R], sdl, cdl)
                 Q[m] = Qm
@@ -1200,7 +1216,7 @@ class _Analysis:
 
     def _add_noise_local(self, Qs: list, m: np.ndarray, ts: np.ndarray) -> None:
         """Qs[s][m[k]] += Gamma Qd(ts[k]) Gamma^T on each noisy source's support."""
-        for Q, (_R, _sdl, _cdl, _rs, _cs, ents) in zip(Qs, self.nsup, strict=True):
+        for Q, (_R, _sdl, _cdl, _rs, _cs, ents) in zip(Qs, self.nsup + [self.fsup], strict=True):
             for loc, nz in ents:
                 qs = np.stack([nz.get(int(t)) for t in ts])
                 add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
@@ -1536,11 +1552,10 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
     Only the steps with an event (reset, update, epoch, copy) or an output are looked at; the
     joint covariance goes there by the composite transition and noise of the interval
     (:meth:`_Analysis.composite`, built for a chunk of intervals at a time), the filter's P by
-    :class:`~enrs.engine.kalman.PropagationPlan` (the Monte Carlo's composites).
+    the same composite restricted to e (``T[e, e] = Phi_f``) with its own Qd_f: the
+    composite-transition idea of :class:`~enrs.engine.kalman.PropagationPlan`, on the joint
+    split form, so that the filter's plan (costly for the 72-state INS) is not built here.
     """
-    from enrs.engine.kalman import PropagationPlan
-    from enrs.engine.prepare import _BlockDisc
-
     n_steps = prep.n_steps
     keys = set(an.resets) | set(an.updates) | set(prep.schedule) | set(prep.copies) | set(prep.out_index)
     ends = np.array(sorted({j for j in keys if 1 <= j <= n_steps} | {n_steps}), np.intp)
@@ -1548,16 +1563,6 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
         return 0, C, mean, P
     starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
     lengths = ends - starts
-    rp = prep.plan  # the Monte Carlo's composites, when they are over the same intervals in double
-    prop = getattr(rp, "prop", None)
-    if prop is not None and prep.fdtype == np.float64 and np.array_equal(getattr(rp, "needed", ()), ends):
-        plan = prop
-    else:
-        f64 = [_BlockDisc(b.sl, np.asarray(b.phi, np.float64), np.asarray(b.q, np.float64), b.varying, b.diag)
-               for b in prep.filt_disc]
-        plan = PropagationPlan(f64, an.n_f, ends)
-    x_dummy = np.zeros((1, an.n_f))
-    Wf, SSf = np.empty((1, plan.g, an.n_f)), np.empty((1, plan.g, plan.g))
     if getattr(an, "T_S", None) is None:
         an._compile_transition()
     chunk = max(1, int(_CHUNK_ELEMENTS // max(sum(len(sup[0]) ** 2 for sup in an.nsup), an.n)))
@@ -1569,15 +1574,15 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
         for i in range(i0, i1):
             j = int(ends[i])
             an.split_apply(C, TSc[i - i0], phc[i - i0])
-            for src, (Qs, sup) in enumerate(zip(Qc, an.nsup, strict=True)):
+            for src, (Qs, sup) in enumerate(zip(Qc[:-1], an.nsup, strict=True)):
                 C[src][sup[0][:, None], sup[0][None, :]] += Qs[i - i0]
+            _e, sdl, cdl, rs, cs, _ents = an.fsup
+            an.split_apply(P, TSc[i - i0][rs[:, None], cs[None, :]], phc[i - i0][an.e_sl], sdl, cdl)
+            P += Qc[-1][i - i0]
             if mean is not None:
                 ms = TSc[i - i0] @ mean[an.cd]
                 mean = mean * phc[i - i0]
                 mean[an.sd] = ms
-            Pi = plan.to_internal(P[None])
-            plan.propagate(Pi, x_dummy, i, Wf, SSf)
-            P = plan.to_states(Pi)[0]
             for rm in an.resets.get(j, ()):
                 C, mean, P = an.reset(C, mean, P, rm)
             ups = an.updates.get(j, ())
