@@ -16,8 +16,9 @@ so that their *ratios* survive a shared machine, whose load average is printed b
 2. The error budget (:func:`enrs.study.budget.error_budget`, one joint covariance per error
    source) within about 3x of the plain analysis: ratio budget / CA <= 3.
 
-Each timing is the best of ``--repeat`` (default 1; the budget once); ``prepare`` (the
-discretization, shared by all three) is outside the timings.
+Each timing is the best of ``--repeat`` (default 1; the budget once), each mode on its own
+problem and ``Prepared`` (so that none reuses another's run plan or measurement caches);
+``prepare`` (the discretization, from its on-disk cache) is outside the timings.
 """
 
 from __future__ import annotations
@@ -54,11 +55,15 @@ def bench(name: str, duration: float, repeat: int) -> dict:
     from enrs.study.problem import build_problem
 
     cfg = load_config(name).with_overrides(duration=duration)
-    prep = prepare(build_problem(cfg))
+
+    def fresh():  # its own problem and Prepared: no run plan or measurement cache of another mode
+        return prepare(build_problem(cfg))
+
     load0 = os.getloadavg()[0]
-    mc = _best(lambda: engine.run_monte_carlo(prep, 10, cfg.seed), repeat)
-    ca = _best(lambda: run_covariance_analysis(prep), repeat)
-    bud = _best(lambda: budget.error_budget(prep), 1)
+    p_mc, p_ca, p_bud = fresh(), fresh(), fresh()
+    mc = _best(lambda: engine.run_monte_carlo(p_mc, 10, cfg.seed), repeat)
+    ca = _best(lambda: run_covariance_analysis(p_ca), repeat)
+    bud = _best(lambda: budget.error_budget(p_bud), 1)
     return {"config": name, "duration": duration, "mc10_s": mc, "ca_s": ca, "budget_s": bud,
             "ca_over_mc10": ca / mc, "budget_over_ca": bud / ca,
             "load_before": load0, "load_after": os.getloadavg()[0]}
