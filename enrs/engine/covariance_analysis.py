@@ -975,14 +975,9 @@ class _Analysis:
         a diagonal M given as a vector; ``"copy"`` W[out] = X[in]. The operations of
         time-invariant blocks are built once; those of time-varying blocks (the INS) every step.
         """
-        if not self.sparse_ops:  # the reference form: dense blocks, built every step
-            if getattr(self, "_ops", None) is None:
-                self._ops = self._block_ops(0, varying=False)
-            return self._ops + self._block_ops(j, varying=True)
-        if getattr(self, "_cops", None) is None:
-            self._compile_ops()
-        const, var = self._cops
-        return const + [(out, inp, M[j], mode) for out, inp, M, mode in var]
+        if getattr(self, "_ops", None) is None:
+            self._ops = self._block_ops(0, varying=False)
+        return self._ops + self._block_ops(j, varying=True)
 
     def _compile_ops(self) -> None:
         """The operations of :meth:`_block_ops` restricted to their structural nonzeros, once.
@@ -1166,8 +1161,12 @@ class _Analysis:
     def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None) -> None:
         """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
 
-        See :meth:`propagate_split`; the leading axes broadcast (intervals, sources). ``sd``,
-        ``cd``: the dense rows and their columns in X's coordinates (default the joint ones).
+        With the dense rows S, the diagonal rows D (diagonal phi): ``X'[D, D] = phi phi^T * X``
+        (elementwise), ``W = T[S, c] X[c, :]`` (the only product), ``X'[S, S] = W[:, c] T[S, c]^T``
+        (symmetrized), ``X'[S, D] = W[:, D] phi_D`` and ``X'[D, S]`` its transpose: exactly
+        symmetric, as :class:`~enrs.engine.kalman.PropagationPlan` propagates the filter. The
+        leading axes broadcast (intervals, sources). ``sd``, ``cd``: the dense rows and their
+        columns in X's coordinates (default the joint ones).
         """
         sd = self.sd if sd is None else sd
         cd = self.cd if cd is None else cd
@@ -1222,37 +1221,8 @@ class _Analysis:
                 add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
                 Q[m[:, None, None], loc[None, :, None], loc[None, None, :]] += add
 
-    def propagate_split(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
-        """C <- T C T^T + Gamma Qd Gamma^T in place over step j, with T split (:meth:`_compile_transition`).
-
-        With the dense rows S, the diagonal rows D (diagonal phi): ``C'[D, D] = phi phi^T * C``
-        (one elementwise pass), ``W = T[S, c] C[c, :]`` (the only product), ``C'[S, S] = W[:, c]
-        T[S, c]^T`` (symmetrized), ``C'[S, D] = W[:, D] phi_D``, ``C'[D, S]`` its transpose: exactly
-        symmetric, as :class:`~enrs.engine.kalman.PropagationPlan` propagates the filter.
-        """
-        if getattr(self, "T_S", None) is None:
-            self._compile_transition()
-        sd, cd, TS, ph = self.sd, self.cd, self.T_S[j], self.phi[j]
-        W = np.matmul(TS, C[:, cd, :])  # (S, g, n), before C changes
-        C *= np.multiply.outer(ph, ph)
-        SS = np.matmul(W[:, :, cd], TS.T)
-        W *= ph
-        W[:, :, sd] = 0.5 * (SS + np.swapaxes(SS, 1, 2))
-        C[:, sd, :] = W
-        C[:, :, sd] = np.swapaxes(W, 1, 2)
-        for nz in self.noise:
-            q = nz.get(j)
-            C[nz.source][nz.ix] += nz.sign2 * q[nz.ix_src]
-        if mean is not None:
-            ms = TS @ mean[cd]
-            mean = mean * ph
-            mean[sd] = ms
-        return C, mean
-
     def propagate(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
         """C <- T C T^T + Gamma Qd Gamma^T (and the mean <- T mean) over step j."""
-        if self.sparse_ops:
-            return self.propagate_split(C, j, mean)
         ops = self.step_ops(j)
         W = self.rows(C, ops)
         W = self.rows(np.swapaxes(W, 1, 2), ops)  # (T (T C)^T) = (T C T^T)^T
