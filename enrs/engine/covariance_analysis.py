@@ -1459,11 +1459,12 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     m = len(ups)
     kk = np.empty((an.n_f, m))
     before = np.diagonal(P).copy()
-    for i, up in enumerate(ups):  # eqs. 2.14-2.16, as enrs.engine.kalman
+    for i, up in enumerate(ups):  # eqs. 2.14-2.16, as enrs.engine.kalman (the rank-2 Joseph form)
         u_f = P[:, up.hz] @ up.h
         s_f = float(u_f[up.hz] @ up.h) + R_f[up.slot]
         k = u_f / s_f
-        P += np.stack([-k, k * s_f - u_f], axis=1) @ np.stack([u_f, k])
+        P -= np.multiply.outer(k, u_f)
+        P += np.multiply.outer(k * s_f - u_f, k)
         kk[:, i] = k
     if m > 1 and np.any(np.diagonal(P) < _COLLAPSE * before):
         # A variance collapsing by orders of magnitude (the receiver clock's 9e14 ft^2 P0 at the
