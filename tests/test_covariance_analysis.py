@@ -540,8 +540,8 @@ def _rel_dev(fast, ref) -> float:
 
 @pytest.fixture(scope="module")
 def fast_vs_reference():
-    """22-DGPS-1 (delta-range: delayed states; the SV change at 2280 s) and a 48-ENRS-P budget,
-    each by the fast path and by the sequential per-step reference (``batched=False``).
+    """22-DGPS-1 (delta-range: delayed states; the SV change at 2280 s), a 48-ENRS-P and an
+    89-ENRS budget, each by the fast path and by the sequential per-step reference (``batched=False``).
 
     The receiver-clock P0 is scaled by 1e-8: at the thesis' 9e14 ft^2 (eq. 4.3) its collapse at
     the first epochs costs either form ~1e-4 relative (see the full-order test above), which
@@ -554,7 +554,8 @@ def fast_vs_reference():
     from enrs.study.problem import build_problem
 
     out = {}
-    for name, duration, with_budget in (("22-DGPS-1", 2400.0, False), ("48-ENRS-P", 240.0, True)):
+    cases = (("22-DGPS-1", 2400.0, False), ("48-ENRS-P", 240.0, True), ("89-ENRS", 300.0, True))
+    for name, duration, with_budget in cases:
         cfg = replace(load_config(name).with_overrides(duration=duration), clock_variance_scale=1e-8)
         prep = prepare(build_problem(cfg))
         src = budget.thesis_sources(prep.problem) if with_budget else None
@@ -569,10 +570,11 @@ def test_fast_path_equals_the_sequential_reference(fast_vs_reference):
     assert fast.n_updates == ref.n_updates
     # Measured 9e-13 (22-DGPS-1) and 5e-13 (48-ENRS-P budget): round-off of the reordered sums.
     assert _rel_dev(fast, ref) < 1e-10
-    prep, src, ref = fast_vs_reference["48-ENRS-P"]
-    fast = run_covariance_analysis(prep, sources=src)
-    assert fast.source_names == ref.source_names
-    assert _rel_dev(fast, ref) < 1e-10
+    for name in ("48-ENRS-P", "89-ENRS"):  # reduced order (joint x_t kept), full order (e alone)
+        prep, src, ref = fast_vs_reference[name]
+        fast = run_covariance_analysis(prep, sources=src)
+        assert fast.source_names == ref.source_names
+        assert _rel_dev(fast, ref) < 1e-10, name
 
 
 @pytest.mark.parametrize("broken", ["no_sequence_coupling", "noise_of_first_step_only"])

@@ -1481,8 +1481,18 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     M[bt.source, ii, ii] += bt.R_t  # each R_t only in its own source
     V = U
     V[:, e_sl, :] += 0.5 * np.matmul(F, M)
-    C[:, e_sl, :] += np.matmul(F, np.swapaxes(V, 1, 2))
-    C[:, :, e_sl] += np.matmul(V, F.T)
+    if an.n == an.n_f:  # e is the whole joint vector (a full-order filter): one product, one pass
+        S_ = C.shape[0]
+        FV = np.empty((S_, an.n, 2 * m))
+        FV[:, :, :m] = F
+        FV[:, :, m:] = V
+        VF = np.empty((S_, an.n, 2 * m))
+        VF[:, :, :m] = V
+        VF[:, :, m:] = F
+        C += np.matmul(FV, np.swapaxes(VF, 1, 2))
+    else:
+        C[:, e_sl, :] += np.matmul(F, np.swapaxes(V, 1, 2))
+        C[:, :, e_sl] += np.matmul(V, F.T)
     if mean is None and np.any(bt.b != 0.0):
         mean = np.zeros(an.n)
     if mean is not None:
