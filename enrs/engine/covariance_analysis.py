@@ -1636,7 +1636,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
             if mean is not None:
                 mean_q[i] = Q @ mean[nz]
             Mf = prep.M_f[i]
-            qsig_f[i] = np.sqrt(np.clip(np.einsum("qa,ab,qb->q", Mf, P, Mf), 0.0, None))
+            qsig_f[i] = np.sqrt(np.clip(np.sum((Mf @ P) * Mf, axis=1), 0.0, None))
 
     slots = p.measurements
     R_t = [float(s.R_truth) for s in slots]
