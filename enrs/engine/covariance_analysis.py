@@ -67,6 +67,18 @@ zero there; the delta-range's two-epoch truth is never substituted.
 
 The mean of ``y`` (zero unless ``b != 0``) is propagated by the same maps.
 
+Speed (the default; ``batched=False`` keeps the per-step, per-update reference form, equal to
+round-off, tested): T is split into its few dense rows (the INS cores, the D terms, the
+delayed states) and its diagonal rows (Markov, bias and random-walk states), so ``T C T^T``
+is one product over the dense rows plus elementwise scaling (:meth:`_Analysis.split_apply`);
+the joint covariance goes from needed step to needed step (an event or an output) by the
+interval's composite T, built for all intervals at once, and only the sources with process
+noise carry a composite noise, each on the joint states its noise reaches; the filter's P goes
+by the same composite restricted to e; the m scalar updates of a step are one rank-2m update
+(:func:`_epoch_update`) except where a filter variance collapses (the receiver clock's first
+epochs), where they stay sequential; the truth Jacobians of a slot are one ``synthesize_many``
+call.
+
 SV-change resets (:class:`~enrs.engine.prepare._Reset`) do what :func:`~enrs.engine.simulate.simulate_block`
 does: the channel's truth states are redrawn from their P0 (independent of everything), the
 filter's estimates of them are zeroed and its P rows/columns reset to the filter's P0; in the
