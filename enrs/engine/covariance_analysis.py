@@ -67,6 +67,18 @@ zero there; the delta-range's two-epoch truth is never substituted.
 
 The mean of ``y`` (zero unless ``b != 0``) is propagated by the same maps.
 
+Speed (the default; ``batched=False`` keeps the per-step, per-update reference form, equal to
+round-off, tested): T is split into its few dense rows (the INS cores, the D terms, the
+delayed states) and its diagonal rows (Markov, bias and random-walk states), so ``T C T^T``
+is one product over the dense rows plus elementwise scaling (:meth:`_Analysis.split_apply`);
+the joint covariance goes from needed step to needed step (an event or an output) by the
+interval's composite T, built for all intervals at once, and only the sources with process
+noise carry a composite noise, each on the joint states its noise reaches; the filter's P goes
+by the same composite restricted to e; the m scalar updates of a step are one rank-2m update
+(:func:`_epoch_update`) except where a filter variance collapses (the receiver clock's first
+epochs), where they stay sequential; the truth Jacobians of a slot are one ``synthesize_many``
+call.
+
 SV-change resets (:class:`~enrs.engine.prepare._Reset`) do what :func:`~enrs.engine.simulate.simulate_block`
 does: the channel's truth states are redrawn from their P0 (independent of everything), the
 filter's estimates of them are zeroed and its P rows/columns reset to the filter's P0; in the
@@ -119,6 +131,8 @@ JACOBIAN_STEP = 1e-4
 
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
+_CHUNK_ELEMENTS = 2e5  # composite noise of this many entries at a time (in cache)
+_COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
 
 
 @dataclass(frozen=True)
@@ -316,6 +330,19 @@ class _Update:
     b: float  # residual at the nominal (h_t(0) - h_f(0))
 
 
+@dataclass
+class _Batch:
+    """The scalar updates of one step together: ``a_i`` as the columns of A on the joint support ``nz``."""
+
+    nz: np.ndarray  # union of the updates' joint supports
+    A: np.ndarray  # (len(nz), m): a_i on nz
+    a_e: np.ndarray  # rows of A on the filter errors e ...
+    e_idx: np.ndarray  # ... and their filter-state indices
+    b: np.ndarray  # (m,) residuals at the nominal
+    R_t: np.ndarray  # (m,) truth measurement noise variances
+    source: np.ndarray  # (m,) the (compressed) source of each R_t
+
+
 class _Analysis:
     """The joint system of one Prepared problem (and optionally a source partition).
 
@@ -325,9 +352,11 @@ class _Analysis:
     resets and source partition on them.
     """
 
-    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce: bool = True):
+    def __init__(self, prep: Prepared, sources: Sequence[Source] | None, reduce: bool = True,
+                 batched: bool = True):
         p = prep.problem
         self.prep = prep
+        self.sparse_ops = batched  # False: the reference forms (per-call Jacobians, dense step operations)
         n_t, n_f = prep.n_t, prep.n_f
         self.n_t, self.n_f = n_t, n_f
         self.map = np.asarray(prep.map, int)
@@ -364,6 +393,20 @@ class _Analysis:
         self._build_noise()
         self._build_resets()
         self._compress()
+        self.batches = {j: self._batch(lst) for j, lst in self.updates.items()}
+
+    def _batch(self, ups: list[_Update]) -> _Batch:
+        """The updates of one step as one block (joint support, a's as columns, b, R_t, sources)."""
+        nz = np.unique(np.concatenate([up.nz for up in ups]))
+        A = np.zeros((len(nz), len(ups)))
+        for i, up in enumerate(ups):
+            A[np.searchsorted(nz, up.nz), i] = up.a
+        ein = (nz >= self.e_sl.start) & (nz < self.e_sl.stop)
+        slots = self.prep.problem.measurements
+        Rt = np.array([float(slots[up.slot].R_truth) for up in ups])
+        return _Batch(nz, A, np.flatnonzero(ein), nz[ein] - self.n_x,
+                      np.array([up.b for up in ups], float), Rt,
+                      np.array([self.r_of[up.slot] for up in ups], int))
 
     # --- linearization at the nominal --------------------------------------
     def _linearize(self) -> dict:
@@ -394,6 +437,7 @@ class _Analysis:
         self.jac_diff = 0.0
         self.n_exact = 0
         zf = np.zeros((1, n_f))
+        pairs = []  # (step, slot, sample, channel, has_prev), in the engine's order
         for j in range(1, prep.n_steps + 1):
             for rs in prep.resets.get(j, ()):
                 for m in range(len(slots)):
@@ -403,37 +447,67 @@ class _Analysis:
                 continue
             for ep in epochs:
                 m = ep.slot
-                meas = slots[m].meas
                 for ch in ep.channels:
                     if needs_prev[m] and (not has_prev[m] or ch not in prev_chans[m] or ch in stale[m]):
                         continue  # as simulate_block: a delayed measurement needs this channel before
-                    z0, Ht, Hp = jac[m](meas, ep.k, ch, sig, sig if needs_prev[m] else None)
-                    zh, Hf = meas.predict(ep.k, ch, zf, zf if (needs_prev[m] or has_prev[m]) else None)
-                    Hf = np.asarray(Hf, np.float64).reshape(-1)
-                    b = float(z0 - float(np.asarray(zh, np.float64).reshape(-1)[0]))
-                    # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
-                    # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
-                    if abs(b) <= b_tol[m]:
-                        b = 0.0
-                    if not needs_prev[m]:
-                        hm = Ht[self.map]
-                        err = np.abs(hm - Hf) * w
-                        scale = float(np.sqrt(np.sum((Hf * w) ** 2)))
-                        same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale))
-                        if scale > 0:
-                            self.jac_diff = max(self.jac_diff, float(err.max()) / scale)
-                        if same and scale > 0:
-                            Ht = Ht.copy()
-                            Ht[self.map] = Hf
-                            self.n_exact += 1
-                    a_t = Ht if Hp is None else Ht + Hp
-                    a_t = a_t.copy()
-                    a_t[self.map] -= Hf
-                    out.setdefault(j, []).append((m, ch, a_t, Hp, Hf, b))
+                    pairs.append((j, m, ep.k, ch, has_prev[m]))
             for ep in epochs:
                 has_prev[ep.slot] = True
                 prev_chans[ep.slot] = set(ep.channels)
                 stale[ep.slot] = set()
+        # The truth Jacobians of each slot in one batch where the measurement offers synthesize_many
+        jacs: list = [None] * len(pairs)
+        for m, s in enumerate(slots):
+            idx = [q for q, pr in enumerate(pairs) if pr[1] == m]
+            if not idx:
+                continue
+            sp = sig if needs_prev[m] else None
+            if self.sparse_ops and hasattr(s.meas, "synthesize_many"):
+                ks, chs = [pairs[q][2] for q in idx], [pairs[q][3] for q in idx]
+                z0, Ht, Hp = jac[m].many(s.meas, ks, chs, sig, sp)
+                for r, q in enumerate(idx):
+                    jacs[q] = (z0[r], Ht[r], None if Hp is None else Hp[r])
+            else:
+                for q in idx:
+                    jacs[q] = jac[m](s.meas, pairs[q][2], pairs[q][3], sig, sp)
+        # Per slot, vectorized over its pairs: the filter's H at the nominal, b, and where truth and
+        # filter are one function, predict's exact H on the shared states.
+        res: list = [None] * len(pairs)
+        for m, s in enumerate(slots):
+            idx = [q for q, pr in enumerate(pairs) if pr[1] == m]
+            if not idx:
+                continue
+            Hf = np.empty((len(idx), n_f))
+            zh = np.empty(len(idx))
+            for r, q in enumerate(idx):
+                _j, _m, k, ch, hp = pairs[q]
+                z, H = s.meas.predict(k, ch, zf, zf if (needs_prev[m] or hp) else None)
+                zh[r] = float(np.asarray(z, np.float64).reshape(-1)[0])
+                Hf[r] = np.asarray(H, np.float64).reshape(-1)
+            z0 = np.array([jacs[q][0] for q in idx], np.float64)
+            Ht = np.stack([jacs[q][1] for q in idx]).astype(np.float64)
+            Hp = None if not needs_prev[m] else np.stack([jacs[q][2] for q in idx]).astype(np.float64)
+            # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
+            # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
+            b = z0 - zh
+            b[np.abs(b) <= b_tol[m]] = 0.0
+            if not needs_prev[m]:
+                hm = Ht[:, self.map]
+                err = np.abs(hm - Hf) * w
+                scale = np.sqrt(np.sum((Hf * w) ** 2, axis=1))
+                same = np.all((np.abs(hm - Hf) <= 1e-6 * np.abs(Hf)) | (err <= 1e-8 * scale[:, None]), axis=1)
+                pos = scale > 0
+                if pos.any():
+                    self.jac_diff = max(self.jac_diff, float(np.max(err.max(axis=1)[pos] / scale[pos])))
+                ex = np.flatnonzero(same & pos)
+                Ht[ex[:, None], self.map[None, :]] = Hf[ex]
+                self.n_exact += len(ex)
+            a_t = Ht if Hp is None else Ht + Hp
+            a_t[:, self.map] -= Hf
+            for r, q in enumerate(idx):
+                res[q] = (m, pairs[q][3], a_t[r], None if Hp is None else Hp[r], Hf[r], float(b[r]))
+        for (j, *_rest), item in zip(pairs, res, strict=True):
+            out.setdefault(j, []).append(item)
         return out
 
     def _needed(self, raw: dict) -> tuple[np.ndarray, dict]:
@@ -461,8 +535,8 @@ class _Analysis:
             if D is not None:
                 cols |= D.any(axis=0)
             else:
-                for j in range(prep.n_steps):
-                    cols |= self._dmatrix(fi, tb, j)[0].any(axis=0)
+                if prep.n_steps:
+                    cols |= self._dstructure(fi, tb)[1]
             need[tsl] |= cols
         if prep.M_f is not None:
             for i in range(len(prep.out_steps)):
@@ -533,11 +607,25 @@ class _Analysis:
             else:
                 self.dterms.append((rows, tsl, None, fi, tb))
 
+    def _dstructure(self, fi: int, tb: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns where a time-varying D is non-zero at some step (in chunks of steps:
+        the full stack of a 72-state block would be 150 MB, and is zero for a full-order filter)."""
+        key = (fi, tb)
+        memo = self.__dict__.setdefault("_dstruct", {})
+        if key not in memo:
+            rows = cols = None
+            for a in range(0, self.prep.n_steps, _CHUNK):
+                nzm = self._dmatrix(fi, tb, slice(a, min(a + _CHUNK, self.prep.n_steps)))[0] != 0
+                r, c = nzm.any(axis=(0, 2)), nzm.any(axis=(0, 1))
+                rows, cols = (r, c) if rows is None else (rows | r, cols | c)
+            memo[key] = rows, cols
+        return memo[key]
+
     def _dmatrix(self, fi: int, tb: int, j: int) -> tuple[np.ndarray, slice]:
         fsl, fphi, _q, fvar, fdiag = self.fblocks[fi]
-        phi_f = fphi[j] if fvar else fphi
+        phi_f = fphi[j] if fvar else fphi  # j may be slice(None): every step's D at once
         if fdiag:
-            phi_f = np.diag(np.diagonal(phi_f))
+            phi_f = np.diagonal(phi_f, axis1=-2, axis2=-1)[..., :, None] * np.eye(phi_f.shape[-1])
         tix = self.map[fsl]
         if tb >= 0:
             b = self.tblocks[tb]
@@ -545,15 +633,17 @@ class _Analysis:
             tsl = b.sl
             loc = tix - tsl.start
         else:
-            phi_t = np.zeros((self.n_t, self.n_t))
+            lead = np.broadcast_shapes(*[b.at(j)[0].shape[:-2] for b in self.tblocks])
+            phi_t = np.zeros(lead + (self.n_t, self.n_t))
             for b in self.tblocks:
                 ph, _ = b.at(j)
-                phi_t[b.sl, b.sl] = ph
+                phi_t[..., b.sl, b.sl] = ph
             tsl = slice(0, self.n_t)
             loc = tix
-        D = np.zeros((len(tix), tsl.stop - tsl.start))
-        D[:, loc] = phi_f
-        D -= phi_t[loc, :]
+        lead = np.broadcast_shapes(phi_f.shape[:-2], phi_t.shape[:-2])
+        D = np.zeros(lead + (len(tix), tsl.stop - tsl.start))
+        D[..., :, loc] = phi_f
+        D -= phi_t[..., loc, :]
         return D, tsl
 
     def _reduce_blocks(self) -> None:
@@ -696,13 +786,16 @@ class _Analysis:
                 i, j = np.argwhere(off)[0]
                 raise ValueError(f"truth Qc correlates {names[gidx[i]]!r} and {names[gidx[j]]!r} of "
                                  "different sources")
+            groups = []
             for s in sorted({int(v) for v in loc_of[noisy]}):
                 g = noisy[loc_of[noisy] == s]
                 if b.diag:
                     self._add_noise(s, gidx[g], self._sqrt_getter(b, g))
                 else:
-                    sup = _reach(Fs, g)
-                    self._add_noise(s, gidx[sup], self._group_qd(block, b, g, sup, nb))
+                    groups.append((s, g, _reach(Fs, g)))
+            if groups:  # one pass over the block's step means for all its groups
+                for (s, _g, sup), get in zip(groups, self._group_qd(block, b, groups, nb), strict=True):
+                    self._add_noise(s, gidx[sup], get)
 
     def _steps(self):
         """Trajectory samples of the problem's steps on the discretization grid, and the stride."""
@@ -751,8 +844,11 @@ class _Analysis:
         q = s @ s.T
         return lambda j: q
 
-    def _group_qd(self, block, b, g: np.ndarray, sup: np.ndarray, nb: int):
+    def _group_qd(self, block, b, groups: list, nb: int) -> list:
         """Step -> Qd of the block's Qc restricted to local states ``g``, on the states ``sup`` it reaches.
+
+        ``groups``: (source, g, sup) of the block; returns one getter per group (the block's step
+        means are formed once per chunk of steps for all of them).
 
         Qd = int_0^dt Phi(s) Qc Phi(s)^T ds (van Loan 1978) is linear in Qc, so the groups' Qd add
         up to the block's. The noise of g reaches only ``sup``, the states connected to g through
@@ -763,23 +859,30 @@ class _Analysis:
         traj = self.prep.problem.traj
         dt = float(self.prep.problem.dt)
         k0 = int(self.prep.k_grid[0])
-        mask = np.zeros(nb, bool)
-        mask[g] = True
-        mask2 = np.outer(mask, mask)[np.ix_(sup, sup)]
+        masks = []
+        for _s, g, sup in groups:
+            mask = np.zeros(nb, bool)
+            mask[g] = True
+            masks.append(np.outer(mask, mask)[np.ix_(sup, sup)])
         if not b.varying:
-            F0 = np.asarray(block.F(traj, k0), float)[np.ix_(sup, sup)]
-            Qc = np.asarray(block.Qc(traj, k0), float)[np.ix_(sup, sup)] * mask2
-            _, qd = van_loan(F0, Qc, dt)
-            return lambda j, q=qd: q
+            F0 = np.asarray(block.F(traj, k0), float)
+            Q0 = np.asarray(block.Qc(traj, k0), float)
+            out = []
+            for (_s, _g, sup), mask2 in zip(groups, masks, strict=True):
+                _, qd = van_loan(F0[np.ix_(sup, sup)], Q0[np.ix_(sup, sup)] * mask2, dt)
+                out.append(lambda j, q=qd: q)
+            return out
         ks, stride = self._steps()
-        chunks = []
+        chunks: list[list] = [[] for _ in groups]
         for c in range(0, len(ks), _CHUNK):
             Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
-            Fm = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
-            Qm = np.ascontiguousarray(np.asarray(Qm)[:, sup[:, None], sup[None, :]] * mask2)
-            chunks.append(van_loan_batch(Fm, Qm, dt)[1])
-        stack = np.concatenate(chunks)
-        return lambda j: stack[j]
+            Qm = np.asarray(Qm)
+            for q, ((_s, _g, sup), mask2) in enumerate(zip(groups, masks, strict=True)):
+                F = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
+                Qg = np.ascontiguousarray(Qm[:, sup[:, None], sup[None, :]] * mask2)
+                chunks[q].append(van_loan_batch(F, Qg, dt)[1])
+        stacks = [np.concatenate(ch) for ch in chunks]
+        return [lambda j, st=st: st[j] for st in stacks]
 
     # --- resets ------------------------------------------------------------
     def _build_resets(self) -> None:
@@ -842,14 +945,19 @@ class _Analysis:
                     _ResetMap(idx, A, B, P0s, fidx, np.asarray(rs.filt_P0, np.float64)))
 
     def _compress(self) -> None:
-        """Propagate only the sources with an input (P0, Qd, R or a redraw); the others stay zero."""
-        live = set(self.p0_source) | {nz.source for nz in self.noise} | set(self.r_of)
+        """Propagate only the sources with an input (P0, Qd, R or a redraw); the others stay zero.
+
+        The sources with process noise come first (``noisy``, a leading slice of the stack): only
+        they need the composite noise between the needed steps; the others go by the composite
+        transition alone.
+        """
+        noisy = {nz.source for nz in self.noise}
+        live = set(self.p0_source) | noisy | set(self.r_of)
         for lst in self.resets.values():
             for rm in lst:
                 live |= {s for s in range(self.S) if rm.P0[s].any()}
-        self.active = np.array(sorted(live), int)
-        if len(self.active) == self.S:
-            return
+        self.active = np.array(sorted(live & noisy) + sorted(live - noisy), int)
+        self.noisy = slice(0, len(noisy))
         pos = {int(s): i for i, s in enumerate(self.active)}
         self.p0_source = [pos[s] for s in self.p0_source]
         self.p0_of = np.array([pos.get(int(v), -1) for v in self.p0_of])
@@ -883,20 +991,42 @@ class _Analysis:
             self._ops = self._block_ops(0, varying=False)
         return self._ops + self._block_ops(j, varying=True)
 
-    def _block_ops(self, j: int, varying: bool) -> list:
+    def _compile_ops(self) -> None:
+        """The operations of :meth:`_block_ops` restricted to their structural nonzeros, once.
+
+        A block's Phi has dense rows only where states couple (the INS core); its Markov, bias
+        and random-walk rows are diagonal (as :class:`~enrs.engine.kalman.PropagationPlan`
+        exploits). A "set" becomes a "set_diag" over the block plus a "set" of the dense rows
+        over the columns they read; an "add" (D, the delayed states) keeps only its nonzero rows
+        and columns. The structure is the union over every step, and the time-varying matrices
+        are stacked once, so a step only indexes them. The products then skip exact zeros: the
+        same numbers to round-off.
+        """
+        const = []
+        for op in self._block_ops(0, varying=False):
+            const.extend(_sparsify(*op, stack=False))
+        var = []
+        if self.prep.n_steps:
+            for op in self._block_ops(slice(None), varying=True, skip_zero=False):  # stacks over the steps
+                var.extend(_sparsify(*op, stack=True))
+        self._cops = const, var
+
+    def _block_ops(self, j: int, varying: bool, skip_zero: bool = True) -> list:
         n_x = self.n_x
         ops = []
         for rs, _loc, phi, bvar, bdiag, _b in self.tred:  # x_t' = Phi_t x_t
             if bvar != varying:
                 continue
             ph = phi[j] if bvar else phi
-            ops.append((rs, rs, np.diagonal(ph) if bdiag else ph, "set_diag" if bdiag else "set"))
+            ops.append((rs, rs, np.diagonal(ph, axis1=-2, axis2=-1) if bdiag else ph,
+                        "set_diag" if bdiag else "set"))
         for fsl, fphi, _q, fvar, fdiag in self.fblocks:  # e' = Phi_f e (+ D x_t below)
             if fvar != varying:
                 continue
             phi = fphi[j] if fvar else fphi
             es = slice(n_x + fsl.start, n_x + fsl.stop)
-            ops.append((es, es, np.diagonal(phi) if fdiag else phi, "set_diag" if fdiag else "set"))
+            ops.append((es, es, np.diagonal(phi, axis1=-2, axis2=-1) if fdiag else phi,
+                        "set_diag" if fdiag else "set"))
         for m in self.delayed:  # d' = d + (Phi_t - I)[U, :] x_t
             o, U, pos = self.d_off[m], self.d_sup[m], self.d_pos[m]
             if not varying and len(U):
@@ -911,18 +1041,30 @@ class _Analysis:
                 dsb = slice(o + int(pos[Ub[0]]), o + int(pos[Ub[-1]]) + 1)
                 rows_in = np.searchsorted(loc, Ub - b.sl.start)  # U is inside N
                 if bdiag:
-                    ops.append((dsb, self.tpos[Ub], np.diagonal(ph)[rows_in] - 1.0, "add_diag"))
+                    ops.append((dsb, self.tpos[Ub], np.diagonal(ph, axis1=-2, axis2=-1)[..., rows_in] - 1.0,
+                                "add_diag"))
                 else:
-                    M = ph[rows_in, :].copy()
-                    M[np.arange(len(rows_in)), rows_in] -= 1.0
+                    M = ph[..., rows_in, :].copy()
+                    M[..., np.arange(len(rows_in)), rows_in] -= 1.0
                     ops.append((dsb, rs, M, "add"))
         # D terms last: they add to rows the "set" operations above have written
         for rows_e, rsl, D, loc, fi, tb in self.dred:
             if (D is None) != varying:
                 continue
+            if D is None and isinstance(j, slice):  # every step: only the rows and columns ever non-zero
+                r, c = self._dstructure(fi, tb)
+                r, c = np.flatnonzero(r), np.flatnonzero(c[loc])
+                if not len(r) or not len(c):
+                    continue
+                cols = loc[c]
+                D = np.concatenate([self._dmatrix(fi, tb, slice(a, min(a + _CHUNK, self.prep.n_steps)))[0]
+                                    [:, r[:, None], cols[None, :]]
+                                    for a in range(0, self.prep.n_steps, _CHUNK)])
+                ops.append((_compact(rows_e[r]), _compact(_as_index(rsl)[c]), D, "add"))
+                continue
             if D is None:
-                D = self._dmatrix(fi, tb, j)[0][:, loc]
-                if not D.any():
+                D = self._dmatrix(fi, tb, j)[0][..., loc]
+                if skip_zero and not D.any():
                     continue
             ops.append((rows_e, rsl, D, "add"))
         return ops
@@ -935,14 +1077,161 @@ class _Analysis:
             if mode == "set":
                 W[:, out] = np.matmul(M, X[:, inp])
             elif mode == "set_diag":
-                W[:, out] = M[:, None] * X[:, inp]
+                W[:, out] = M[..., None] * X[:, inp]
             elif mode == "add":
                 W[:, out] += np.matmul(M, X[:, inp])
             elif mode == "add_diag":
-                W[:, out] += M[:, None] * X[:, inp]
+                W[:, out] += M[..., None] * X[:, inp]
             else:
                 W[:, out] = X[:, inp]
         return W
+
+    def _compile_transition(self) -> None:
+        """T_j in the split form: its dense rows ``sd`` over the columns ``cd`` they read, and its diagonal.
+
+        Every other row of T is diagonal at every step (the truth's and the filter's Markov,
+        bias and random-walk states; T's structure is the union over the steps of the block
+        operations' nonzeros, all of one sign, so nothing cancels in finding it). ``T_S``
+        (n_steps, g, c) and ``phi`` (n_steps, n), 1 on the dense rows.
+        """
+        if getattr(self, "_cops", None) is None:
+            self._compile_ops()
+        const, var = self._cops
+        n, n_steps = self.n, self.prep.n_steps
+        eye = np.eye(n)[None]
+        struct = [(o, i, None if M is None else (M != 0).astype(float), md) for o, i, M, md in const]
+        struct += [(o, i, np.any(M != 0, axis=0).astype(float), md) for o, i, M, md in var]
+        Z = self.rows(eye, struct)[0] != 0
+        off = Z & ~np.eye(n, dtype=bool)
+        sd = np.flatnonzero(off.any(axis=1))
+        cd = np.union1d(np.flatnonzero(Z[sd].any(axis=0)), sd)  # with sd: E below has every dense row
+        self.sd, self.cd = sd, cd
+        self.cd_in_sd = np.searchsorted(cd, sd)
+        self._noise_supports(Z)
+        self.T_S = np.zeros((n_steps, len(sd), len(cd)))
+        self.phi = np.ones((n_steps, n))
+        # Assembled from the operations (W[out] = / += M X[in], so T[out, in] = / += M), all steps
+        # at once: the dense rows into T_S over the columns cd, the diagonal rows' entry into phi.
+        prow = np.full(n, -1, int)
+        prow[sd] = np.arange(len(sd))
+        pcol = np.full(n, -1, int)
+        pcol[cd] = np.arange(len(cd))
+        TS, ph = self.T_S, self.phi
+        for o, i, M, md in const + var:
+            oi, ii = _as_index(o), _as_index(i)
+            rs = prow[oi] >= 0  # this operation's dense rows
+            r_s, r_d = prow[oi[rs]], oi[~rs]
+            if md in ("set", "set_diag", "copy"):
+                TS[:, r_s, :] = 0.0
+                ph[:, r_d] = 0.0
+            if md in ("set", "add"):
+                if rs.any():
+                    TS[:, r_s[:, None], pcol[ii][None, :]] += M[..., rs, :]
+                for q in np.flatnonzero(~rs):  # a diagonal row's only entry: its own column
+                    c = np.flatnonzero(ii == oi[q])
+                    if len(c):
+                        ph[:, oi[q]] += M[..., q, c[0]]
+            else:
+                v = np.ones(len(oi)) if md == "copy" else M
+                if rs.any():
+                    TS[:, r_s, pcol[ii[rs]]] += v[..., rs]
+                ph[:, r_d] += v[..., ~rs]
+        ph[:, sd] = 1.0
+
+    def _noise_supports(self, Z: np.ndarray) -> None:
+        """Per noisy source, the joint states its noise reaches through T (``Z[r, c]``: r reads c).
+
+        The composite noise of source s is zero outside them, so it is built on them alone:
+        ``(T Q T^T)[R, R] = T[R, R] Q[R, R] T[R, R]^T`` when Q vanishes outside the closed set R.
+        """
+        self.nsup = []  # (R, local dense rows, local columns, rows of T_S, columns of T_S, noise entries)
+        for src in range(self.noisy.stop):
+            mine = [nz for nz in self.noise if nz.source == src]
+            R = _reach(Z, np.unique(np.concatenate([nz.ext for nz in mine])))
+            sdR = self.sd[np.isin(self.sd, R)]
+            cdR = self.cd[np.isin(self.cd, R)]
+            ents = [(np.searchsorted(R, nz.ext), nz) for nz in mine]
+            self.nsup.append((R, np.searchsorted(R, sdR), np.searchsorted(R, cdR),
+                              np.searchsorted(self.sd, sdR), np.searchsorted(self.cd, cdR), ents))
+        # The filter's own P goes by T on e: T[e, e] = Phi_f (e reads no truth or delayed state
+        # but through D, which P does not see; nothing feeds e from outside e), with its Qd_f.
+        n_x, e = self.n_x, np.arange(self.n_x, self.n_x + self.n_f)
+        ents = []
+        for fsl, _phi, fq, fvar, fdiag in self.fblocks:
+            loc = np.arange(fsl.start, fsl.stop)
+            if fdiag:
+                qd = np.diagonal(fq, axis1=-2, axis2=-1)
+                qconst = None if fvar else np.diag(qd)
+                get = (lambda j, qd=qd: np.diag(qd[j])) if fvar else (lambda j, q=qconst: q)
+            else:
+                get = (lambda j, fq=fq: fq[j]) if fvar else (lambda j, q=fq: q)
+            ents.append((loc, _Noise(-1, n_x + loc, np.arange(len(loc)), np.ones((len(loc), len(loc))), get)))
+        sdE, cdE = self.sd[np.isin(self.sd, e)], self.cd[np.isin(self.cd, e)]
+        self.fsup = (e, sdE - n_x, cdE - n_x, np.searchsorted(self.sd, sdE), np.searchsorted(self.cd, cdE),
+                     ents)
+
+    def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None) -> None:
+        """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
+
+        With the dense rows S, the diagonal rows D (diagonal phi): ``X'[D, D] = phi phi^T * X``
+        (elementwise), ``W = T[S, c] X[c, :]`` (the only product), ``X'[S, S] = W[:, c] T[S, c]^T``
+        (symmetrized), ``X'[S, D] = W[:, D] phi_D`` and ``X'[D, S]`` its transpose: exactly
+        symmetric, as :class:`~enrs.engine.kalman.PropagationPlan` propagates the filter. The
+        leading axes broadcast (intervals, sources). ``sd``, ``cd``: the dense rows and their
+        columns in X's coordinates (default the joint ones).
+        """
+        sd = self.sd if sd is None else sd
+        cd = self.cd if cd is None else cd
+        W = np.matmul(TS, X[..., cd, :])  # (..., g, n), before X changes
+        X *= ph[..., :, None]
+        X *= ph[..., None, :]
+        SS = np.matmul(W[..., cd], np.swapaxes(TS, -1, -2))
+        W *= ph[..., None, :]
+        W[..., sd] = 0.5 * (SS + np.swapaxes(SS, -1, -2))
+        X[..., sd, :] = W
+        X[..., :, sd] = np.swapaxes(W, -1, -2)
+
+    def composite(self, starts: np.ndarray, lengths: np.ndarray) -> tuple:
+        """The joint transition and noise over intervals of steps [s, s + L): (T_S, phi, Q) per interval.
+
+        ``T_c = T_{s+L-1} ... T_s`` keeps the split form (a diagonal row of every factor is one of
+        the product; the dense rows read the same columns), built by ``T_S <- T_S(t) E``, E the
+        composite's rows ``cd`` over its columns ``cd``; ``Q_c <- T_t Q_c T_t^T + Gamma Qd_t
+        Gamma^T`` per source, from zero. Vectorized over the intervals, as
+        :func:`enrs.engine.kalman._composite` composes the filter's blocks.
+        """
+        if getattr(self, "T_S", None) is None:
+            self._compile_transition()
+        K = len(starts)
+        TS = self.T_S[starts].copy()
+        ph = self.phi[starts].copy()
+        Qs = [np.zeros((K, len(sup[0]), len(sup[0]))) for sup in self.nsup + [self.fsup]]
+        self._add_noise_local(Qs, np.arange(K), starts)
+        cs = self.cd_in_sd
+        cdiag = np.setdiff1d(np.arange(len(self.cd)), cs)
+        for r in range(1, int(lengths.max(initial=1))):
+            m = np.flatnonzero(lengths > r)
+            t = starts[m] + r
+            E = np.zeros((len(m), len(self.cd), len(self.cd)))
+            E[:, cs, :] = TS[m]
+            E[:, cdiag, cdiag] = ph[m][:, self.cd[cdiag]]
+            TS[m] = np.matmul(self.T_S[t], E)
+            ph[m] *= self.phi[t]
+            Tt, pt = self.T_S[t], self.phi[t]
+            for Q, (R, sdl, cdl, rs, cs_, _e) in zip(Qs, self.nsup + [self.fsup], strict=True):
+                Qm = Q[m]
+                self.split_apply(Qm, Tt[:, rs[:, None], cs_[None, :]], pt[:, R], sdl, cdl)
+                Q[m] = Qm
+            self._add_noise_local(Qs, m, t)
+        return TS, ph, Qs
+
+    def _add_noise_local(self, Qs: list, m: np.ndarray, ts: np.ndarray) -> None:
+        """Qs[s][m[k]] += Gamma Qd(ts[k]) Gamma^T on each noisy source's support."""
+        for Q, (_R, _sdl, _cdl, _rs, _cs, ents) in zip(Qs, self.nsup + [self.fsup], strict=True):
+            for loc, nz in ents:
+                qs = np.stack([nz.get(int(t)) for t in ts])
+                add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
+                Q[m[:, None, None], loc[None, :, None], loc[None, None, :]] += add
 
     def propagate(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
         """C <- T C T^T + Gamma Qd Gamma^T (and the mean <- T mean) over step j."""
@@ -1022,6 +1311,49 @@ class _Analysis:
         return C2, mean, P
 
 
+def _as_index(sel) -> np.ndarray:
+    if isinstance(sel, slice):
+        return np.arange(sel.start, sel.stop)
+    return np.asarray(sel, int)
+
+
+def _compact(idx: np.ndarray):
+    """A slice where the indices are contiguous (a view, not a gather), else the indices."""
+    if len(idx) and idx[-1] - idx[0] + 1 == len(idx) and np.all(np.diff(idx) == 1):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
+def _sparsify(out, inp, M, mode, stack: bool) -> list:
+    """One block operation of :meth:`_Analysis._block_ops` on its structural nonzeros.
+
+    ``M``: the operation's matrix, a stack over the steps if ``stack``. Returns operations
+    ``(out, inp, M, mode)`` of the same kind (the structure is the union over the steps).
+    """
+    if mode not in ("set", "add"):
+        return [(out, inp, M, mode)]
+    Z = (M != 0).any(axis=0) if stack else M != 0
+    oi, ii = _as_index(out), _as_index(inp)
+
+    def sub(r, c):
+        return np.ascontiguousarray(M[..., r[:, None], c[None, :]])
+
+    if mode == "add":
+        r, c = np.flatnonzero(Z.any(axis=1)), np.flatnonzero(Z.any(axis=0))
+        if not len(r):
+            return []
+        return [(_compact(oi[r]), _compact(ii[c]), sub(r, c), "add")]
+    offd = Z & ~np.eye(Z.shape[0], dtype=bool)
+    r = np.flatnonzero(offd.any(axis=1))
+    c = np.flatnonzero(Z[r].any(axis=0))
+    if len(r) == Z.shape[0] and len(c) == Z.shape[1]:
+        return [(out, inp, M, "set")]
+    ops = [(out, inp, np.diagonal(M, axis1=-2, axis2=-1).copy(), "set_diag")]
+    if len(r):  # the dense rows after the diagonal ones: they overwrite them
+        ops.append((_compact(oi[r]), _compact(ii[c]), sub(r, c), "set"))
+    return ops
+
+
 def _reach(adj: np.ndarray, start: np.ndarray) -> np.ndarray:
     """States reachable from ``start`` when state c feeds state r wherever adj[r, c]."""
     seen = np.zeros(adj.shape[0], bool)
@@ -1067,10 +1399,31 @@ class _Jacobian:
         Hp = (z[2 * n + 1:3 * n + 1] - z[3 * n + 1:]) / (2.0 * hp)
         return z[2 * n], Ht, Hp
 
+    def many(self, meas, ks: Sequence[int], chs: Sequence[int], sig_now: np.ndarray,
+             sig_prev: np.ndarray | None, chunk: int = 512):
+        """:meth:`__call__` for many (sample, channel) pairs via ``synthesize_many``: (E,), (E, n), (E, n)."""
+        n = self.n
+        self(meas, int(ks[0]), int(chs[0]), sig_now, sig_prev)  # sets the perturbations X, Xp
+        h = JACOBIAN_STEP * np.where(sig_now > 0, sig_now, 1.0)
+        ks, chs = np.asarray(ks, np.intp), np.asarray(chs, np.intp)
+        X = self.X[None]
+        Xp = None if not self.delayed else self.Xp[None]
+        z = np.empty((len(ks), self.X.shape[0]))
+        for a in range(0, len(ks), chunk):
+            b = min(a + chunk, len(ks))
+            zero = np.zeros(b - a, np.intp)
+            z[a:b] = meas.synthesize_many(ks[a:b], chs[a:b], X, zero, Xp, None if Xp is None else zero)
+        Ht = (z[:, :n] - z[:, n:2 * n]) / (2.0 * h)
+        if not self.delayed:
+            return z[:, 2 * n], Ht, None
+        hp = JACOBIAN_STEP * np.where(sig_prev > 0, sig_prev, 1.0)
+        Hp = (z[:, 2 * n + 1:3 * n + 1] - z[:, 3 * n + 1:]) / (2.0 * hp)
+        return z[:, 2 * n], Ht, Hp
+
 
 def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
                             progress: Callable[[int], None] | None = None,
-                            reduce: bool = True) -> CovarianceResult:
+                            reduce: bool = True, batched: bool = True) -> CovarianceResult:
     """Covariance analysis of ``problem``: exact sigma_true, sigma_filter and mean at every stored time.
 
     Parameters
@@ -1088,21 +1441,176 @@ def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Sourc
         Carry only the truth states the estimation errors depend on, and each delayed state only
         over the states its measurement's previous epoch reads (the same numbers, faster).
         False carries all of them (for tests).
+    batched : bool
+        Apply the scalar updates of each step to the joint covariance as one low-rank update
+        (:func:`_epoch_update`; the same numbers to round-off, faster). False applies them one
+        at a time (the reference form, for tests).
 
     Returns
     -------
     CovarianceResult
     """
     with blas_threads(1):
-        return _run(problem, sources, progress, reduce)
+        return _run(problem, sources, progress, reduce, batched)
 
 
-def _run(problem, sources, progress, reduce) -> CovarianceResult:
+def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, bt: _Batch,
+                  R_f: list) -> tuple:
+    """All m scalar updates of one step at once: C (in place), the mean and the filter's P.
+
+    The filter's own Joseph updates stay sequential (they give the gains k_i). With
+    ``K_i = [0; k_i; 0]``, update i maps ``y <- y + K_i (b_i + a_i^T y + v_i)``; in sequence
+    ``y+ = y + F (A^T y + b + v)``, ``F = K G``, ``G = (I - L)^-1`` with the strictly lower
+    ``L_il = a_i^T K_l`` (l < i): the residual of update i sees the corrections of the earlier
+    ones. Hence ``C+ = C + F U^T + U F^T + F (A^T U + R_t) F^T``, ``U = C A``, applied as the
+    symmetric rank-2m update ``C + F V^T + V F^T``, ``V = U + F M / 2`` -- the sequential
+    rank-2 updates' numbers to round-off, with one product per step instead of four passes
+    over the stack per update.
+    """
+    e_sl = an.e_sl
+    m = len(ups)
+    kk = np.empty((an.n_f, m))
+    before = np.diagonal(P).copy()
+    for i, up in enumerate(ups):  # eqs. 2.14-2.16, as enrs.engine.kalman (the rank-2 Joseph form)
+        u_f = P[:, up.hz] @ up.h
+        s_f = float(u_f[up.hz] @ up.h) + R_f[up.slot]
+        k = u_f / s_f
+        P -= np.multiply.outer(k, u_f)
+        P += np.multiply.outer(k * s_f - u_f, k)
+        kk[:, i] = k
+    if m > 1 and np.any(np.diagonal(P) < _COLLAPSE * before):
+        # A variance collapsing by orders of magnitude (the receiver clock's 9e14 ft^2 P0 at the
+        # first epochs, eq. 4.3): one rank-2m sum of terms that large would lose digits the
+        # sequential rank-2 updates keep, each cancelling against what the previous one left.
+        return P, _sequential_update(an, C, mean, ups, kk, bt)
+    if m > 1:
+        F = kk @ _sequence_gain(np.tril(bt.A[bt.a_e].T @ kk[bt.e_idx], -1))  # L[i, l] = a_i^T K_l
+    else:
+        F = kk
+    U = np.matmul(C[:, :, bt.nz], bt.A)  # (S, n, m)
+    M = np.matmul(bt.A.T, U[:, bt.nz, :])  # (S, m, m): A^T C A
+    ii = np.arange(m)
+    M[bt.source, ii, ii] += bt.R_t  # each R_t only in its own source
+    V = U
+    V[:, e_sl, :] += 0.5 * np.matmul(F, M)
+    if an.n == an.n_f:  # e is the whole joint vector (a full-order filter): one product, one pass
+        S_ = C.shape[0]
+        FV = np.empty((S_, an.n, 2 * m))
+        FV[:, :, :m] = F
+        FV[:, :, m:] = V
+        VF = np.empty((S_, an.n, 2 * m))
+        VF[:, :, :m] = V
+        VF[:, :, m:] = F
+        C += np.matmul(FV, np.swapaxes(VF, 1, 2))
+    else:
+        C[:, e_sl, :] += np.matmul(F, np.swapaxes(V, 1, 2))
+        C[:, :, e_sl] += np.matmul(V, F.T)
+    if mean is None and np.any(bt.b != 0.0):
+        mean = np.zeros(an.n)
+    if mean is not None:
+        mean[e_sl] += F @ (bt.b + bt.A.T @ mean[bt.nz])
+    return P, mean
+
+
+def _sequence_gain(L: np.ndarray) -> np.ndarray:
+    """G = (I - L)^-1 for a strictly lower triangular L, by forward substitution (G = I + L G)."""
+    m = L.shape[0]
+    G = np.eye(m)
+    for i in range(1, m):
+        G[i, :i] = L[i, :i] @ G[:i, :i]
+    return G
+
+
+def _sequential_update(an: _Analysis, C: np.ndarray, mean, ups: list, kk: np.ndarray, bt: _Batch):
+    """The updates of one step one at a time, with the gains ``kk`` (C in place; returns the mean)."""
+    e_sl = an.e_sl
+    for i, up in enumerate(ups):
+        k = kk[:, i]
+        u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
+        g = u[:, up.nz] @ up.a  # (S,)
+        g[bt.source[i]] += bt.R_t[i]
+        u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
+        C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
+        C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
+        if up.b != 0.0 and mean is None:
+            mean = np.zeros(an.n)
+        if mean is not None:
+            mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
+    return mean
+
+
+def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progress) -> tuple:
+    """The run from needed step to needed step: composite transitions between them.
+
+    Only the steps with an event (reset, update, epoch, copy) or an output are looked at; the
+    joint covariance goes there by the composite transition and noise of the interval
+    (:meth:`_Analysis.composite`, built for a chunk of intervals at a time), the filter's P by
+    the same composite restricted to e (``T[e, e] = Phi_f``) with its own Qd_f: the
+    composite-transition idea of :class:`~enrs.engine.kalman.PropagationPlan`, on the joint
+    split form, so that the filter's plan (costly for the 72-state INS) is not built here.
+    """
+    n_steps = prep.n_steps
+    keys = set(an.resets) | set(an.updates) | set(prep.schedule) | set(prep.copies) | set(prep.out_index)
+    ends = np.array(sorted({j for j in keys if 1 <= j <= n_steps} | {n_steps}), np.intp)
+    if n_steps == 0:
+        return 0, C, mean, P
+    starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
+    lengths = ends - starts
+    if getattr(an, "T_S", None) is None:
+        an._compile_transition()
+    chunk = max(1, int(_CHUNK_ELEMENTS // max(sum(len(sup[0]) ** 2 for sup in an.nsup), an.n)))
+    n_upd = 0
+    tick = 0
+    for i0 in range(0, len(ends), chunk):
+        i1 = min(i0 + chunk, len(ends))
+        TSc, phc, Qc = an.composite(starts[i0:i1], lengths[i0:i1])
+        for i in range(i0, i1):
+            j = int(ends[i])
+            an.split_apply(C, TSc[i - i0], phc[i - i0])
+            for src, (Qs, sup) in enumerate(zip(Qc[:-1], an.nsup, strict=True)):
+                C[src][sup[0][:, None], sup[0][None, :]] += Qs[i - i0]
+            _e, sdl, cdl, rs, cs, _ents = an.fsup
+            an.split_apply(P, TSc[i - i0][rs[:, None], cs[None, :]], phc[i - i0][an.e_sl], sdl, cdl)
+            P += Qc[-1][i - i0]
+            if mean is not None:
+                ms = TSc[i - i0] @ mean[an.cd]
+                mean = mean * phc[i - i0]
+                mean[an.sd] = ms
+            for rm in an.resets.get(j, ()):
+                C, mean, P = an.reset(C, mean, P, rm)
+            ups = an.updates.get(j, ())
+            if ups:
+                P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
+                n_upd += len(ups)
+            epochs = prep.schedule.get(j)
+            if epochs:
+                P = 0.5 * (P + P.T)
+                C = 0.5 * (C + np.swapaxes(C, 1, 2))
+                for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
+                    if ep.slot in an.d_off:
+                        ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
+                        C[:, ds, :] = 0.0
+                        C[:, :, ds] = 0.0
+                        if mean is not None:
+                            mean[ds] = 0.0
+            for cp in prep.copies.get(j, ()):  # delayed-state copies after the epoch's updates
+                C, mean, P = an.copy(C, mean, P, cp)
+            k = prep.out_index.get(j)
+            if k is not None:
+                record(k, C, mean, P)
+            tick += int(lengths[i])
+            if progress is not None and (tick >= 25 or j == n_steps):
+                progress(tick)
+                tick = 0
+    return n_upd, C, mean, P
+
+
+def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem)
     t_prep = _time.perf_counter() - t_start
     p = prep.problem
-    an = _Analysis(prep, sources, reduce)
+    an = _Analysis(prep, sources, reduce, batched)
     t_setup = _time.perf_counter() - t_start - t_prep
     n_f, S = an.n_f, an.S
     e_sl = an.e_sl
@@ -1129,31 +1637,37 @@ def _run(problem, sources, progress, reduce) -> CovarianceResult:
     mean = None  # the mean of y stays exactly zero until a residual at the nominal is not (b != 0)
     P = np.asarray(prep.P0_filt, np.float64).copy()
 
-    def record(i):
+    def record(i, C, mean, P):
         var[:, i] = np.diagonal(C[:, e_sl, e_sl], axis1=1, axis2=2)
         if mean is not None:
             mean_e[i] = mean[e_sl]
         sig_f[i] = np.sqrt(np.clip(np.diag(P), 0.0, None))
         if nq:
             Q, nz = qmaps[i]
-            qvar[:, i] = np.einsum("qa,sab,qb->sq", Q, C[:, nz[:, None], nz[None, :]], Q)
+            qvar[:, i] = np.sum(np.matmul(Q, C[:, nz[:, None], nz[None, :]]) * Q, axis=-1)
             if mean is not None:
                 mean_q[i] = Q @ mean[nz]
             Mf = prep.M_f[i]
-            qsig_f[i] = np.sqrt(np.clip(np.einsum("qa,ab,qb->q", Mf, P, Mf), 0.0, None))
+            qsig_f[i] = np.sqrt(np.clip(np.sum((Mf @ P) * Mf, axis=1), 0.0, None))
 
     slots = p.measurements
     R_t = [float(s.R_truth) for s in slots]
     R_f = [float(s.R_filter) for s in slots]
     n_upd = 0
-    record(0)
+    record(0, C, mean, P)
     tick = 0
-    for j in range(1, prep.n_steps + 1):
+    if batched:
+        n_upd, C, mean, P = _run_intervals(an, prep, C, mean, P, R_f, record, progress)
+    for j in range(1, prep.n_steps + 1) if not batched else ():
         C, mean = an.propagate(C, j - 1, mean)
         P = an.propagate_filter(P, j - 1)
         for rm in an.resets.get(j, ()):
             C, mean, P = an.reset(C, mean, P, rm)
-        for up in an.updates.get(j, ()):
+        ups = an.updates.get(j, ()) if batched else ()
+        if ups:
+            P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
+            n_upd += len(ups)
+        for up in (() if batched else an.updates.get(j, ())):
             m = up.slot
             # filter gain and Joseph update (eqs. 2.14-2.16, as enrs.engine.kalman), rank 2
             u_f = P[:, up.hz] @ up.h
@@ -1196,14 +1710,14 @@ def _run(problem, sources, progress, reduce) -> CovarianceResult:
             C, mean, P = an.copy(C, mean, P, cp)
         i = prep.out_index.get(j)
         if i is not None:
-            record(i)
+            record(i, C, mean, P)
         tick += 1
         if progress is not None and (tick == 25 or j == prep.n_steps):
             progress(tick)
             tick = 0
     tot = var.sum(axis=0)
     qtot = qvar.sum(axis=0)
-    if sources is not None and S < len(an.sources):  # inert sources: exactly zero parts
+    if sources is not None:  # back to the sources' order; inert sources: exactly zero parts
         full = np.zeros((len(an.sources),) + var.shape[1:])
         full[an.active] = var
         var = full
