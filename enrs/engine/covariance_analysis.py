@@ -1539,6 +1539,28 @@ def _sequential_update(an: _Analysis, C: np.ndarray, mean, ups: list, kk: np.nda
     return mean
 
 
+def _end_of_step(an: _Analysis, prep: Prepared, j: int, C, mean, P, record) -> tuple:
+    """After step ``j``'s updates (both loops): at a measurement epoch symmetrize and restart the
+    delayed truth states from zero, apply the delayed-state copies, record an output step."""
+    epochs = prep.schedule.get(j)
+    if epochs:
+        P = 0.5 * (P + P.T)
+        C = 0.5 * (C + np.swapaxes(C, 1, 2))
+        for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
+            if ep.slot in an.d_off:
+                ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
+                C[:, ds, :] = 0.0
+                C[:, :, ds] = 0.0
+                if mean is not None:
+                    mean[ds] = 0.0
+    for cp in prep.copies.get(j, ()):  # delayed-state copies after the epoch's updates
+        C, mean, P = an.copy(C, mean, P, cp)
+    k = prep.out_index.get(j)
+    if k is not None:
+        record(k, C, mean, P)
+    return C, mean, P
+
+
 def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progress) -> tuple:
     """The run from needed step to needed step: composite transitions between them.
 
@@ -1582,22 +1604,7 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
             if ups:
                 P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
                 n_upd += len(ups)
-            epochs = prep.schedule.get(j)
-            if epochs:
-                P = 0.5 * (P + P.T)
-                C = 0.5 * (C + np.swapaxes(C, 1, 2))
-                for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
-                    if ep.slot in an.d_off:
-                        ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
-                        C[:, ds, :] = 0.0
-                        C[:, :, ds] = 0.0
-                        if mean is not None:
-                            mean[ds] = 0.0
-            for cp in prep.copies.get(j, ()):  # delayed-state copies after the epoch's updates
-                C, mean, P = an.copy(C, mean, P, cp)
-            k = prep.out_index.get(j)
-            if k is not None:
-                record(k, C, mean, P)
+            C, mean, P = _end_of_step(an, prep, j, C, mean, P, record)
             tick += int(lengths[i])
             if progress is not None and (tick >= 25 or j == n_steps):
                 progress(tick)
@@ -1695,22 +1702,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
             if mean is not None:
                 mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
             n_upd += 1
-        epochs = prep.schedule.get(j)
-        if epochs:
-            P = 0.5 * (P + P.T)
-            C = 0.5 * (C + np.swapaxes(C, 1, 2))
-            for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
-                if ep.slot in an.d_off:
-                    ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
-                    C[:, ds, :] = 0.0
-                    C[:, :, ds] = 0.0
-                    if mean is not None:
-                        mean[ds] = 0.0
-        for cp in prep.copies.get(j, ()):  # delayed-state copies after the epoch's updates
-            C, mean, P = an.copy(C, mean, P, cp)
-        i = prep.out_index.get(j)
-        if i is not None:
-            record(i, C, mean, P)
+        C, mean, P = _end_of_step(an, prep, j, C, mean, P, record)
         tick += 1
         if progress is not None and (tick == 25 or j == prep.n_steps):
             progress(tick)
