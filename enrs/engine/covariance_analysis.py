@@ -1523,19 +1523,26 @@ def _sequence_gain(L: np.ndarray) -> np.ndarray:
 
 def _sequential_update(an: _Analysis, C: np.ndarray, mean, ups: list, kk: np.ndarray, bt: _Batch):
     """The updates of one step one at a time, with the gains ``kk`` (C in place; returns the mean)."""
-    e_sl = an.e_sl
     for i, up in enumerate(ups):
         k = kk[:, i]
-        u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
-        g = u[:, up.nz] @ up.a  # (S,)
-        g[bt.source[i]] += bt.R_t[i]
-        u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
-        C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
-        C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
-        if up.b != 0.0 and mean is None:
-            mean = np.zeros(an.n)
-        if mean is not None:
-            mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
+        mean = _stack_update(an, C, mean, up, k, bt.source[i], bt.R_t[i])
+    return mean
+
+
+def _stack_update(an: _Analysis, C: np.ndarray, mean, up, k: np.ndarray, source: int, R: float):
+    """One scalar update with gain ``k`` on the source stack ``C`` (Joseph form, in place) and on
+    the mean; the measurement noise ``R`` enters the stack's entry ``source``. Returns the mean."""
+    e_sl = an.e_sl
+    u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
+    g = u[:, up.nz] @ up.a  # (S,)
+    g[source] += R
+    u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
+    C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
+    C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
+    if up.b != 0.0 and mean is None:
+        mean = np.zeros(an.n)
+    if mean is not None:
+        mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
     return mean
 
 
@@ -1683,24 +1690,7 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
             P += np.stack([-k, k * s_f - u_f], axis=1) @ np.stack([u_f, k])
             # joint covariance: C + K u^T + u K^T + (a^T C a + R_t) K K^T, u = C a, K = [0; k; 0],
             # as the symmetric rank-2 update C + K v^T + v K^T with v = u + (g/2) K
-            if S == 1:
-                C0 = C[0]
-                u = C0[:, up.nz] @ up.a
-                g = float(u[up.nz] @ up.a) + R_t[m]
-                u[e_sl] += (0.5 * g) * k
-                C0[e_sl] += k[:, None] * u[None, :]
-                C0[:, e_sl] += u[:, None] * k[None, :]
-            else:
-                u = np.matmul(C[:, :, up.nz], up.a)  # (S, n)
-                g = u[:, up.nz] @ up.a  # (S,)
-                g[an.r_of[m]] += R_t[m]
-                u[:, e_sl] += (0.5 * g)[:, None] * k[None, :]
-                C[:, e_sl, :] += k[None, :, None] * u[:, None, :]
-                C[:, :, e_sl] += u[:, :, None] * k[None, None, :]
-            if up.b != 0.0 and mean is None:
-                mean = np.zeros(an.n)
-            if mean is not None:
-                mean[e_sl] += k * (up.b + float(up.a @ mean[up.nz]))
+            mean = _stack_update(an, C, mean, up, k, an.r_of[m], R_t[m])
             n_upd += 1
         C, mean, P = _end_of_step(an, prep, j, C, mean, P, record)
         tick += 1
