@@ -14,7 +14,7 @@ import multiprocessing as mp
 import os
 import time as _time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
@@ -199,16 +199,44 @@ def _blocks(ids: list[int], n_f: int, workers: int) -> list[list[int]]:
     return [list(a) for a in np.array_split(np.asarray(ids, dtype=int), n_blocks) if len(a)]
 
 
-def _worker(seed: int, runs: list[int]) -> dict[str, np.ndarray]:
-    prep = _SHARED["prep"]
-    counter = _SHARED.get("counter")
+def _worker(*job) -> dict[str, np.ndarray]:
+    prep, block_fn, counter = _SHARED["prep"], _SHARED["block_fn"], _SHARED["counter"]
 
     def bump(n):
-        if counter is not None:
-            with counter.get_lock():
-                counter.value += n
+        with counter.get_lock():
+            counter.value += n
 
-    return simulate_block(prep, seed, runs, progress=bump)
+    return block_fn(prep, *job, progress=bump)
+
+
+def fork_map(prep: Prepared, block_fn: Callable, jobs: Sequence[tuple], workers: int, bar=None):
+    """``block_fn(prep, *job, progress=...)`` for every job, in ``workers`` forked processes.
+
+    The workers inherit ``prep`` (and the compiled scalar update, warmed here once) by fork;
+    their run-step counts feed ``bar`` (tqdm, optional). Yields ``(index of the job, result)``
+    as jobs finish, so a caller can gather one block at a time. Shared by the Monte Carlo and
+    the smoother (:mod:`enrs.engine.smoother`).
+    """
+    if prep.n_updates:
+        warm_compiled(prep.fdtype)  # the workers inherit the compiled update
+    ctx = mp.get_context("fork")
+    counter = ctx.Value("q", 0)
+    _SHARED.update(prep=prep, block_fn=block_fn, counter=counter)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+            futs = {ex.submit(_worker, *job): i for i, job in enumerate(jobs)}
+            pending = set(futs)
+            shown = 0
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for f in done:
+                    yield futs[f], f.result()
+                if bar is not None:
+                    v = counter.value
+                    bar.update(v - shown)
+                    shown = v
+    finally:
+        _SHARED.clear()
 
 
 def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, workers: int = 1,
@@ -285,28 +313,9 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
         for lo, block in zip(starts, blocks, strict=False):
             store(int(lo), simulate_block(prep, seed, block, progress=tick))
     else:
-        if prep.n_updates:
-            warm_compiled(prep.fdtype)  # the workers inherit the compiled update
-        ctx = mp.get_context("fork")
-        counter = ctx.Value("q", 0)
-        _SHARED["prep"] = prep
-        _SHARED["counter"] = counter
-        try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
-                futs = {ex.submit(_worker, int(seed), block): int(lo)
-                        for lo, block in zip(starts, blocks, strict=False)}
-                pending = set(futs)
-                done_shown = 0
-                while pending:
-                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        store(futs[f], f.result())  # gathered as they finish: one block in flight each
-                    if bar is not None:
-                        v = counter.value
-                        bar.update(v - done_shown)
-                        done_shown = v
-        finally:
-            _SHARED.clear()
+        jobs = [(int(seed), block) for block in blocks]
+        for i, out in fork_map(prep, simulate_block, jobs, workers, bar):
+            store(int(starts[i]), out)  # gathered as they finish: one block in flight each
     if bar is not None:
         bar.close()
     p = prep.problem

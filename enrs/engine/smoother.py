@@ -70,17 +70,14 @@ any block and with any number of workers.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import time as _time
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from typing import Any
 
 import numpy as np
 
-from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health
+from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health, fork_map
 from enrs.engine.prepare import Prepared, prepare
 from enrs.engine.problem import Problem
 from enrs.engine.simulate import simulate_block
@@ -348,21 +345,6 @@ def smooth_block(prep: Prepared, seed: int, runs: Sequence[int], block_runs: int
     return arrays
 
 
-_SHARED: dict[str, Any] = {}
-
-
-def _worker(seed: int, runs: list[int], block_runs: int) -> dict[str, np.ndarray]:
-    prep = _SHARED["prep"]
-    counter = _SHARED.get("counter")
-
-    def bump(n):
-        if counter is not None:
-            with counter.get_lock():
-                counter.value += n
-
-    return smooth_block(prep, seed, runs, block_runs, progress=bump)
-
-
 def run_smoothed_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, workers: int = 1,
                              block_runs: int | None = None, max_block_bytes: int = MAX_BLOCK_BYTES,
                              progress: bool = False,
@@ -429,22 +411,11 @@ def _run(problem, runs, seed, workers, block_runs, max_block_bytes, progress, ru
         tick = bar.update if bar is not None else None
         blocks = [smooth_block(prep, seed, ids, block_runs, progress=tick)]
     else:
-        ctx = mp.get_context("fork")
-        counter = ctx.Value("q", 0)
-        _SHARED.update(prep=prep, counter=counter)
         parts = [list(a) for a in np.array_split(np.asarray(ids), workers) if len(a)]
-        try:
-            with ProcessPoolExecutor(max_workers=len(parts), mp_context=ctx) as ex:
-                futs = [ex.submit(_worker, seed, part, block_runs) for part in parts]
-                shown = 0
-                while not all(f.done() for f in futs):
-                    _time.sleep(0.2)
-                    if bar is not None:
-                        bar.update(counter.value - shown)
-                        shown = counter.value
-                blocks = [f.result() for f in futs]
-        finally:
-            _SHARED.clear()
+        jobs = [(seed, part, block_runs) for part in parts]
+        blocks = [None] * len(jobs)
+        for i, out in fork_map(prep, smooth_block, jobs, len(parts), bar):
+            blocks[i] = out  # concatenated in run order below
     if bar is not None:
         bar.close()
     peak = int(max(int(b.pop("peak_store_bytes")[0]) for b in blocks))
