@@ -17,6 +17,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from test_engine import LinearMeasurement as Linear  # z = h_ch . x, per-run products
 
 from enrs import engine
 from enrs.engine import MeasurementSlot, Problem, TunedModel, prepare, stats
@@ -57,25 +58,6 @@ def _clock(label="CLK"):
     """Bias integrating a drift, both driven by white noise (cf. eq. 3.19)."""
     return ConstantModel(_states(label, [f"{label}_b", f"{label}_d"]), np.array([[0.0, 1.0], [0.0, 0.0]]),
                          np.diag([1e-2, 1e-4]), np.diag([1e4, 1.0]))
-
-
-class Linear:
-    """z = h_ch . x, one row per channel (per-run products, as the Measurement contract asks)."""
-
-    def __init__(self, truth, filt, rows, interval_s=10.0, R=4.0):
-        self.name, self.interval_s, self.R, self.rows = "lin", interval_s, R, rows
-        self.Ht = {c: np.array([r.get(n, 0.0) for n in truth.names]) for c, r in rows.items()}
-        self.Hf = {c: np.array([r.get(n, 0.0) for n in filt.names]) for c, r in rows.items()}
-
-    def channels(self, k):
-        return tuple(self.rows)
-
-    def synthesize(self, k, ch, x, x_prev=None):
-        return np.matmul(x[:, None, :], self.Ht[ch][:, None])[:, 0, 0]
-
-    def predict(self, k, ch, x, x_prev=None):
-        h = self.Hf[ch].astype(x.dtype)
-        return np.matmul(x[:, None, :], h[:, None])[:, 0, 0], np.broadcast_to(self.Hf[ch], x.shape)
 
 
 def _outputs(traj, k, states):
