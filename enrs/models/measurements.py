@@ -67,7 +67,17 @@ filter, tested in tests/test_anomaly.py):
 * ``filter_model`` (delta-range, :data:`FILTER_DELTA_RANGE_MODELS`): ``"delayed_state"`` predicts
   ``[g_k(x_k) - g_{k-1}(x_{k-1})] / T`` from the filter's pseudorange function at both epochs, the
   previous one on the delayed copies ``prev_*`` (:func:`delayed_state_sources`; the engine's
-  ``StateCopy`` fills them), with H over both blocks (Brown and Hwang's delayed-state measurement).
+  ``StateCopy`` fills them), with H over both blocks (Brown and Hwang's delayed-state measurement);
+  ``"stored_estimate"`` predicts the same difference from the current estimate and the estimate
+  held in ``prev_*`` but gains with eq. 4.20's instantaneous H at t_k on the current states (one
+  routine forming truth and prediction, the thesis' H in the gain). Its residual's map then differs
+  from its gain's H, which the covariance analysis (one H for both) does not represent:
+  :attr:`DGPSDeltaRange.covariance_exact` is False, and the study runs it by Monte Carlo only;
+* ``range_noise`` (RRS range and range-rate, :data:`RECEIVER_NOISE` values): ``"state"`` makes the
+  truth read the range-noise states ``rrs_T{i}_rn`` (:func:`enrs.models.rrs.range_noise_model`):
+  the range carries ``-n_k`` and the range-rate, formed from consecutive ranges, ``-(n_k - n_{k-1})
+  / T`` beside its eq.-4.30 geometry (variance 2 R / T^2 = 0.22 ft^2/s^2 at R = 4 ft^2, T = 6 s,
+  correlated with both ranges); the filter unchanged.
 
 All three truth models are in ft/s (the printed R = 0.16 ft^2/s^2 is velocity-like). The filter's prediction
 is always the thesis' instantaneous form ``h_k(x_hat_k)``, a function of the current state.
@@ -126,7 +136,9 @@ DELTA_RANGE_TIME_TAGS = ("end", "start")
 #: the range-rate difference at t_k, a function of the current state) or ``"delayed_state"``
 #: ([g_k(x_k) - g_{k-1}(x_{k-1})] / T, the filter's pseudorange function at both epochs, reading
 #: the delayed copies ``prev_*`` of the states it needs; Brown and Hwang's delayed-state measurement).
-FILTER_DELTA_RANGE_MODELS = ("instantaneous", "delayed_state")
+#: ``"stored_estimate"``: the delayed-state prediction from the estimate stored in ``prev_*``, with
+#: eq. 4.20's instantaneous H in the gain (the velocity-aiding study's hypothesis h).
+FILTER_DELTA_RANGE_MODELS = ("instantaneous", "delayed_state", "stored_estimate")
 
 #: How the filter maps the INS velocity error into ECEF in a rate measurement (option
 #: ``filter_velocity_frame``; the truth always uses the exact map): ``"true"`` (the wander-azimuth
@@ -701,6 +713,10 @@ class RRSRange(_Measurement):
         Unit of the atmospheric state ``a_T``: ``"ft"`` (eq. 3.18 as printed, a range error in
         ft, ``c_a = 1``: it contributes -1 to H) or ``"fraction"`` (a fraction of range,
         ``c_a = |d|``: it contributes ``-|d|`` to H).
+    range_noise : {"engine", "state"}
+        Truth only: ``"state"`` makes the truth also read the range-noise state ``rrs_T{i}_rn``
+        (:func:`enrs.models.rrs.range_noise_model`; the engine's own noise should then be
+        negligible, :attr:`noise_in_state`). The filter's layout skips the state (it has none).
     """
 
     name = "rrs_range"
@@ -710,23 +726,39 @@ class RRSRange(_Measurement):
     n_channels = 6
     spec = _Spec("rrs_T{i}", (("rrs_br", "unit"), ("rrs_T{i}_atm", "unit")))
 
-    def __init__(self, scenario, truth_states, filter_states, *, R=None, atmosphere="ft"):
+    def __init__(self, scenario, truth_states, filter_states, *, R=None, atmosphere="ft", range_noise="engine"):
         if atmosphere not in RRS_ATMOSPHERE:
             raise ValueError(f"{self.name}: atmosphere must be one of {RRS_ATMOSPHERE}, got {atmosphere!r}")
+        if range_noise not in RECEIVER_NOISE:
+            raise ValueError(f"{self.name}: range_noise must be one of {RECEIVER_NOISE}, got {range_noise!r}")
         self.atmosphere = atmosphere
+        self.range_noise = range_noise
+        self.noise_in_state = range_noise == "state"
         if atmosphere == "fraction":  # the instance's spec: the atmosphere term scales with the range
             self.spec = _Spec("rrs_T{i}", (("rrs_br", "unit"), ("rrs_T{i}_atm", "range")))
+        if self.noise_in_state:  # one more scalar term, read only where the state set has it (the truth)
+            self.spec = _Spec(self.spec.pos, self.spec.terms + (("rrs_T{i}_rn", "unit"),))
         super().__init__(scenario, truth_states, filter_states, R=R)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(R={self.R}, interval_s={self.interval_s}, "
-                f"atmosphere={self.atmosphere!r})")
+                f"atmosphere={self.atmosphere!r}, range_noise={self.range_noise!r})")
 
 
 class RRSRangeRate(_Measurement):
     """RRS range-rate difference measurement (eqs. 4.21-4.30): R = 0.09 ft^2/s^2, every 6 s.
 
     ``h = (d + e).(w + eps)/|d + e| - d.w/|d| - b_v`` (atmosphere neglected, sec. 4.6).
+
+    Parameters
+    ----------
+    range_noise : {"engine", "state"}
+        Truth only: ``"state"`` forms the range-rate's noise from consecutive noisy ranges, as an
+        interrogator that differences its ranges would: the truth adds ``-(n_k - n_{k-1}) / T``, the
+        range-noise states ``rrs_T{i}_rn`` that :class:`RRSRange` (same option) also reads, to the
+        eq.-4.30 geometry, which is kept (only the noise's origin changes; the thesis is silent on
+        how the range-rate is formed). ``needs_previous`` is then True (the engine passes the truth
+        at the previous epoch, 6 s before, and skips a transponder not seen then).
     """
 
     name = "rrs_range_rate"
@@ -736,6 +768,60 @@ class RRSRangeRate(_Measurement):
     n_channels = 6
     rate = True
     spec = _Spec("rrs_T{i}", (("rrs_bv", "unit"),))
+
+    def __init__(self, scenario, truth_states, filter_states, *, R=None, filter_velocity_frame="true",
+                 range_noise="engine"):
+        if range_noise not in RECEIVER_NOISE:
+            raise ValueError(f"{self.name}: range_noise must be one of {RECEIVER_NOISE}, got {range_noise!r}")
+        super().__init__(scenario, truth_states, filter_states, R=R, filter_velocity_frame=filter_velocity_frame)
+        self.range_noise = range_noise
+        self.noise_in_state = self.needs_previous = range_noise == "state"
+        if self.noise_in_state:
+            names = [f"rrs_T{i + 1}_rn" for i in range(self.n_channels)]
+            missing = [n for n in names if n not in truth_states]
+            if missing:
+                raise KeyError(f"{self.name}: range_noise 'state' needs the truth states {missing}")
+            self._noise_col = [truth_states.index(n) for n in names]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(R={self.R}, range_noise={self.range_noise!r})"
+
+    def previous_sample(self, k: int) -> int:
+        """Trajectory sample of the previous epoch (one interval before ``k``)."""
+        traj = self.geometry.traj
+        kp = int(traj.index_at(float(traj.t[k]) - self.interval_s))
+        if kp < 0 or kp >= k:
+            raise ValueError(f"{self.name}: no previous epoch before sample {k} (t = {traj.t[k]!r} s)")
+        return kp
+
+    def _noise_term(self, ks, ch: int, n_now: np.ndarray, n_prev: np.ndarray) -> np.ndarray:
+        """-(n_k - n_{k-1}) / T: the range-difference noise, for samples ``ks`` ((E,) or scalar)."""
+        t = np.asarray(self.geometry.traj.t, float)
+        ks = np.atleast_1d(np.asarray(ks, dtype=np.intp))
+        T = t[ks] - t[[self.previous_sample(int(k)) for k in ks]]
+        return -(n_now - n_prev) / T.reshape((-1,) + (1,) * (n_now.ndim - 1))
+
+    def _synthesize_channel(self, ks, ch, X, X_prev):
+        z = super()._synthesize_channel(ks, ch, X, X_prev)
+        if not self.noise_in_state:
+            return z
+        if X_prev is None:
+            raise ValueError(f"{self.name} (range_noise 'state') needs the truth states at the previous epoch")
+        col = self._noise_col[ch]
+        n_now = np.take(X[0][..., col], X[1], axis=0)  # (E, runs)
+        n_prev = np.take(X_prev[0][..., col], X_prev[1], axis=0)
+        return z + self._noise_term(ks, ch, n_now, n_prev)
+
+    def synthesize(self, k: int, ch: int, x_truth, x_truth_prev=None) -> np.ndarray:
+        z = super().synthesize(k, ch, x_truth)
+        if not self.noise_in_state:
+            return z
+        if x_truth_prev is None:
+            raise ValueError(f"{self.name} (range_noise 'state') needs the truth states at the previous epoch")
+        col = self._noise_col[self._check_channel(ch)]
+        x = _as_runs(x_truth, self._truth.n, self.name)
+        xp = _as_runs(x_truth_prev, self._truth.n, self.name)
+        return z + self._noise_term(k, ch, x[:, col], xp[:, col])
 
 
 class GPSPseudorange(_Measurement):
@@ -804,9 +890,11 @@ class DGPSDeltaRange(_Measurement):
         Filter only: a frame error of the velocity map (:data:`FILTER_VELOCITY_FRAMES`).
     filter_drift_state : str
         Filter only: the state read as the clock drift (default ``"dgps_clk_d"``).
-    filter_model : {"instantaneous", "delayed_state"}
+    filter_model : {"instantaneous", "delayed_state", "stored_estimate"}
         Filter only: eq. 4.19 at t_k, or the delayed-state difference of the pseudorange function
-        (needs the filter's ``prev_*`` copies; ``needs_previous`` is then True).
+        (needs the filter's ``prev_*`` copies; ``needs_previous`` is then True), or that difference
+        predicted from the estimate held in ``prev_*`` with eq. 4.20's instantaneous H at t_k in
+        the gain (also needs the copies; :attr:`covariance_exact` is then False).
     """
 
     name = "dgps_delta_range"
@@ -842,9 +930,9 @@ class DGPSDeltaRange(_Measurement):
         if filter_model not in FILTER_DELTA_RANGE_MODELS:
             raise ValueError(f"{self.name}: filter_model must be one of {FILTER_DELTA_RANGE_MODELS}, "
                              f"got {filter_model!r}")
-        if filter_model == "delayed_state" and (time_tag != "end" or filter_velocity_frame != "true"
+        if filter_model != "instantaneous" and (time_tag != "end" or filter_velocity_frame != "true"
                                                 or filter_drift_state != "dgps_clk_d"):
-            raise ValueError(f"{self.name}: filter_model 'delayed_state' takes no filter-side error option")
+            raise ValueError(f"{self.name}: filter_model {filter_model!r} takes no filter-side error option")
         self.filter_model = filter_model
         if filter_drift_state != "dgps_clk_d":
             # the filter's model reads another state as the receiver clock drift (an index error)
@@ -854,8 +942,8 @@ class DGPSDeltaRange(_Measurement):
         self.receiver_noise = receiver_noise
         self.noise_in_state = receiver_noise == "state"
         self.time_tag = time_tag
-        self.needs_previous = delta_range_model in ("difference", "mixed") or filter_model == "delayed_state"
-        if filter_model == "delayed_state":
+        self.needs_previous = delta_range_model in ("difference", "mixed") or filter_model != "instantaneous"
+        if filter_model != "instantaneous":
             # the filter's pseudorange function at both epochs; the previous one on the delayed copies
             self._pr_f = DGPSPseudorange(self.geometry, truth_states, filter_states,
                                          receiver_noise=receiver_noise)
@@ -882,6 +970,15 @@ class DGPSDeltaRange(_Measurement):
                 f"receiver_noise={self.receiver_noise!r}, time_tag={self.time_tag!r}, "
                 f"filter_velocity_frame={self.filter_velocity_frame!r})")
 
+    @property
+    def covariance_exact(self) -> bool:
+        """Whether a covariance analysis (one H for the residual and the gain) represents this filter.
+
+        False for ``filter_model="stored_estimate"``: its residual depends on the current and the
+        stored estimate through the delayed-state map while its gain uses the instantaneous H.
+        """
+        return self.filter_model != "stored_estimate"
+
     def _delayed_cols(self, ch: int) -> np.ndarray:
         """The structural columns of the delayed-state H of channel ``ch`` (the same object each call)."""
         cache = self.__dict__.setdefault("_dcols", {})
@@ -894,8 +991,9 @@ class DGPSDeltaRange(_Measurement):
         """The sample whose geometry the filter's prediction uses (``time_tag``)."""
         return k if self.time_tag == "end" else self.previous_sample(k)
 
-    def _predict_delayed(self, k: int, ch: int, x_filt):
-        """[g_k(x_k) - g_{k-1}(x_{k-1})] / T and its H over x_k and the delayed copies (dense)."""
+    def _predict_delayed(self, k: int, ch: int, x_filt, jacobian: bool = True):
+        """[g_k(x_k) - g_{k-1}(x_{k-1})] / T and its H over x_k and the delayed copies (dense; None
+        without ``jacobian``)."""
         k = self.geometry.check_k(k)
         ch = self._check_channel(ch)
         x = _as_runs(x_filt, self._filt.n, self.name)
@@ -905,8 +1003,10 @@ class DGPSDeltaRange(_Measurement):
         xv = np.zeros_like(x)
         xv[:, src] = np.take(x, dst, axis=1)  # the previous epoch's states, in the current columns
         pr, lay = self._pr_f, self._pr_f._filt
-        z1, H1 = pr._evaluate(k, ch, x, lay, jacobian=True)
-        z0, H0 = pr._evaluate(kp, ch, xv, lay, jacobian=True)
+        z1, H1 = pr._evaluate(k, ch, x, lay, jacobian=jacobian)
+        z0, H0 = pr._evaluate(kp, ch, xv, lay, jacobian=jacobian)
+        if not jacobian:
+            return (z1 - z0) / T, None
         H = H1 / T
         H[:, dst] -= np.take(H0, src, axis=1) / T
         return (z1 - z0) / T, H
@@ -914,6 +1014,8 @@ class DGPSDeltaRange(_Measurement):
     def predict(self, k: int, ch: int, x_filt, x_filt_prev=None):
         if self.filter_model == "delayed_state":
             return self._predict_delayed(k, ch, x_filt)
+        if self.filter_model == "stored_estimate":  # the stored-estimate difference, eq. 4.20's H
+            return self._predict_delayed(k, ch, x_filt, jacobian=False)[0], super().predict(k, ch, x_filt)[1]
         if self.time_tag == "end":
             return super().predict(k, ch, x_filt, x_filt_prev)
         return super().predict(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)
@@ -923,6 +1025,9 @@ class DGPSDeltaRange(_Measurement):
             z, H = self._predict_delayed(k, ch, x_filt)
             cols = self._delayed_cols(self._check_channel(ch))
             return z, cols, np.take(H, cols, axis=1)
+        if self.filter_model == "stored_estimate":
+            _, cols, H = super().predict_sparse(k, ch, x_filt)
+            return self._predict_delayed(k, ch, x_filt, jacobian=False)[0], cols, H
         if self.time_tag == "end":
             return super().predict_sparse(k, ch, x_filt, x_filt_prev)
         return super().predict_sparse(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)

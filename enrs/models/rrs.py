@@ -49,3 +49,57 @@ bias_model = RRS.reduced_model
 channel_state_names = RRS.channel_state_names
 table = RRS.table
 tuning_table = RRS.tuning_table
+
+
+# ---------------------------------------------------------------------------
+# Range noise as truth states (the velocity-aiding anomaly, hypothesis "g")
+# ---------------------------------------------------------------------------
+#: Correlation time of the range-noise states (s): exp(-6 / 0.1) between the 6-s epochs, so the
+#: noise is white at the measurement rate while the range and the range-rate of one epoch read one value.
+RANGE_NOISE_TAU_S = 0.1
+
+
+def range_noise_states(n_transponders: int = N_TRANSPONDERS):
+    """The per-transponder range-noise states ``rrs_T{i}_rn`` (ft) of :func:`range_noise_model`."""
+    from enrs.models.states import State, StateSet
+
+    return StateSet("RRSN", [
+        State(f"rrs_T{i}_rn", rf"\delta R_{{n,{i}}}", "ft",
+              f"interrogator range noise of transponder {i} (white at the measurement rate)",
+              "this replication (anomaly study, hypothesis g)", "range noise")
+        for i in range(1, n_transponders + 1)])
+
+
+def range_noise_model(variance_ft2: float = 4.0, tau_s: float = RANGE_NOISE_TAU_S,
+                      n_transponders: int = N_TRANSPONDERS):
+    """Truth model of the interrogator's range noise, one first-order Markov state per transponder.
+
+    The thesis adds the range noise (R = 4 ft^2) and the range-rate noise (0.09 ft^2/s^2)
+    independently. An interrogator forming its range-rate from consecutive ranges carries the range
+    noise into it: ``-(n_k - n_{k-1}) / T``, variance 2 R / T^2 = 0.22 ft^2/s^2 at T = 6 s,
+    correlated with both ranges and -0.5 with the next range-rate. Held as truth states (as
+    :func:`enrs.models.dgps.receiver_noise_model` holds the DGPS receiver's), both measurements read it.
+
+    Parameters
+    ----------
+    variance_ft2 : float
+        Stationary variance of each transponder's range noise (the range's truth R), ft^2.
+    tau_s : float
+        Correlation time, s.
+    n_transponders : int
+
+    Returns
+    -------
+    ConstantModel
+        States :func:`range_noise_states`; F = -I / tau, Qc = 2 variance / tau I, P0 = variance I.
+    """
+    import numpy as np
+
+    from enrs.models.base import ConstantModel
+
+    for name, v in (("variance_ft2", variance_ft2), ("tau_s", tau_s)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and np.isfinite(v)):
+            raise ValueError(f"range noise model: {name} must be a positive number, got {v!r}")
+    eye = np.eye(n_transponders)
+    return ConstantModel(range_noise_states(n_transponders), -eye / tau_s, 2.0 * variance_ft2 / tau_s * eye,
+                         variance_ft2 * eye)

@@ -27,7 +27,22 @@ options live in :mod:`enrs.models.measurements` and :mod:`enrs.study.problem`):
   ``d_t93``: the truth INS raised to the 93-state LN-93 (recommendation 6.2.2), so more are;
 * ``e_drift_index``: an index error only the combined filter can have: the delta-range's clock-drift
   term on state #22, which is the clock drift in the 22-state DGPS filter and the RRS interrogator
-  velocity bias in the 48-state ENRS filter.
+  velocity bias in the 48-state ENRS filter;
+* ``f_filter_R_T2`` / ``f_filter_R_T`` / ``f_truth_R_T2``: a units slip in the noise of both rate
+  measurements (:func:`_noise_slip`): the filter's R divided by T^2 (0.0016 and 0.0025 ft^2/s^2:
+  the printed values read as range-difference variances in ft^2 and divided twice), or by T (the
+  printed values read as spectral densities averaged over the interval), or the truth's multiplied
+  by T^2 (the slip in the truth generator: the filter over-trusts in the first two, under-trusts in
+  the third);
+* ``g_rr_from_ranges``: the RRS range-rate formed from consecutive noisy ranges, in the truth only:
+  the range noise as truth states read by the range and, as ``-(n_k - n_{k-1}) / T``, by the
+  range-rate (option ``range_noise: state``; the DGPS twin of hypothesis a);
+* ``h_stored_estimate``: one routine forms truth and prediction: the filter predicts the
+  delta-range as ``[g(x_hat_k) - g(x_hat_prev)] / T`` from the estimate stored after the previous
+  delta-range epoch (the delayed copies of the fix) but gains with eq. 4.20's instantaneous H
+  (``filter_model: stored_estimate``). The covariance analysis takes one H for residual and gain, so
+  it cannot represent this filter: :attr:`Hypothesis.exact` is False and the hypothesis runs by
+  Monte Carlo only (:func:`monte_carlo_table`).
 
 The fix (:data:`FIX`, :func:`with_fix`): the delta-range modelled as a delayed-state measurement
 (``filter_model: delayed_state``; the filter augmented with its states at the previous epoch).
@@ -38,7 +53,11 @@ the thesis' ratios.
 analysis by default: the exact sigma_true, no sampling noise; or the Monte Carlo on the
 configurations' seeds) through the hash-keyed store; :func:`ratio_table` gives the
 velocity-aided over position-only ratios and :func:`pattern_table` judges them against the
-thesis' pattern by the rule of :data:`PATTERN` (stated in :func:`pattern_rule`).
+thesis' pattern by the rule of :data:`PATTERN` (stated in :func:`pattern_rule`);
+:func:`signature_table` compares all nine quantities of the three families with the thesis' by the
+rule of :data:`SIGNATURE_MIN_EXPLAINED` (:func:`signature_rule`). :func:`monte_carlo_table` runs the
+hypotheses of :data:`MC_HYPOTHESES` by Monte Carlo on the thesis' seeds, with bootstrap intervals
+of the ratios.
 """
 
 from __future__ import annotations
@@ -77,6 +96,16 @@ __all__ = [
     "pattern_rule",
     "judge_pattern",
     "pattern_table",
+    "QUANTITIES",
+    "SIGNATURE_MIN_EXPLAINED",
+    "MC_HYPOTHESES",
+    "thesis_quantity_ratios",
+    "signature_vector",
+    "signature_scores",
+    "signature_rule",
+    "quantity_ratios",
+    "signature_table",
+    "monte_carlo_table",
 ]
 
 #: (position-only filter, velocity-aided filter) of each family (Tables 5.5-5.8).
@@ -150,6 +179,38 @@ def _drift_index(cfg: Config) -> Config:
     return with_measurement_options(cfg, "delta_range", filter_drift_state="rrs_bv")
 
 
+def _noise_slip(side: str, power: int) -> Callable[[Config], Config]:
+    """The R of both rate measurements scaled by T^-power (filter) or T^power (truth), the other side as printed.
+
+    ``side="filter"``: R_filter = R / T^power with R the measurement's truth R, the truth untouched;
+    ``side="truth"``: R_truth = R T^power, R_filter pinned to the printed R (so the filter is untouched).
+    T is each measurement's own interval (10 s delta-range, 6 s range-rate).
+    """
+    from enrs.models.measurements import DGPSDeltaRange, RRSRangeRate
+
+    cls = {"delta_range": DGPSDeltaRange, "range_rate": RRSRangeRate}
+
+    def f(cfg: Config) -> Config:
+        specs = []
+        for m in cfg.measurements:
+            if m.name in cls:
+                R_t = cls[m.name].default_R if m.R_truth is None else float(m.R_truth)
+                R_f = R_t if m.R_filter is None else float(m.R_filter)
+                T = cls[m.name].interval_s
+                if side == "filter":
+                    m = replace(m, R_filter=R_f / T**power)
+                else:
+                    m = replace(m, R_truth=R_t * T**power, R_filter=R_f)
+            specs.append(m)
+        return replace(cfg, measurements=tuple(specs))
+    return f
+
+
+def _range_noise(cfg: Config) -> Config:
+    cfg = with_measurement_options(cfg, "range", range_noise="state")
+    return with_measurement_options(cfg, "range_rate", range_noise="state")
+
+
 @dataclass(frozen=True)
 class Hypothesis:
     """One candidate mechanism of the anomaly.
@@ -167,6 +228,9 @@ class Hypothesis:
     transform : callable(Config) -> Config
         Applied to every configuration of :data:`FILTERS` (a configuration the change does not
         concern comes back unchanged).
+    exact : bool
+        Whether the covariance analysis represents it (False: its residual map differs from its
+        gain's H; Monte Carlo only).
     """
 
     key: str
@@ -174,6 +238,7 @@ class Hypothesis:
     title: str
     changes: str
     transform: Callable[[Config], Config]
+    exact: bool = True
 
 
 HYPOTHESES: dict[str, Hypothesis] = {h.key: h for h in (
@@ -202,7 +267,30 @@ HYPOTHESES: dict[str, Hypothesis] = {h.key: h for h in (
     Hypothesis("e_drift_index", "e", "delta-range clock drift read from state #22 in the 48-state filter",
                "filter only (ENRS): the delta-range's drift term on rrs_bv, state #22 (the 22-state "
                "filter's dgps_clk_d)", _drift_index),
+    Hypothesis("f_filter_R_T2", "f", "filter R of the rate measurements / T^2 (units slip)",
+               "filter only: R_filter 0.16/10^2 = 0.0016 (delta-range), 0.09/6^2 = 0.0025 (range-rate)",
+               _noise_slip("filter", 2)),
+    Hypothesis("f_filter_R_T", "f", "filter R of the rate measurements / T",
+               "filter only: R_filter 0.016 (delta-range), 0.015 (range-rate)", _noise_slip("filter", 1)),
+    Hypothesis("f_truth_R_T2", "f", "truth R of the rate measurements x T^2",
+               "truth only: R_truth 16 (delta-range), 3.24 (range-rate); the filter's R as printed",
+               _noise_slip("truth", 2)),
+    Hypothesis("g_rr_from_ranges", "g", "RRS range-rate from the same noisy ranges",
+               "truth only: range noise as states read by range and range-rate (-(n_k - n_(k-1))/T)",
+               _range_noise),
+    Hypothesis("h_stored_estimate", "h", "delta-range predicted from the stored estimate, eq. 4.20 H",
+               "filter only: z_hat = [g(x_hat_k) - g(x_hat_prev)]/T, gain with the instantaneous H; "
+               "Monte Carlo only",
+               lambda c: with_measurement_options(c, "delta_range", filter_model="stored_estimate"),
+               exact=False),
 )}
+
+#: The hypotheses of the Monte Carlo table (:func:`monte_carlo_table`): the replication, the
+#: thesis-defense one (a), those that come closest to the thesis' pattern in the exact analyses
+#: (the noise slips f), its RRS twin (g) and the one only the Monte Carlo can run (h). The frame and
+#: index errors that diverge by orders of magnitude are left to the exact table.
+MC_HYPOTHESES = ("baseline", "a_shared_noise", "f_filter_R_T2", "f_filter_R_T", "f_truth_R_T2",
+                 "g_rr_from_ranges", "h_stored_estimate")
 
 #: Seed offset of the velocity-aided filter's independent draws in :func:`sampling_ratios`.
 SEED_OFFSET = 100_000
@@ -256,7 +344,8 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     Parameters
     ----------
     hypotheses : sequence of str, optional
-        Keys of :data:`HYPOTHESES` (default all).
+        Keys of :data:`HYPOTHESES` (default: all that ``mode`` can run; a Monte Carlo-only one,
+        ``exact`` False, is refused in covariance mode).
     filters : sequence of str
         Configuration names (default :data:`FILTERS`).
     mode : {"covariance", "monte_carlo"}
@@ -280,7 +369,15 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
 
     if mode not in ("covariance", "monte_carlo"):
         raise ValueError(f"mode must be 'covariance' or 'monte_carlo', got {mode!r}")
-    keys = list(HYPOTHESES) if hypotheses is None else list(hypotheses)
+    if hypotheses is None:
+        keys = [h for h, hyp in HYPOTHESES.items() if hyp.exact or mode == "monte_carlo"]
+    else:
+        keys = list(hypotheses)
+    if mode == "covariance":
+        inexact = [h for h in keys if h in HYPOTHESES and not HYPOTHESES[h].exact]
+        if inexact:
+            raise ValueError(f"hypotheses {inexact} are Monte Carlo only (a residual map the covariance "
+                             "analysis does not represent): use mode='monte_carlo'")
     cfgs = {(h, name): hypothesis_config(name, h, duration_s, runs, fixed=fixed)
             for h in keys for name in filters}
     rows = {}
@@ -362,6 +459,183 @@ def pattern_table(ratios: pd.DataFrame) -> pd.DataFrame:
     df["reproduces"] = [judge_pattern({fam: r[f"{fam}_position"] for fam in PAIRS if f"{fam}_position" in r})
                         for _, r in df.iterrows()]
     return df
+
+
+# ---------------------------------------------------------------------------
+# The signature: all nine quantities of the three families
+# ---------------------------------------------------------------------------
+#: The nine output quantities of the signature (enrs.models.errormap.OUTPUT_NAMES order).
+QUANTITIES = ("latitude", "longitude", "altitude", "east_velocity", "north_velocity", "up_velocity",
+              "east_tilt", "north_tilt", "azimuth")
+_THESIS_COLUMNS = ("latitude_ft", "longitude_ft", "altitude_ft", "east_vel_fps", "north_vel_fps", "up_vel_fps",
+                   "east_tilt_arcsec", "north_tilt_arcsec", "azimuth_arcsec")
+
+#: Least share of the thesis' signature a hypothesis must explain to reproduce it (:func:`signature_rule`).
+#: Stated before the runs: half the squared size of the thesis' log-ratio vector; any hypothesis
+#: inside it also points the thesis' way (cosine >= 0.71), and an effect of the right shape but
+#: less than ~30 % of the thesis' size (or overshooting it by 70 %) falls outside.
+SIGNATURE_MIN_EXPLAINED = 0.5
+
+
+def thesis_quantity_ratios() -> pd.DataFrame:
+    """The thesis' velocity-aided / position-only ratio per family and quantity (Tables 5.5-5.8).
+
+    From ``data/thesis/table_5_8.csv`` (the transcription tests/test_thesis_data.py checks);
+    index the families of :data:`PAIRS`, columns :data:`QUANTITIES`.
+    """
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "data" / "thesis" / "table_5_8.csv"
+    t = pd.read_csv(path, comment="#").set_index("filter")
+    rows = {fam: {q: float(t.loc[v, c]) / float(t.loc[p, c]) for q, c in zip(QUANTITIES, _THESIS_COLUMNS,
+                                                                            strict=True)}
+            for fam, (p, v) in PAIRS.items()}
+    return pd.DataFrame(rows).T
+
+
+def signature_vector(ratios: pd.DataFrame) -> np.ndarray:
+    """The log-ratio vector (27,) of a (family x quantity) ratio table, family-major, natural logs."""
+    return np.log(ratios.loc[list(PAIRS), list(QUANTITIES)].to_numpy(float)).ravel()
+
+
+def signature_scores(s: np.ndarray, s_thesis: np.ndarray) -> tuple[float, float, float]:
+    """(explained share E, cosine, rms distance) of log-ratio vector ``s`` against the thesis' ``s_thesis``.
+
+    ``E = 1 - |s - s_thesis|^2 / |s_thesis|^2``: 1 for the thesis' own signature, 0 for no effect at
+    all (every ratio 1, ``s = 0``), negative for an effect larger than the thesis' or in other
+    quantities. A non-finite entry (a diverged filter) gives E = -inf and a NaN cosine.
+    """
+    s = np.asarray(s, float)
+    s_thesis = np.asarray(s_thesis, float)
+    if not np.all(np.isfinite(s)):
+        return -np.inf, np.nan, np.inf
+    d2 = float(np.sum((s - s_thesis) ** 2))
+    norm = float(np.linalg.norm(s) * np.linalg.norm(s_thesis))
+    cos = float(s @ s_thesis) / norm if norm > 0 else 0.0
+    return 1.0 - d2 / float(s_thesis @ s_thesis), cos, float(np.sqrt(d2 / s.size))
+
+
+def signature_rule() -> str:
+    """The rule of :func:`signature_table`, in words (for the book)."""
+    return ("the vector of the natural logarithms of the velocity-aided / position-only sigma_true ratios of "
+            f"all {len(QUANTITIES)} quantities (position, velocity, tilts, azimuth) of the {len(PAIRS)} families "
+            f"explains at least {SIGNATURE_MIN_EXPLAINED:.0%} of the thesis' vector: "
+            "E = 1 - |s - s_thesis|^2 / |s_thesis|^2 >= " + f"{SIGNATURE_MIN_EXPLAINED:g}")
+
+
+def quantity_ratios(sigma: pd.DataFrame, hypothesis: str) -> pd.DataFrame:
+    """Velocity-aided / position-only sigma_true per family (index) and quantity (columns) of ``hypothesis``."""
+    return pd.DataFrame({fam: sigma.loc[(hypothesis, v), list(QUANTITIES)] / sigma.loc[(hypothesis, p),
+                                                                                       list(QUANTITIES)]
+                         for fam, (p, v) in PAIRS.items()}).T
+
+
+def signature_table(sigma: pd.DataFrame) -> pd.DataFrame:
+    """The signature scores of every hypothesis in ``sigma`` (:func:`run_hypotheses`), the thesis first.
+
+    Columns ``explained`` (E of :func:`signature_scores`), ``cosine``, ``rms_log`` (rms distance of
+    the log ratios), ``reproduces`` (E >= :data:`SIGNATURE_MIN_EXPLAINED`) and, per family, the
+    rms log ratio of its nine quantities over the thesis' (``<family>_rms``, which family misses).
+    """
+    th = thesis_quantity_ratios()
+    s_th = signature_vector(th)
+    rows = {"thesis": {"explained": 1.0, "cosine": 1.0, "rms_log": 0.0, "reproduces": True,
+                       **{f"{fam}_rms": 0.0 for fam in PAIRS}}}
+    for h in dict.fromkeys(sigma.index.get_level_values(0)):
+        if not all((h, n) in sigma.index for n in FILTERS):
+            continue
+        r = quantity_ratios(sigma, h)
+        s = signature_vector(r)
+        e, cos, rms = signature_scores(s, s_th)
+        row = {"explained": e, "cosine": cos, "rms_log": rms, "reproduces": bool(e >= SIGNATURE_MIN_EXPLAINED)}
+        for i, fam in enumerate(PAIRS):
+            part = s[i * len(QUANTITIES):(i + 1) * len(QUANTITIES)] - s_th[i * len(QUANTITIES):(i + 1) * len(QUANTITIES)]
+            row[f"{fam}_rms"] = float(np.sqrt(np.mean(part ** 2))) if np.all(np.isfinite(part)) else np.inf
+        rows[h] = row
+    out = pd.DataFrame(rows).T
+    out["reproduces"] = out["reproduces"].astype(bool)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# The Monte Carlo table: the thesis' seeds, bootstrap intervals
+# ---------------------------------------------------------------------------
+def _bootstrap_sigma(e: np.ndarray, n_boot: int, rng: np.random.Generator, chunk: int = 200) -> np.ndarray:
+    """Temporal averages of eq. D.2's sigma_true over ``n_boot`` resamplings of the runs of ``e``.
+
+    ``e`` (runs, time, quantity); returns (n_boot, quantity). Each resampling draws the runs with
+    replacement (multinomial counts) and reduces as the tables do (unbiased sample variance over
+    the runs, square root, mean over the stored times).
+    """
+    N = e.shape[0]
+    flat = e.reshape(N, -1)
+    sq = flat ** 2
+    out = []
+    for a in range(0, n_boot, chunk):
+        W = rng.multinomial(N, np.full(N, 1.0 / N), size=min(chunk, n_boot - a)).astype(float)
+        M = W @ flat / N
+        s2 = (W @ sq - N * M ** 2) / (N - 1)
+        sig = np.sqrt(np.maximum(s2, 0.0)).reshape(W.shape[0], e.shape[1], e.shape[2])
+        out.append(sig.mean(axis=1))
+    return np.concatenate(out)
+
+
+def monte_carlo_table(hypotheses: Sequence[str] = MC_HYPOTHESES, duration_s: float | None = None,
+                      runs: int | None = None, workers: int = 1, directory=None, n_boot: int = 2000,
+                      level: float = 0.95, seed: int = 15) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The hypotheses by Monte Carlo on the thesis' seeds, the ratios with bootstrap intervals.
+
+    Each configuration runs (or loads from the store) the Monte Carlo of :func:`run_hypotheses`
+    ``mode="monte_carlo"``: its own seed (1991) and run count (10; 25 for 48-ENRS). The interval of
+    each ratio comes from resampling each filter's runs independently (percentile bootstrap,
+    ``n_boot`` draws, ``level``): conservative where the two filters' runs share truth draws, and,
+    with 10 runs, somewhat narrower than the true sampling spread (the bootstrap's (N-1)/N).
+
+    Returns
+    -------
+    ratios : DataFrame
+        Index hypothesis; per family ``<family>_position`` / ``_velocity`` (as :func:`ratio_table`),
+        ``_position_low`` / ``_high`` and ``_velocity_low`` / ``_high`` (the interval), and
+        ``<family>_<quantity>`` for every quantity of :data:`QUANTITIES` (for :func:`signature_table`).
+    sigma : DataFrame
+        sigma_true (temporal averages) by (hypothesis, filter), as :func:`run_hypotheses`.
+    """
+    from enrs.engine import stats
+    from enrs.study.results import load_or_run
+
+    rng = np.random.default_rng(seed)
+    lo_q, hi_q = (1.0 - level) / 2.0, (1.0 + level) / 2.0
+    rows, sig_rows = {}, {}
+    boots: dict = {}
+    for h in hypotheses:
+        row = {}
+        for fam, pair in PAIRS.items():
+            est, bs = {}, {}
+            for n in pair:
+                cfg = hypothesis_config(n, h, duration_s, runs)
+                key = cfg.key()
+                if key not in boots:  # a position-only filter a switch leaves alone is one file
+                    ds, _ = load_or_run(cfg, workers=workers, directory=directory)
+                    e = np.asarray(ds["q_error"].values, float)
+                    names = [str(q) for q in ds["quantity"].values]
+                    idx = [names.index(q) for q in QUANTITIES]
+                    e = e[:, :, idx]
+                    boots[key] = (stats.sigma_true(e).mean(axis=0), _bootstrap_sigma(e, n_boot, rng))
+                est[n], bs[n] = boots[key]
+                sig_rows[(h, n)] = pd.Series(est[n], index=list(QUANTITIES))
+            p, v = pair
+            ratio = est[v] / est[p]
+            rb = bs[v] / bs[p]
+            for q, i in zip(QUANTITIES, range(len(QUANTITIES)), strict=True):
+                row[f"{fam}_{q}"] = float(ratio[i])
+            for part, qs in (("position", HORIZONTAL), ("velocity", VELOCITY)):
+                ii = [QUANTITIES.index(q) for q in qs]
+                row[f"{fam}_{part}"] = float(np.mean(ratio[ii]))
+                dist = rb[:, ii].mean(axis=1)
+                row[f"{fam}_{part}_low"] = float(np.quantile(dist, lo_q))
+                row[f"{fam}_{part}_high"] = float(np.quantile(dist, hi_q))
+        rows[h] = row
+    return pd.DataFrame(rows).T, _frame(sig_rows)
 
 
 def fix_table(before: pd.DataFrame, after: pd.DataFrame) -> pd.DataFrame:
@@ -468,6 +742,8 @@ class AnomalyResult:
         :func:`pattern_table`: the ratios per hypothesis (thesis first) and ``reproduces``.
     fix : DataFrame
         :func:`fix_table`: the ratios per quantity without and with the fix.
+    signature : DataFrame
+        :func:`signature_table`: every hypothesis' nine-quantity signature against the thesis'.
     duration_s : float or None
         Simulated span (None: the whole 2-hour profile).
     mode : str
@@ -480,6 +756,7 @@ class AnomalyResult:
     fix: pd.DataFrame
     duration_s: float | None
     mode: str
+    signature: pd.DataFrame | None = None
 
     @property
     def reproducing(self) -> list[str]:
@@ -497,7 +774,8 @@ def run_study(duration_s: float | None = None, hypotheses: Sequence[str] | None 
               directory=None) -> AnomalyResult:
     """Every hypothesis on the six filters, and the fix under :data:`FIX_HYPOTHESES` (stored, keyed).
 
-    Parameters as :func:`run_hypotheses`. With everything in the store (data/results) this only
+    Parameters as :func:`run_hypotheses` (default: every hypothesis ``mode`` can run; the
+    Monte Carlo-only ones are in :func:`monte_carlo_table`). With everything in the store (data/results) this only
     loads files.
     """
     sigma = run_hypotheses(hypotheses, mode=mode, duration_s=duration_s, runs=runs, workers=workers,
@@ -506,4 +784,4 @@ def run_study(duration_s: float | None = None, hypotheses: Sequence[str] | None 
     fixed = run_hypotheses(fix_h, mode=mode, duration_s=duration_s, runs=runs, workers=workers,
                            directory=directory, fixed=True)
     return AnomalyResult(sigma, fixed, pattern_table(ratio_table(sigma)), fix_table(sigma.loc[fix_h], fixed),
-                         duration_s, mode)
+                         duration_s, mode, signature_table(sigma))

@@ -23,8 +23,9 @@ And the measurement option ``receiver_noise: state`` (DGPS pseudorange, delta-ra
 velocity-aiding study, :mod:`enrs.study.anomaly`): the truth model gets the receiver-noise states
 of :func:`enrs.models.dgps.receiver_noise_model` (variance: the pseudorange's truth R), and the
 engine's own noise of those measurements becomes :data:`STATE_NOISE_FLOOR` (the noise is in the
-states). The filter, its R and its H are unchanged. The delta-range option ``filter_model:
-delayed_state`` adds the delayed copies ``prev_*`` of the states the filter's pseudorange reads
+states); likewise ``range_noise: state`` (RRS range, range-rate) with the range-noise states of
+:func:`enrs.models.rrs.range_noise_model` (variance: the range's truth R). The filter, its R and its H are unchanged. The delta-range option ``filter_model:
+delayed_state`` (or ``stored_estimate``) adds the delayed copies ``prev_*`` of the states the filter's pseudorange reads
 (:func:`enrs.models.dgps.delayed_copy_model`) to truth and filter, and the engine's copy after each
 delta-range epoch (:class:`enrs.engine.problem.StateCopy`).
 """
@@ -56,6 +57,7 @@ _LEVEL_ACCEL_MISALIGNMENT = ("sigma_1", "sigma_2")
 #: state``): the engine requires R > 0; 1e-12 ft^2 is 1e-6 ft rms, nothing beside the 9 ft^2.
 STATE_NOISE_FLOOR = 1.0e-12
 _PR_DEFAULT_R = 9.0  # DGPS pseudorange truth R, ft^2 (eqs. 4.8-4.9), when the file gives none
+_RANGE_DEFAULT_R = 4.0  # RRS range truth R, ft^2 (eq. 3.18), when the file gives none
 
 
 def _receiver_noise_block(cfg: Config):
@@ -68,6 +70,17 @@ def _receiver_noise_block(cfg: Config):
     var = float(pr[0].R_truth) if pr and pr[0].R_truth is not None else _PR_DEFAULT_R
     return TunedModel(dgps.receiver_noise_model(var), channel_fn=dgps.receiver_noise_channel_states,
                       channel_kind="sv")
+
+
+def _range_noise_block(cfg: Config):
+    """The truth block of the RRS range-noise states (``range_noise: state``), or None."""
+    if not any(dict(ms.options).get("range_noise") == "state" for ms in cfg.measurements):
+        return None
+    from enrs.models import rrs
+
+    rg = [ms for ms in cfg.measurements if ms.name == "range"]
+    var = float(rg[0].R_truth) if rg and rg[0].R_truth is not None else _RANGE_DEFAULT_R
+    return TunedModel(rrs.range_noise_model(var))
 
 
 def _ins_sigma0(states, cfg: Config | None) -> dict[str, float]:
@@ -103,7 +116,7 @@ def _delayed_state(cfg: Config, filt_blocks: list):
 
     for slot, ms in enumerate(cfg.measurements):
         opts = dict(ms.options)
-        if ms.name != "delta_range" or opts.get("filter_model") != "delayed_state":
+        if ms.name != "delta_range" or opts.get("filter_model", "instantaneous") == "instantaneous":
             continue
         states = CompositeModel("filter", tuple(filt_blocks)).states
         names = set(delayed_state_sources(states, opts.get("receiver_noise", "engine")))
@@ -274,9 +287,9 @@ def build_problem(cfg: Config, check_psd: bool = False, scenario=None):
     for spec in cfg.truth:
         m, mod = _make_block(spec, cfg)
         truth_blocks.append(_annotate(spec, m, mod, (), scale))
-    noise_block = _receiver_noise_block(cfg)
-    if noise_block is not None:
-        truth_blocks.append(noise_block)
+    for noise_block in (_receiver_noise_block(cfg), _range_noise_block(cfg)):
+        if noise_block is not None:
+            truth_blocks.append(noise_block)
     built = [_make_block(spec, cfg) for spec in cfg.filter]
     # the readings' filter Q first, the file's Q_filter over it (a file entry is explicit)
     qf = tuple({**dict(_reading_q(cfg, [n for m, _ in built for n in m.states.names])),
