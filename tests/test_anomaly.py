@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
-from enrs.models import dgps
+from enrs.models import dgps, rrs
 from enrs.models.measurements import (
     FILTER_VELOCITY_FRAMES,
     DGPSDeltaRange,
     DGPSPseudorange,
     GPSPseudorange,
+    RRSRange,
     RRSRangeRate,
 )
 from enrs.models.states import StateSet
@@ -421,3 +422,206 @@ def test_delayed_state_prediction_is_the_difference_truth():
         assert not np.any(np.delete(H, cols, axis=1))
     with pytest.raises(KeyError, match="prev_"):
         DGPSDeltaRange(SCEN, TRUTH, TRUTH, filter_model="delayed_state")
+
+
+# ---------------------------------------------------------------------------
+# Hypotheses f, g, h: each switch changes what it claims and nothing else
+# ---------------------------------------------------------------------------
+RNOISE = rrs.range_noise_states()
+TRUTH_RN = StateSet.concat("truth_rn", [TRUTH, RNOISE])
+
+
+def test_range_noise_model():
+    m = rrs.range_noise_model(4.0)
+    assert m.states.names == tuple(f"rrs_T{i}_rn" for i in range(1, 7))
+    assert np.allclose(np.diag(m.P0()), 4.0)
+    assert np.allclose(m.F() @ m.P0() + m.P0() @ m.F().T + m.Qc(), 0.0)  # stationary
+    with pytest.raises(ValueError, match="tau_s"):
+        rrs.range_noise_model(4.0, tau_s=0.0)
+
+
+def test_range_noise_changes_only_the_truth():
+    """range_noise 'state': truth range reads -n_k, truth range-rate adds -(n_k - n_{k-1})/T; filter the same."""
+    runs = 3
+    x = np.concatenate([sample_states(TRUTH, runs, RNG), 2.0 * RNG.standard_normal((runs, 6))], axis=1)
+    xp = np.concatenate([sample_states(TRUTH, runs, RNG), 2.0 * RNG.standard_normal((runs, 6))], axis=1)
+    filt = StateSet.concat("filt_rrs", [INS, rrs.bias_model().states])
+    xf = RNG.standard_normal((runs, len(filt))) * 1e-3
+    base_r, r = RRSRange(SCEN, TRUTH_RN, filt), RRSRange(SCEN, TRUTH_RN, filt, range_noise="state")
+    base_rr, rr = RRSRangeRate(SCEN, TRUTH_RN, filt), RRSRangeRate(SCEN, TRUTH_RN, filt, range_noise="state")
+    assert rr.needs_previous and rr.noise_in_state and r.noise_in_state and not base_rr.needs_previous
+    k = 40
+    kp = rr.previous_sample(k)
+    T = float(SCEN.trajectory.t[k] - SCEN.trajectory.t[kp])
+    assert T == pytest.approx(6.0, abs=1.0)
+    chans = rr.channels(k)
+    assert chans
+    for ch in chans:
+        n_now, n_prev = x[:, len(TRUTH) + ch], xp[:, len(TRUTH) + ch]
+        assert np.allclose(r.synthesize(k, ch, x), base_r.synthesize(k, ch, x) - n_now, atol=1e-9)
+        want = base_rr.synthesize(k, ch, x) - (n_now - n_prev) / T
+        assert np.allclose(rr.synthesize(k, ch, x, xp), want, atol=1e-9)
+        # the batched path gives the same numbers as the per-sample one
+        many = rr.synthesize_many([k], [ch], x[None], [0], xp[None], [0])
+        assert np.allclose(many[0], want, atol=1e-9)
+        for a, b in ((r, base_r), (rr, base_rr)):
+            za, Ha = a.predict(k, ch, xf)
+            zb, Hb = b.predict(k, ch, xf)
+            assert np.array_equal(za, zb) and np.array_equal(Ha, Hb)
+    with pytest.raises(ValueError, match="previous epoch"):
+        rr.synthesize(k, chans[0], x)
+    with pytest.raises(KeyError, match="rrs_T1_rn"):
+        RRSRangeRate(SCEN, TRUTH, filt, range_noise="state")
+    with pytest.raises(ValueError, match="range_noise must be"):
+        RRSRange(SCEN, TRUTH_RN, filt, range_noise="shared")
+
+
+def test_range_noise_problem():
+    """g in the problem: 6 more truth states, the engine's RRS noise at the floor, the filter and its R the same."""
+    base = build_problem(load_config("46-CIRIS-1").with_overrides(duration=60.0))
+    hyp = build_problem(A.hypothesis_config("46-CIRIS-1", "g_rr_from_ranges", duration_s=60.0))
+    assert hyp.truth.states.names == base.truth.states.names + RNOISE.names
+    assert hyp.filt.states.names == base.filt.states.names
+    for sb, sh in zip(base.measurements, hyp.measurements, strict=True):
+        assert sh.R_filter == sb.R_filter and sh.R_truth == STATE_NOISE_FLOOR and sb.R_truth > 1e-3
+    # a configuration without the RRS is untouched
+    assert A.hypothesis_config("22-DGPS-1", "g_rr_from_ranges") == load_config("22-DGPS-1")
+
+
+@pytest.mark.parametrize("key, side, factor", [("f_filter_R_T2", "filter", 2), ("f_filter_R_T", "filter", 1),
+                                                ("f_truth_R_T2", "truth", 2)])
+def test_noise_slips_change_only_one_side(key, side, factor):
+    base = build_problem(load_config("48-ENRS").with_overrides(duration=60.0))
+    hyp = build_problem(A.hypothesis_config("48-ENRS", key, duration_s=60.0))
+    assert hyp.truth.states.names == base.truth.states.names and hyp.filt.states.names == base.filt.states.names
+    T = {"dgps_delta_range": 10.0, "rrs_range_rate": 6.0}
+    for sb, sh in zip(base.measurements, hyp.measurements, strict=True):
+        name = sb.meas.name
+        if name not in T:  # the position measurements keep both R
+            assert (sh.R_truth, sh.R_filter) == (sb.R_truth, sb.R_filter)
+        elif side == "filter":
+            assert sh.R_truth == sb.R_truth and sh.R_filter == pytest.approx(sb.R_filter / T[name] ** factor)
+        else:
+            assert sh.R_filter == sb.R_filter and sh.R_truth == pytest.approx(sb.R_truth * T[name] ** factor)
+    assert A.hypothesis_config("22-DGPS-P", key) == load_config("22-DGPS-P")  # no rate measurement
+
+
+def test_stored_estimate_prediction_and_gain():
+    """h: the prediction is the delayed-state difference from the stored copies, the H eq. 4.20's at t_k
+    on the current states; the truth synthesis is the baseline's."""
+    from enrs.models.measurements import delayed_state_sources
+
+    src = delayed_state_sources(TRUTH)
+    full = StateSet.concat("with_prev", [TRUTH, dgps.delayed_copy_model(
+        [s for s in TRUTH.states if s.name in set(src)]).states])
+    base = DGPSDeltaRange(SCEN, full, full)
+    dl = DGPSDeltaRange(SCEN, full, full, filter_model="delayed_state")
+    st = DGPSDeltaRange(SCEN, full, full, filter_model="stored_estimate")
+    assert st.needs_previous and not st.covariance_exact and dl.covariance_exact and base.covariance_exact
+    k = 60
+    X = np.concatenate([sample_states(TRUTH, 3, RNG), sample_states(TRUTH, 3, RNG)[:, TRUTH.indices(src)]],
+                       axis=1)
+    Xp = np.concatenate([sample_states(TRUTH, 3, RNG), np.zeros((3, len(src)))], axis=1)
+    for ch in st.channels(k):
+        z, H = st.predict(k, ch, X)
+        assert np.array_equal(z, dl.predict(k, ch, X)[0])
+        assert np.array_equal(H, base.predict(k, ch, X)[1])
+        assert not np.any(H[:, len(TRUTH):])  # the gain does not see the stored copies
+        zs, cols, Hs = st.predict_sparse(k, ch, X)
+        zb, cb, Hb = base.predict_sparse(k, ch, X)
+        assert np.array_equal(zs, z) and np.array_equal(cols, cb) and np.array_equal(Hs, Hb)
+        assert np.array_equal(st.synthesize(k, ch, X, Xp), base.synthesize(k, ch, X, Xp))
+    with pytest.raises(ValueError, match="stored_estimate"):
+        DGPSDeltaRange(SCEN, full, full, filter_model="stored_estimate", time_tag="start")
+
+
+def test_stored_estimate_problem_and_refusal(tmp_path):
+    cfg = A.hypothesis_config("22-DGPS-1", "h_stored_estimate", duration_s=60.0)
+    prob = build_problem(cfg)
+    fixed = build_problem(A.hypothesis_config("22-DGPS-1", "baseline", duration_s=60.0, fixed=True))
+    # the same delayed copies as the fix, truth unchanged apart from them
+    assert prob.filt.states.names == fixed.filt.states.names
+    assert prob.truth.states.names == fixed.truth.states.names and len(prob.copies) == 1
+    assert not A.HYPOTHESES["h_stored_estimate"].exact
+    with pytest.raises(ValueError, match="Monte Carlo only"):
+        A.run_hypotheses(["h_stored_estimate"], filters=A.PAIRS["DGPS"], duration_s=60.0, directory=tmp_path)
+
+
+# ---------------------------------------------------------------------------
+# The signature rule
+# ---------------------------------------------------------------------------
+def _sigma_from_ratios(ratios, key="x"):
+    """A (hypothesis, filter) sigma frame whose aided / position-only ratios are ``ratios`` (family x quantity)."""
+    import pandas as pd
+
+    rows = {}
+    for fam, (p, v) in A.PAIRS.items():
+        rows[(key, p)] = pd.Series(1.0, index=list(A.QUANTITIES))
+        rows[(key, v)] = ratios.loc[fam, list(A.QUANTITIES)].astype(float)
+    return A._frame(rows)
+
+
+def test_signature_rule():
+    th = A.thesis_quantity_ratios()
+    assert th.shape == (3, 9)
+    assert th.loc["ENRS", "latitude"] == pytest.approx(1.19 / 0.90)
+    assert th.loc["CIRIS", "up_velocity"] == pytest.approx(0.046 / 0.100)
+    s_th = A.signature_vector(th)
+    assert A.signature_scores(s_th, s_th)[:2] == (1.0, 1.0)
+    assert A.signature_scores(np.zeros_like(s_th), s_th)[0] == 0.0
+    assert A.signature_scores(-s_th, s_th)[0] == pytest.approx(-3.0)
+    # half the thesis' effect explains 75 %: reproduces; a quarter explains 44 %: does not
+    half, quarter = np.exp(0.5 * np.log(th)), np.exp(0.25 * np.log(th))
+    import pandas as pd
+
+    sigma = pd.concat([_sigma_from_ratios(th, "thesis_like"), _sigma_from_ratios(half, "half"),
+                       _sigma_from_ratios(quarter, "quarter"), _sigma_from_ratios(th * 0 + 1.0, "none")])
+    t = A.signature_table(sigma)
+    assert list(t.index) == ["thesis", "thesis_like", "half", "quarter", "none"]
+    assert t.loc["thesis_like", "explained"] == pytest.approx(1.0)
+    assert t.loc["half", "explained"] == pytest.approx(0.75) and bool(t.loc["half", "reproduces"])
+    assert t.loc["quarter", "explained"] == pytest.approx(1 - 0.75**2) and not bool(t.loc["quarter", "reproduces"])
+    assert not bool(t.loc["none", "reproduces"]) and t.loc["none", "explained"] == pytest.approx(0.0)
+    # the position-only PATTERN can pass where the signature fails: ENRS/DGPS/CIRIS position as the
+    # thesis', every other quantity unchanged
+    pos_only = th * 0 + 1.0
+    pos_only[["latitude", "longitude"]] = th[["latitude", "longitude"]]
+    sp = _sigma_from_ratios(pos_only, "pos_only")
+    r = A.ratio_table(sp).loc["pos_only"]
+    assert A.judge_pattern({fam: r[f"{fam}_position"] for fam in A.PAIRS})
+    assert not bool(A.signature_table(sp).loc["pos_only", "reproduces"])
+    # a diverged filter never reproduces
+    div = th.copy()
+    div.loc["DGPS", "altitude"] = np.inf
+    assert not bool(A.signature_table(_sigma_from_ratios(div, "div")).loc["div", "reproduces"])
+    assert f"{A.SIGNATURE_MIN_EXPLAINED:g}" in A.signature_rule()
+
+
+def test_bootstrap_sigma():
+    from enrs.engine import stats
+
+    rng = np.random.default_rng(3)
+    e = rng.standard_normal((10, 50, 2)) * np.array([1.0, 3.0])
+    b = A._bootstrap_sigma(e, 400, np.random.default_rng(1), chunk=150)
+    assert b.shape == (400, 2)
+    mid = stats.sigma_true(e).mean(axis=0)
+    lo, hi = np.quantile(b, [0.025, 0.975], axis=0)
+    assert np.all(lo < mid) and np.all(mid < hi) and np.all(hi / lo < 1.6)
+    # all runs once (counts 1) is the estimate itself, up to the resampling correction N / (N - 1)
+    class _Ones:
+        def multinomial(self, n, p, size):
+            return np.ones((size, n), int)
+    assert np.allclose(A._bootstrap_sigma(e, 3, _Ones()), mid * np.sqrt(10 / 9))
+
+
+def test_monte_carlo_table_small(tmp_path):
+    mc, sig = A.monte_carlo_table(["baseline", "h_stored_estimate"], duration_s=60.0, runs=3, directory=tmp_path,
+                                  n_boot=50)
+    assert list(mc.index) == ["baseline", "h_stored_estimate"]
+    for fam in A.PAIRS:
+        assert np.all(mc[f"{fam}_position_low"] <= mc[f"{fam}_position_high"])
+    # h changes only the filters with a delta-range: the CIRIS pair is the baseline's
+    assert mc.loc["h_stored_estimate", "CIRIS_position"] == mc.loc["baseline", "CIRIS_position"]
+    assert mc.loc["h_stored_estimate", "DGPS_up_velocity"] != mc.loc["baseline", "DGPS_up_velocity"]
+    assert len(list(tmp_path.glob("*.nc"))) == 3 + 3 + 2  # the position-only files once
+    assert list(A.signature_table(sig).index) == ["thesis", "baseline", "h_stored_estimate"]

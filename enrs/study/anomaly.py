@@ -565,7 +565,9 @@ def _bootstrap_sigma(e: np.ndarray, n_boot: int, rng: np.random.Generator, chunk
 
     ``e`` (runs, time, quantity); returns (n_boot, quantity). Each resampling draws the runs with
     replacement (multinomial counts) and reduces as the tables do (unbiased sample variance over
-    the runs, square root, mean over the stored times).
+    the runs, square root, mean over the stored times), the variance scaled by N / (N - 1): a
+    resample's variance has expectation (N - 1) / N of the sample's, which would bias a ratio of
+    filters with different run counts (25 against 10: 3 %).
     """
     N = e.shape[0]
     flat = e.reshape(N, -1)
@@ -573,8 +575,13 @@ def _bootstrap_sigma(e: np.ndarray, n_boot: int, rng: np.random.Generator, chunk
     out = []
     for a in range(0, n_boot, chunk):
         W = rng.multinomial(N, np.full(N, 1.0 / N), size=min(chunk, n_boot - a)).astype(float)
+        while True:  # a resample of one run repeated has no spread (likely only with very few runs): redraw
+            one = (W > 0).sum(axis=1) < 2
+            if not one.any():
+                break
+            W[one] = rng.multinomial(N, np.full(N, 1.0 / N), size=int(one.sum()))
         M = W @ flat / N
-        s2 = (W @ sq - N * M ** 2) / (N - 1)
+        s2 = (W @ sq - N * M ** 2) / (N - 1) * (N / (N - 1))
         sig = np.sqrt(np.maximum(s2, 0.0)).reshape(W.shape[0], e.shape[1], e.shape[2])
         out.append(sig.mean(axis=1))
     return np.concatenate(out)
