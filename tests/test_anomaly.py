@@ -364,7 +364,18 @@ def test_report_texts_follow_the_result(small_study):
     assert rec.startswith("**6.2.1") and R.CHAPTER in rec and "delayed-state" in rec
     t = R.pattern_display(small_study)
     assert list(t.index) == ["thesis", "baseline", "a_shared_noise"]
-    assert t.loc["thesis", "Reproduces"] == "yes"
+    assert t.loc["thesis", "Reproduces"] == "yes" and t.loc["thesis", "Signature"] == "yes"
+    assert list(R.signature_display(small_study.signature).index) == ["thesis", "baseline", "a_shared_noise"]
+    close = R.closest_text(small_study)
+    assert close.startswith("* **a_shared_noise**") and "fails:" in close and "signature E =" in close
+    # a hypothesis whose ratios pass both rules is said to reproduce them
+    sig = small_study.signature.copy()
+    sig.loc["a_shared_noise", "explained"] = 0.9
+    pat2 = small_study.pattern.copy()
+    for fam in A.PAIRS:
+        pat2.loc["a_shared_noise", f"{fam}_position"] = A.THESIS_RATIOS[fam][0]
+    assert "reproduces the thesis' pattern and signature" in R.closest_text(
+        replace(small_study, signature=sig, pattern=pat2))
     assert len(R.fix_display(small_study)) == 12 and len(R.hypotheses_table()) == len(A.HYPOTHESES)
     fig = R.ratio_figure(small_study)
     assert len(fig.axes[0].patches) == 3 * 2
@@ -624,4 +635,16 @@ def test_monte_carlo_table_small(tmp_path):
     assert mc.loc["h_stored_estimate", "CIRIS_position"] == mc.loc["baseline", "CIRIS_position"]
     assert mc.loc["h_stored_estimate", "DGPS_up_velocity"] != mc.loc["baseline", "DGPS_up_velocity"]
     assert len(list(tmp_path.glob("*.nc"))) == 3 + 3 + 2  # the position-only files once
-    assert list(A.signature_table(sig).index) == ["thesis", "baseline", "h_stored_estimate"]
+    st = A.signature_table(sig)
+    assert list(st.index) == ["thesis", "baseline", "h_stored_estimate"]
+    from enrs.report import anomaly as R
+
+    t = R.monte_carlo_display(mc, st)
+    assert list(t.index) == ["thesis", "baseline", "h_stored_estimate"] and "Signature E" in t.columns
+    # the star marks a thesis ratio outside the interval, and only then
+    for h in mc.index:
+        lo, hi = mc.loc[h, "ENRS_position_low"], mc.loc[h, "ENRS_position_high"]
+        assert t.loc[h, "ENRS position"].endswith(" *") == (not lo <= A.THESIS_RATIOS["ENRS"][0] <= hi)
+    # the Monte Carlo table's ratios give the same signature as its sigma frame
+    assert np.allclose(A.signature_table(R._mc_sigma(mc))["explained"].astype(float),
+                       st["explained"].astype(float))

@@ -20,6 +20,9 @@ __all__ = [
     "pattern_display",
     "fix_display",
     "sampling_display",
+    "signature_display",
+    "monte_carlo_display",
+    "closest_text",
     "ratio_figure",
     "c14_verdict",
     "recommendation_621",
@@ -52,7 +55,8 @@ def _ratio(x: float) -> str:
 
 def hypotheses_table() -> pd.DataFrame:
     """The hypotheses: the issue's item, a title and what each changes (truth or filter)."""
-    rows = {h.key: {"Item": h.letter or "-", "Hypothesis": h.title, "What it changes": h.changes}
+    rows = {h.key: {"Item": h.letter or "-", "Hypothesis": h.title, "What it changes": h.changes,
+                    "Analysis": "exact" if h.exact else "Monte Carlo"}
             for h in A.HYPOTHESES.values()}
     t = pd.DataFrame(rows).T
     t.index.name = "Key"
@@ -68,10 +72,117 @@ def pattern_display(result: A.AnomalyResult) -> pd.DataFrame:
         row = {f"{fam} position": _ratio(r[f"{fam}_position"]) for fam in A.PAIRS}
         row.update({f"{fam} velocity": _ratio(r[f"{fam}_velocity"]) for fam in A.PAIRS})
         row["Reproduces"] = "yes" if bool(r["reproduces"]) else "no"
+        sg = result.signature
+        if sg is not None and h in sg.index:
+            row["Signature E"] = _score(sg.loc[h, "explained"])
+            row["Signature"] = "yes" if bool(sg.loc[h, "reproduces"]) else "no"
         rows[h] = row
     t = pd.DataFrame(rows).T
     t.index.name = "Hypothesis"
     return t
+
+
+def _score(x: float) -> str:
+    """A signature score with two decimals; '< -99' for a diverged or far-off hypothesis."""
+    if not np.isfinite(x) or x < -99:
+        return "< -99"
+    return f"{x:.2f}"
+
+
+def signature_display(signature: pd.DataFrame) -> pd.DataFrame:
+    """:func:`enrs.study.anomaly.signature_table` for the reader (E, cosine, rms log distance per family)."""
+    rows = {}
+    for h, r in signature.iterrows():
+        row = {"E (explained)": _score(r["explained"]),
+               "Cosine": "" if not np.isfinite(r["cosine"]) else f"{r['cosine']:.2f}",
+               "rms log distance": "" if not np.isfinite(r["rms_log"]) else f"{r['rms_log']:.2f}"}
+        row.update({f"{fam} rms": "" if not np.isfinite(r[f"{fam}_rms"]) else f"{r[f'{fam}_rms']:.2f}"
+                    for fam in A.PAIRS})
+        row["Reproduces"] = "yes" if bool(r["reproduces"]) else "no"
+        rows[h] = row
+    t = pd.DataFrame(rows).T
+    t.index.name = "Hypothesis"
+    return t
+
+
+def monte_carlo_display(mc: pd.DataFrame, signature: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The Monte Carlo ratios with their intervals (:func:`enrs.study.anomaly.monte_carlo_table`), thesis first.
+
+    Each cell: the ratio and its interval; a star where the thesis' ratio lies outside the interval.
+    """
+    rows = {"thesis": {f"{fam} {w}": _ratio(A.THESIS_RATIOS[fam][i]) for fam in A.PAIRS
+                       for i, w in enumerate(("position", "velocity"))}}
+    for h, r in mc.iterrows():
+        row = {}
+        for fam in A.PAIRS:
+            for i, w in enumerate(("position", "velocity")):
+                lo, hi = r[f"{fam}_{w}_low"], r[f"{fam}_{w}_high"]
+                out = "" if lo <= A.THESIS_RATIOS[fam][i] <= hi else " *"
+                row[f"{fam} {w}"] = f"{_ratio(r[f'{fam}_{w}'])} ({_ratio(lo)}-{_ratio(hi)}){out}"
+        if signature is not None and h in signature.index:
+            row["Signature E"] = _score(signature.loc[h, "explained"])
+        rows[h] = row
+    t = pd.DataFrame(rows).T
+    t.index.name = "Hypothesis"
+    return t
+
+
+def _why_not(h: str, pos: dict, sig_e: float | None) -> str:
+    """Why the hypothesis ``h`` with position ratios ``pos`` {family: ratio} misses the thesis' pattern."""
+    miss = []
+    for fam, (lo, hi) in A.PATTERN.items():
+        r = pos[fam]
+        if not np.isfinite(r) or not lo <= r <= hi:
+            side = "above" if np.isfinite(r) and r > hi else "below"
+            miss.append(f"{fam} {_ratio(r)} {side} [{lo:.2f}, {hi:.2f}]")
+    if np.isfinite(pos["ENRS"]) and np.isfinite(pos["DGPS"]) and pos["ENRS"] <= pos["DGPS"]:
+        miss.append(f"DGPS ({_ratio(pos['DGPS'])}) hurt at least as much as ENRS ({_ratio(pos['ENRS'])})")
+    txt = "; ".join(miss) if miss else "its position ratios follow the pattern"
+    if sig_e is not None:
+        txt += f"; signature E = {_score(sig_e)}"
+    return txt
+
+
+def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int = 3) -> str:
+    """The hypotheses nearest the thesis' signature (exact analyses, and the Monte Carlo-only ones),
+    each with why it fails (MyST bullet list, computed)."""
+    cand = {}
+    sg = result.signature
+    if sg is not None:
+        for h in sg.index:
+            if h in ("thesis", "baseline"):
+                continue
+            cand[h] = (float(sg.loc[h, "explained"]), {f: float(result.pattern.loc[h, f"{f}_position"])
+                                                       for f in A.PAIRS}, "exact")
+    if mc is not None:
+        msig = A.signature_table(_mc_sigma(mc))
+        for h in mc.index:
+            if h in cand or h == "baseline":
+                continue
+            cand[h] = (float(msig.loc[h, "explained"]), {f: float(mc.loc[h, f"{f}_position"]) for f in A.PAIRS},
+                       "Monte Carlo")
+    best = sorted(cand, key=lambda h: -cand[h][0] if np.isfinite(cand[h][0]) else np.inf)[:n]
+    lines = []
+    for h in best:
+        e, pos, how = cand[h]
+        ok = e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)
+        ratios = ", ".join(f"{f} {_ratio(pos[f])}" for f in A.PAIRS)
+        lines.append(f"* **{h}** ({A.HYPOTHESES[h].title}; {how}): position ratios {ratios}; "
+                     + ("reproduces the thesis' pattern and signature." if ok else
+                        "fails: " + _why_not(h, pos, e) + "."))
+    return "\n".join(lines)
+
+
+def _mc_sigma(mc: pd.DataFrame) -> pd.DataFrame:
+    """A sigma frame with the Monte Carlo table's per-quantity ratios (position-only filters at 1)."""
+    rows = {}
+    for h, r in mc.iterrows():
+        for fam, (p, v) in A.PAIRS.items():
+            rows[(h, p)] = pd.Series(1.0, index=list(A.QUANTITIES))
+            rows[(h, v)] = pd.Series([r[f"{fam}_{q}"] for q in A.QUANTITIES], index=list(A.QUANTITIES))
+    df = pd.DataFrame(rows).T
+    df.index = pd.MultiIndex.from_tuples(df.index, names=["hypothesis", "filter"])
+    return df
 
 
 def fix_display(result: A.AnomalyResult) -> pd.DataFrame:
