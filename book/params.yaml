@@ -47,4 +47,7 @@ sweep_summary:
   duration_s: null           # the whole 2-hour profile (exact covariance analyses, stored)
   n_seeds: 6                 # Monte Carlo draws of the sampling question
   sampling_duration_s: null
+  mc_duration_s: null        # the Monte Carlo hypothesis table over the whole profile ...
+  mc_runs: null              # ... on the thesis' seeds and runs (10; 25 for 48-ENRS)
+  n_boot: 2000               # bootstrap draws of its 95 % intervals
   workers: 2
