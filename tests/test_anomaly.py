@@ -367,15 +367,17 @@ def test_report_texts_follow_the_result(small_study):
     assert t.loc["thesis", "Reproduces"] == "yes" and t.loc["thesis", "Signature"] == "yes"
     assert list(R.signature_display(small_study.signature).index) == ["thesis", "baseline", "a_shared_noise"]
     close = R.closest_text(small_study)
-    assert close.startswith("* **a_shared_noise**") and "fails:" in close and "signature E =" in close
+    assert close.startswith("**No hypothesis of the 1 tried") and "\n* **a_shared_noise**" in close
+    assert "fails:" in close and "signature E =" in close
     # a hypothesis whose ratios pass both rules is said to reproduce them
     sig = small_study.signature.copy()
     sig.loc["a_shared_noise", "explained"] = 0.9
     pat2 = small_study.pattern.copy()
     for fam in A.PAIRS:
         pat2.loc["a_shared_noise", f"{fam}_position"] = A.THESIS_RATIOS[fam][0]
-    assert "reproduces the thesis' pattern and signature" in R.closest_text(
-        replace(small_study, signature=sig, pattern=pat2))
+    close2 = R.closest_text(replace(small_study, signature=sig, pattern=pat2))
+    assert close2.startswith("**a_shared_noise reproduces the thesis' pattern and its signature.**")
+    assert "reproduces the thesis' pattern and signature" in close2
     assert len(R.fix_display(small_study)) == 12 and len(R.hypotheses_table()) == len(A.HYPOTHESES)
     fig = R.ratio_figure(small_study)
     assert len(fig.axes[0].patches) == 3 * 2

@@ -145,7 +145,7 @@ def _why_not(h: str, pos: dict, sig_e: float | None) -> str:
 
 def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int = 3) -> str:
     """The hypotheses nearest the thesis' signature (exact analyses, and the Monte Carlo-only ones),
-    each with why it fails (MyST bullet list, computed)."""
+    each with why it fails (MyST: a headline sentence and a bullet list, computed)."""
     cand = {}
     sg = result.signature
     if sg is not None:
@@ -162,7 +162,11 @@ def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int
             cand[h] = (float(msig.loc[h, "explained"]), {f: float(mc.loc[h, f"{f}_position"]) for f in A.PAIRS},
                        "Monte Carlo")
     best = sorted(cand, key=lambda h: -cand[h][0] if np.isfinite(cand[h][0]) else np.inf)[:n]
-    lines = []
+    both = [h for h, (e, pos, _) in cand.items() if e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)]
+    lines = [("**" + ", ".join(both) + " reproduce" + ("s" if len(both) == 1 else "")
+              + " the thesis' pattern and its signature.**") if both else
+             (f"**No hypothesis of the {len(cand)} tried reproduces the thesis' pattern or its signature.** "
+              f"The {len(best)} nearest its signature:"), ""]
     for h in best:
         e, pos, how = cand[h]
         ok = e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)
@@ -271,7 +275,7 @@ def c14_verdict(result: A.AnomalyResult) -> tuple[str, str]:
     return "not reproduced", (
         f"Our 48-ENRS has {base['ENRS_position']:.2f} times the horizontal position error of 48-ENRS-P "
         f"(the thesis {thesis['ENRS_position']:.2f}, exact covariance analysis), and none of the "
-        f"{len(p.index) - 2} mechanisms tested in {chapter_link()} reproduces the thesis' pattern "
+        f"{len(p.index) - 2} mechanisms tested exactly in {chapter_link()} reproduces the thesis' pattern "
         f"(48-ENRS about 30 % worse, 22-DGPS-1 slightly worse, 46-CIRIS-1 about equal)." + near_txt
         + f" With the delta-range modelled as a delayed-state measurement, velocity aiding helps 48-ENRS: "
         f"{pos_fix:.2f} of the position error and {vel_fix:.2f} of the velocity error of 48-ENRS-P.")
