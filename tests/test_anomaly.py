@@ -368,6 +368,7 @@ def test_report_texts_follow_the_result(small_study):
     assert list(R.signature_display(small_study.signature).index) == ["thesis", "baseline", "a_shared_noise"]
     close = R.closest_text(small_study)
     assert close.startswith("**No hypothesis of the 1 tried") and "\n* **a_shared_noise**" in close
+    assert close.count("* **a_shared_noise**") == 1  # listed once: the ENRS ranking skips the first list's
     assert "fails:" in close and "signature E =" in close
     # a hypothesis whose ratios pass both rules is said to reproduce them
     sig = small_study.signature.copy()

@@ -134,7 +134,7 @@ def _why_not(h: str, pos: dict, sig_e: float | None) -> str:
         r = pos[fam]
         if not np.isfinite(r) or not lo <= r <= hi:
             side = "above" if np.isfinite(r) and r > hi else "below"
-            miss.append(f"{fam} {_ratio(r)} {side} [{lo:.2f}, {hi:.2f}]")
+            miss.append(f"{fam} {r:.3f} {side} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else f"{fam} diverges")
     if np.isfinite(pos["ENRS"]) and np.isfinite(pos["DGPS"]) and pos["ENRS"] <= pos["DGPS"]:
         miss.append(f"DGPS ({_ratio(pos['DGPS'])}) hurt at least as much as ENRS ({_ratio(pos['ENRS'])})")
     txt = "; ".join(miss) if miss else "its position ratios follow the pattern"
@@ -144,8 +144,13 @@ def _why_not(h: str, pos: dict, sig_e: float | None) -> str:
 
 
 def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int = 3) -> str:
-    """The hypotheses nearest the thesis' signature (exact analyses, and the Monte Carlo-only ones),
-    each with why it fails (MyST: a headline sentence and a bullet list, computed)."""
+    """The hypotheses nearest the thesis, each with why it fails (MyST: a headline and bullets, computed).
+
+    Two rankings over the exact analyses and the Monte Carlo-only hypotheses (from ``mc``, the
+    :func:`enrs.study.anomaly.monte_carlo_table` ratios): the ``n`` nearest the thesis' signature
+    (largest E) and the ``n`` nearest its 48-ENRS position ratio (the anomaly proper), the second
+    list without those of the first.
+    """
     cand = {}
     sg = result.signature
     if sg is not None:
@@ -161,19 +166,30 @@ def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int
                 continue
             cand[h] = (float(msig.loc[h, "explained"]), {f: float(mc.loc[h, f"{f}_position"]) for f in A.PAIRS},
                        "Monte Carlo")
-    best = sorted(cand, key=lambda h: -cand[h][0] if np.isfinite(cand[h][0]) else np.inf)[:n]
+    by_sig = sorted(cand, key=lambda h: -cand[h][0] if np.isfinite(cand[h][0]) else np.inf)[:n]
+    enrs = A.THESIS_RATIOS["ENRS"][0]
+
+    def enrs_gap(h):
+        r = cand[h][1]["ENRS"]
+        return abs(np.log(r / enrs)) if np.isfinite(r) and r > 0 else np.inf
+
+    by_enrs = [h for h in sorted(cand, key=enrs_gap) if h not in by_sig][:n]
     both = [h for h, (e, pos, _) in cand.items() if e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)]
     lines = [("**" + ", ".join(both) + " reproduce" + ("s" if len(both) == 1 else "")
               + " the thesis' pattern and its signature.**") if both else
-             (f"**No hypothesis of the {len(cand)} tried reproduces the thesis' pattern or its signature.** "
-              f"The {len(best)} nearest its signature:"), ""]
-    for h in best:
+             f"**No hypothesis of the {len(cand)} tried reproduces the thesis' pattern or its signature.**", ""]
+
+    def bullet(h):
         e, pos, how = cand[h]
         ok = e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)
         ratios = ", ".join(f"{f} {_ratio(pos[f])}" for f in A.PAIRS)
-        lines.append(f"* **{h}** ({A.HYPOTHESES[h].title}; {how}): position ratios {ratios}; "
-                     + ("reproduces the thesis' pattern and signature." if ok else
-                        "fails: " + _why_not(h, pos, e) + "."))
+        return (f"* **{h}** ({A.HYPOTHESES[h].title}; {how}): position ratios {ratios}; "
+                + ("reproduces the thesis' pattern and signature." if ok else "fails: " + _why_not(h, pos, e) + "."))
+
+    lines.append("Nearest the thesis' signature (largest E):")
+    lines += [""] + [bullet(h) for h in by_sig]
+    if by_enrs:
+        lines += ["", f"Nearest the thesis' 48-ENRS position ratio ({enrs:.2f}):", ""] + [bullet(h) for h in by_enrs]
     return "\n".join(lines)
 
 
