@@ -64,6 +64,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -306,6 +307,12 @@ def with_fix(cfg: Config) -> Config:
     return with_measurement_options(cfg, "delta_range", filter_model=FIX)
 
 
+@lru_cache(maxsize=64)
+def _base_config(name: str) -> Config:
+    """:func:`load_config` once per name (a Config is frozen; the study asks for each ~16 times)."""
+    return load_config(name)
+
+
 def hypothesis_config(name: str | Config, hypothesis: str, duration_s: float | None = None,
                       runs: int | None = None, fixed: bool = False) -> Config:
     """The configuration ``name`` under ``hypothesis`` (a key of :data:`HYPOTHESES`), resized.
@@ -316,7 +323,7 @@ def hypothesis_config(name: str | Config, hypothesis: str, duration_s: float | N
     """
     if hypothesis not in HYPOTHESES:
         raise ValueError(f"unknown hypothesis {hypothesis!r} (known: {', '.join(HYPOTHESES)})")
-    cfg = load_config(name) if isinstance(name, str) else name
+    cfg = _base_config(name) if isinstance(name, str) else name
     cfg = HYPOTHESES[hypothesis].transform(cfg)
     if fixed:
         cfg = with_fix(cfg)
