@@ -455,7 +455,7 @@ def test_range_noise_model():
 
 
 def test_range_noise_changes_only_the_truth():
-    """range_noise 'state': truth range reads -n_k, truth range-rate adds -(n_k - n_{k-1})/T; filter the same."""
+    """range_noise 'state': truth range reads -n_k, range-rate adds -(n_k - n_{k-1})/T; filter the same."""
     runs = 3
     x = np.concatenate([sample_states(TRUTH, runs, RNG), 2.0 * RNG.standard_normal((runs, 6))], axis=1)
     xp = np.concatenate([sample_states(TRUTH, runs, RNG), 2.0 * RNG.standard_normal((runs, 6))], axis=1)
@@ -491,7 +491,7 @@ def test_range_noise_changes_only_the_truth():
 
 
 def test_range_noise_problem():
-    """g in the problem: 6 more truth states, the engine's RRS noise at the floor, the filter and its R the same."""
+    """g in the problem: 6 more truth states, the engine's RRS noise at the floor, the filter the same."""
     base = build_problem(load_config("46-CIRIS-1").with_overrides(duration=60.0))
     hyp = build_problem(A.hypothesis_config("46-CIRIS-1", "g_rr_from_ranges", duration_s=60.0))
     assert hyp.truth.states.names == base.truth.states.names + RNOISE.names
@@ -507,7 +507,8 @@ def test_range_noise_problem():
 def test_noise_slips_change_only_one_side(key, side, factor):
     base = build_problem(load_config("48-ENRS").with_overrides(duration=60.0))
     hyp = build_problem(A.hypothesis_config("48-ENRS", key, duration_s=60.0))
-    assert hyp.truth.states.names == base.truth.states.names and hyp.filt.states.names == base.filt.states.names
+    assert hyp.truth.states.names == base.truth.states.names
+    assert hyp.filt.states.names == base.filt.states.names
     T = {"dgps_delta_range": 10.0, "rrs_range_rate": 6.0}
     for sb, sh in zip(base.measurements, hyp.measurements, strict=True):
         name = sb.meas.name
@@ -565,7 +566,7 @@ def test_stored_estimate_problem_and_refusal(tmp_path):
 # The signature rule
 # ---------------------------------------------------------------------------
 def _sigma_from_ratios(ratios, key="x"):
-    """A (hypothesis, filter) sigma frame whose aided / position-only ratios are ``ratios`` (family x quantity)."""
+    """A (hypothesis, filter) sigma frame with aided / position-only ratios ``ratios`` (family x quantity)."""
     import pandas as pd
 
     rows = {}
@@ -594,7 +595,8 @@ def test_signature_rule():
     assert list(t.index) == ["thesis", "thesis_like", "half", "quarter", "none"]
     assert t.loc["thesis_like", "explained"] == pytest.approx(1.0)
     assert t.loc["half", "explained"] == pytest.approx(0.75) and bool(t.loc["half", "reproduces"])
-    assert t.loc["quarter", "explained"] == pytest.approx(1 - 0.75**2) and not bool(t.loc["quarter", "reproduces"])
+    assert t.loc["quarter", "explained"] == pytest.approx(1 - 0.75**2)
+    assert not bool(t.loc["quarter", "reproduces"])
     assert not bool(t.loc["none", "reproduces"]) and t.loc["none", "explained"] == pytest.approx(0.0)
     # the position-only PATTERN can pass where the signature fails: ENRS/DGPS/CIRIS position as the
     # thesis', every other quantity unchanged
@@ -629,8 +631,8 @@ def test_bootstrap_sigma():
 
 
 def test_monte_carlo_table_small(tmp_path):
-    mc, sig = A.monte_carlo_table(["baseline", "h_stored_estimate"], duration_s=60.0, runs=3, directory=tmp_path,
-                                  n_boot=50)
+    mc, sig = A.monte_carlo_table(["baseline", "h_stored_estimate"], duration_s=60.0, runs=3,
+                                  directory=tmp_path, n_boot=50)
     assert list(mc.index) == ["baseline", "h_stored_estimate"]
     for fam in A.PAIRS:
         assert np.all(mc[f"{fam}_position_low"] <= mc[f"{fam}_position_high"])

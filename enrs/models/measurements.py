@@ -726,7 +726,8 @@ class RRSRange(_Measurement):
     n_channels = 6
     spec = _Spec("rrs_T{i}", (("rrs_br", "unit"), ("rrs_T{i}_atm", "unit")))
 
-    def __init__(self, scenario, truth_states, filter_states, *, R=None, atmosphere="ft", range_noise="engine"):
+    def __init__(self, scenario, truth_states, filter_states, *, R=None, atmosphere="ft",
+                 range_noise="engine"):
         if atmosphere not in RRS_ATMOSPHERE:
             raise ValueError(f"{self.name}: atmosphere must be one of {RRS_ATMOSPHERE}, got {atmosphere!r}")
         if range_noise not in RECEIVER_NOISE:
@@ -773,7 +774,8 @@ class RRSRangeRate(_Measurement):
                  range_noise="engine"):
         if range_noise not in RECEIVER_NOISE:
             raise ValueError(f"{self.name}: range_noise must be one of {RECEIVER_NOISE}, got {range_noise!r}")
-        super().__init__(scenario, truth_states, filter_states, R=R, filter_velocity_frame=filter_velocity_frame)
+        super().__init__(scenario, truth_states, filter_states, R=R,
+                         filter_velocity_frame=filter_velocity_frame)
         self.range_noise = range_noise
         self.noise_in_state = self.needs_previous = range_noise == "state"
         if self.noise_in_state:
@@ -806,7 +808,7 @@ class RRSRangeRate(_Measurement):
         if not self.noise_in_state:
             return z
         if X_prev is None:
-            raise ValueError(f"{self.name} (range_noise 'state') needs the truth states at the previous epoch")
+            raise ValueError(f"{self.name} (range_noise 'state') needs the truth at the previous epoch")
         col = self._noise_col[ch]
         n_now = np.take(X[0][..., col], X[1], axis=0)  # (E, runs)
         n_prev = np.take(X_prev[0][..., col], X_prev[1], axis=0)
@@ -817,7 +819,7 @@ class RRSRangeRate(_Measurement):
         if not self.noise_in_state:
             return z
         if x_truth_prev is None:
-            raise ValueError(f"{self.name} (range_noise 'state') needs the truth states at the previous epoch")
+            raise ValueError(f"{self.name} (range_noise 'state') needs the truth at the previous epoch")
         col = self._noise_col[self._check_channel(ch)]
         x = _as_runs(x_truth, self._truth.n, self.name)
         xp = _as_runs(x_truth_prev, self._truth.n, self.name)

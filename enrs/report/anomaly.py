@@ -106,7 +106,7 @@ def signature_display(signature: pd.DataFrame) -> pd.DataFrame:
 
 
 def monte_carlo_display(mc: pd.DataFrame, signature: pd.DataFrame | None = None) -> pd.DataFrame:
-    """The Monte Carlo ratios with their intervals (:func:`enrs.study.anomaly.monte_carlo_table`), thesis first.
+    """The Monte Carlo ratios and intervals (:func:`enrs.study.anomaly.monte_carlo_table`), thesis first.
 
     Each cell: the ratio and its interval; a star where the thesis' ratio lies outside the interval.
     """
@@ -164,8 +164,8 @@ def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int
         for h in mc.index:
             if h in cand or h == "baseline":
                 continue
-            cand[h] = (float(msig.loc[h, "explained"]), {f: float(mc.loc[h, f"{f}_position"]) for f in A.PAIRS},
-                       "Monte Carlo")
+            pos = {f: float(mc.loc[h, f"{f}_position"]) for f in A.PAIRS}
+            cand[h] = (float(msig.loc[h, "explained"]), pos, "Monte Carlo")
     by_sig = sorted(cand, key=lambda h: -cand[h][0] if np.isfinite(cand[h][0]) else np.inf)[:n]
     enrs = A.THESIS_RATIOS["ENRS"][0]
 
@@ -177,19 +177,22 @@ def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int
     both = [h for h, (e, pos, _) in cand.items() if e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)]
     lines = [("**" + ", ".join(both) + " reproduce" + ("s" if len(both) == 1 else "")
               + " the thesis' pattern and its signature.**") if both else
-             f"**No hypothesis of the {len(cand)} tried reproduces the thesis' pattern or its signature.**", ""]
+             f"**No hypothesis of the {len(cand)} tried reproduces the thesis' pattern or its "
+             "signature.**", ""]
 
     def bullet(h):
         e, pos, how = cand[h]
         ok = e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)
         ratios = ", ".join(f"{f} {_ratio(pos[f])}" for f in A.PAIRS)
         return (f"* **{h}** ({A.HYPOTHESES[h].title}; {how}): position ratios {ratios}; "
-                + ("reproduces the thesis' pattern and signature." if ok else "fails: " + _why_not(h, pos, e) + "."))
+                + ("reproduces the thesis' pattern and signature." if ok
+                   else "fails: " + _why_not(h, pos, e) + "."))
 
     lines.append("Nearest the thesis' signature (largest E):")
     lines += [""] + [bullet(h) for h in by_sig]
     if by_enrs:
-        lines += ["", f"Nearest the thesis' 48-ENRS position ratio ({enrs:.2f}):", ""] + [bullet(h) for h in by_enrs]
+        lines += ["", f"Nearest the thesis' 48-ENRS position ratio ({enrs:.2f}):", ""]
+        lines += [bullet(h) for h in by_enrs]
     return "\n".join(lines)
 
 

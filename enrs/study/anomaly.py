@@ -181,7 +181,7 @@ def _drift_index(cfg: Config) -> Config:
 
 
 def _noise_slip(side: str, power: int) -> Callable[[Config], Config]:
-    """The R of both rate measurements scaled by T^-power (filter) or T^power (truth), the other side as printed.
+    """Both rate measurements' R scaled by T^-power (filter) or T^power (truth), the other side as printed.
 
     ``side="filter"``: R_filter = R / T^power with R the measurement's truth R, the truth untouched;
     ``side="truth"``: R_truth = R T^power, R_filter pinned to the printed R (so the filter is untouched).
@@ -474,8 +474,8 @@ def pattern_table(ratios: pd.DataFrame) -> pd.DataFrame:
 #: The nine output quantities of the signature (enrs.models.errormap.OUTPUT_NAMES order).
 QUANTITIES = ("latitude", "longitude", "altitude", "east_velocity", "north_velocity", "up_velocity",
               "east_tilt", "north_tilt", "azimuth")
-_THESIS_COLUMNS = ("latitude_ft", "longitude_ft", "altitude_ft", "east_vel_fps", "north_vel_fps", "up_vel_fps",
-                   "east_tilt_arcsec", "north_tilt_arcsec", "azimuth_arcsec")
+_THESIS_COLUMNS = ("latitude_ft", "longitude_ft", "altitude_ft", "east_vel_fps", "north_vel_fps",
+                   "up_vel_fps", "east_tilt_arcsec", "north_tilt_arcsec", "azimuth_arcsec")
 
 #: Least share of the thesis' signature a hypothesis must explain to reproduce it (:func:`signature_rule`).
 #: Stated before the runs: half the squared size of the thesis' log-ratio vector; any hypothesis
@@ -525,13 +525,14 @@ def signature_scores(s: np.ndarray, s_thesis: np.ndarray) -> tuple[float, float,
 def signature_rule() -> str:
     """The rule of :func:`signature_table`, in words (for the book)."""
     return ("the vector of the natural logarithms of the velocity-aided / position-only sigma_true ratios of "
-            f"all {len(QUANTITIES)} quantities (position, velocity, tilts, azimuth) of the {len(PAIRS)} families "
+            f"all {len(QUANTITIES)} quantities (position, velocity, tilts, azimuth) of the {len(PAIRS)} "
+            "families "
             f"explains at least {SIGNATURE_MIN_EXPLAINED:.0%} of the thesis' vector: "
             "E = 1 - |s - s_thesis|^2 / |s_thesis|^2 >= " + f"{SIGNATURE_MIN_EXPLAINED:g}")
 
 
 def quantity_ratios(sigma: pd.DataFrame, hypothesis: str) -> pd.DataFrame:
-    """Velocity-aided / position-only sigma_true per family (index) and quantity (columns) of ``hypothesis``."""
+    """Velocity-aided / position-only sigma_true of ``hypothesis``: family (index) x quantity (columns)."""
     return pd.DataFrame({fam: sigma.loc[(hypothesis, v), list(QUANTITIES)] / sigma.loc[(hypothesis, p),
                                                                                        list(QUANTITIES)]
                          for fam, (p, v) in PAIRS.items()}).T
@@ -554,9 +555,11 @@ def signature_table(sigma: pd.DataFrame) -> pd.DataFrame:
         r = quantity_ratios(sigma, h)
         s = signature_vector(r)
         e, cos, rms = signature_scores(s, s_th)
-        row = {"explained": e, "cosine": cos, "rms_log": rms, "reproduces": bool(e >= SIGNATURE_MIN_EXPLAINED)}
+        row = {"explained": e, "cosine": cos, "rms_log": rms,
+               "reproduces": bool(e >= SIGNATURE_MIN_EXPLAINED)}
+        nq = len(QUANTITIES)
         for i, fam in enumerate(PAIRS):
-            part = s[i * len(QUANTITIES):(i + 1) * len(QUANTITIES)] - s_th[i * len(QUANTITIES):(i + 1) * len(QUANTITIES)]
+            part = s[i * nq:(i + 1) * nq] - s_th[i * nq:(i + 1) * nq]
             row[f"{fam}_rms"] = float(np.sqrt(np.mean(part ** 2))) if np.all(np.isfinite(part)) else np.inf
         rows[h] = row
     out = pd.DataFrame(rows).T
@@ -789,8 +792,8 @@ def run_study(duration_s: float | None = None, hypotheses: Sequence[str] | None 
     """Every hypothesis on the six filters, and the fix under :data:`FIX_HYPOTHESES` (stored, keyed).
 
     Parameters as :func:`run_hypotheses` (default: every hypothesis ``mode`` can run; the
-    Monte Carlo-only ones are in :func:`monte_carlo_table`). With everything in the store (data/results) this only
-    loads files.
+    Monte Carlo-only ones are in :func:`monte_carlo_table`). With everything in the store
+    (data/results) this only loads files.
     """
     sigma = run_hypotheses(hypotheses, mode=mode, duration_s=duration_s, runs=runs, workers=workers,
                            directory=directory)

@@ -24,10 +24,11 @@ velocity-aiding study, :mod:`enrs.study.anomaly`): the truth model gets the rece
 of :func:`enrs.models.dgps.receiver_noise_model` (variance: the pseudorange's truth R), and the
 engine's own noise of those measurements becomes :data:`STATE_NOISE_FLOOR` (the noise is in the
 states); likewise ``range_noise: state`` (RRS range, range-rate) with the range-noise states of
-:func:`enrs.models.rrs.range_noise_model` (variance: the range's truth R). The filter, its R and its H are unchanged. The delta-range option ``filter_model:
-delayed_state`` (or ``stored_estimate``) adds the delayed copies ``prev_*`` of the states the filter's pseudorange reads
-(:func:`enrs.models.dgps.delayed_copy_model`) to truth and filter, and the engine's copy after each
-delta-range epoch (:class:`enrs.engine.problem.StateCopy`).
+:func:`enrs.models.rrs.range_noise_model` (variance: the range's truth R). The filter, its R and
+its H are unchanged. The delta-range option ``filter_model: delayed_state`` (or
+``stored_estimate``) adds the delayed copies ``prev_*`` of the states the filter's pseudorange
+reads (:func:`enrs.models.dgps.delayed_copy_model`) to truth and filter, and the engine's copy
+after each delta-range epoch (:class:`enrs.engine.problem.StateCopy`).
 """
 
 from __future__ import annotations
