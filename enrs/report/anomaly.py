@@ -20,6 +20,9 @@ __all__ = [
     "pattern_display",
     "fix_display",
     "sampling_display",
+    "signature_display",
+    "monte_carlo_display",
+    "closest_text",
     "ratio_figure",
     "c14_verdict",
     "recommendation_621",
@@ -52,7 +55,8 @@ def _ratio(x: float) -> str:
 
 def hypotheses_table() -> pd.DataFrame:
     """The hypotheses: the issue's item, a title and what each changes (truth or filter)."""
-    rows = {h.key: {"Item": h.letter or "-", "Hypothesis": h.title, "What it changes": h.changes}
+    rows = {h.key: {"Item": h.letter or "-", "Hypothesis": h.title, "What it changes": h.changes,
+                    "Analysis": "exact" if h.exact else "Monte Carlo"}
             for h in A.HYPOTHESES.values()}
     t = pd.DataFrame(rows).T
     t.index.name = "Key"
@@ -68,10 +72,140 @@ def pattern_display(result: A.AnomalyResult) -> pd.DataFrame:
         row = {f"{fam} position": _ratio(r[f"{fam}_position"]) for fam in A.PAIRS}
         row.update({f"{fam} velocity": _ratio(r[f"{fam}_velocity"]) for fam in A.PAIRS})
         row["Reproduces"] = "yes" if bool(r["reproduces"]) else "no"
+        sg = result.signature
+        if sg is not None and h in sg.index:
+            row["Signature E"] = _score(sg.loc[h, "explained"])
+            row["Signature"] = "yes" if bool(sg.loc[h, "reproduces"]) else "no"
         rows[h] = row
     t = pd.DataFrame(rows).T
     t.index.name = "Hypothesis"
     return t
+
+
+def _score(x: float) -> str:
+    """A signature score with two decimals; '< -99' for a diverged or far-off hypothesis."""
+    if not np.isfinite(x) or x < -99:
+        return "< -99"
+    return f"{x:.2f}"
+
+
+def signature_display(signature: pd.DataFrame) -> pd.DataFrame:
+    """:func:`enrs.study.anomaly.signature_table` for the reader (E, cosine, rms log distance per family)."""
+    rows = {}
+    for h, r in signature.iterrows():
+        row = {"E (explained)": _score(r["explained"]),
+               "Cosine": "" if not np.isfinite(r["cosine"]) else f"{r['cosine']:.2f}",
+               "rms log distance": "" if not np.isfinite(r["rms_log"]) else f"{r['rms_log']:.2f}"}
+        row.update({f"{fam} rms": "" if not np.isfinite(r[f"{fam}_rms"]) else f"{r[f'{fam}_rms']:.2f}"
+                    for fam in A.PAIRS})
+        row["Reproduces"] = "yes" if bool(r["reproduces"]) else "no"
+        rows[h] = row
+    t = pd.DataFrame(rows).T
+    t.index.name = "Hypothesis"
+    return t
+
+
+def monte_carlo_display(mc: pd.DataFrame, signature: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The Monte Carlo ratios and intervals (:func:`enrs.study.anomaly.monte_carlo_table`), thesis first.
+
+    Each cell: the ratio and its interval; a star where the thesis' ratio lies outside the interval.
+    """
+    rows = {"thesis": {f"{fam} {w}": _ratio(A.THESIS_RATIOS[fam][i]) for fam in A.PAIRS
+                       for i, w in enumerate(("position", "velocity"))}}
+    for h, r in mc.iterrows():
+        row = {}
+        for fam in A.PAIRS:
+            for i, w in enumerate(("position", "velocity")):
+                lo, hi = r[f"{fam}_{w}_low"], r[f"{fam}_{w}_high"]
+                out = "" if lo <= A.THESIS_RATIOS[fam][i] <= hi else " *"
+                row[f"{fam} {w}"] = f"{_ratio(r[f'{fam}_{w}'])} ({_ratio(lo)}-{_ratio(hi)}){out}"
+        if signature is not None and h in signature.index:
+            row["Signature E"] = _score(signature.loc[h, "explained"])
+        rows[h] = row
+    t = pd.DataFrame(rows).T
+    t.index.name = "Hypothesis"
+    return t
+
+
+def _why_not(h: str, pos: dict, sig_e: float | None) -> str:
+    """Why the hypothesis ``h`` with position ratios ``pos`` {family: ratio} misses the thesis' pattern."""
+    miss = []
+    for fam, (lo, hi) in A.PATTERN.items():
+        r = pos[fam]
+        if not np.isfinite(r) or not lo <= r <= hi:
+            side = "above" if np.isfinite(r) and r > hi else "below"
+            miss.append(f"{fam} {r:.3f} {side} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else f"{fam} diverges")
+    if np.isfinite(pos["ENRS"]) and np.isfinite(pos["DGPS"]) and pos["ENRS"] <= pos["DGPS"]:
+        miss.append(f"DGPS ({_ratio(pos['DGPS'])}) hurt at least as much as ENRS ({_ratio(pos['ENRS'])})")
+    txt = "; ".join(miss) if miss else "its position ratios follow the pattern"
+    if sig_e is not None:
+        txt += f"; signature E = {_score(sig_e)}"
+    return txt
+
+
+def closest_text(result: A.AnomalyResult, mc: pd.DataFrame | None = None, n: int = 3) -> str:
+    """The hypotheses nearest the thesis, each with why it fails (MyST: a headline and bullets, computed).
+
+    Two rankings over the exact analyses and the Monte Carlo-only hypotheses (from ``mc``, the
+    :func:`enrs.study.anomaly.monte_carlo_table` ratios): the ``n`` nearest the thesis' signature
+    (largest E) and the ``n`` nearest its 48-ENRS position ratio (the anomaly proper), the second
+    list without those of the first.
+    """
+    cand = {}
+    sg = result.signature
+    if sg is not None:
+        for h in sg.index:
+            if h in ("thesis", "baseline"):
+                continue
+            cand[h] = (float(sg.loc[h, "explained"]), {f: float(result.pattern.loc[h, f"{f}_position"])
+                                                       for f in A.PAIRS}, "exact")
+    if mc is not None:
+        msig = A.signature_table(_mc_sigma(mc))
+        for h in mc.index:
+            if h in cand or h == "baseline":
+                continue
+            pos = {f: float(mc.loc[h, f"{f}_position"]) for f in A.PAIRS}
+            cand[h] = (float(msig.loc[h, "explained"]), pos, "Monte Carlo")
+    by_sig = sorted(cand, key=lambda h: -cand[h][0] if np.isfinite(cand[h][0]) else np.inf)[:n]
+    enrs = A.THESIS_RATIOS["ENRS"][0]
+
+    def enrs_gap(h):
+        r = cand[h][1]["ENRS"]
+        return abs(np.log(r / enrs)) if np.isfinite(r) and r > 0 else np.inf
+
+    by_enrs = [h for h in sorted(cand, key=enrs_gap) if h not in by_sig][:n]
+    both = [h for h, (e, pos, _) in cand.items() if e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)]
+    lines = [("**" + ", ".join(both) + " reproduce" + ("s" if len(both) == 1 else "")
+              + " the thesis' pattern and its signature.**") if both else
+             f"**No hypothesis of the {len(cand)} tried reproduces the thesis' pattern or its "
+             "signature.**", ""]
+
+    def bullet(h):
+        e, pos, how = cand[h]
+        ok = e >= A.SIGNATURE_MIN_EXPLAINED and A.judge_pattern(pos)
+        ratios = ", ".join(f"{f} {_ratio(pos[f])}" for f in A.PAIRS)
+        return (f"* **{h}** ({A.HYPOTHESES[h].title}; {how}): position ratios {ratios}; "
+                + ("reproduces the thesis' pattern and signature." if ok
+                   else "fails: " + _why_not(h, pos, e) + "."))
+
+    lines.append("Nearest the thesis' signature (largest E):")
+    lines += [""] + [bullet(h) for h in by_sig]
+    if by_enrs:
+        lines += ["", f"Nearest the thesis' 48-ENRS position ratio ({enrs:.2f}):", ""]
+        lines += [bullet(h) for h in by_enrs]
+    return "\n".join(lines)
+
+
+def _mc_sigma(mc: pd.DataFrame) -> pd.DataFrame:
+    """A sigma frame with the Monte Carlo table's per-quantity ratios (position-only filters at 1)."""
+    rows = {}
+    for h, r in mc.iterrows():
+        for fam, (p, v) in A.PAIRS.items():
+            rows[(h, p)] = pd.Series(1.0, index=list(A.QUANTITIES))
+            rows[(h, v)] = pd.Series([r[f"{fam}_{q}"] for q in A.QUANTITIES], index=list(A.QUANTITIES))
+    df = pd.DataFrame(rows).T
+    df.index = pd.MultiIndex.from_tuples(df.index, names=["hypothesis", "filter"])
+    return df
 
 
 def fix_display(result: A.AnomalyResult) -> pd.DataFrame:
@@ -160,7 +294,7 @@ def c14_verdict(result: A.AnomalyResult) -> tuple[str, str]:
     return "not reproduced", (
         f"Our 48-ENRS has {base['ENRS_position']:.2f} times the horizontal position error of 48-ENRS-P "
         f"(the thesis {thesis['ENRS_position']:.2f}, exact covariance analysis), and none of the "
-        f"{len(p.index) - 2} mechanisms tested in {chapter_link()} reproduces the thesis' pattern "
+        f"{len(p.index) - 2} mechanisms tested exactly in {chapter_link()} reproduces the thesis' pattern "
         f"(48-ENRS about 30 % worse, 22-DGPS-1 slightly worse, 46-CIRIS-1 about equal)." + near_txt
         + f" With the delta-range modelled as a delayed-state measurement, velocity aiding helps 48-ENRS: "
         f"{pos_fix:.2f} of the position error and {vel_fix:.2f} of the velocity error of 48-ENRS-P.")
