@@ -80,7 +80,8 @@ filter, tested in tests/test_anomaly.py):
   correlated with both ranges); the filter unchanged.
 
 All three truth models are in ft/s (the printed R = 0.16 ft^2/s^2 is velocity-like). The filter's prediction
-is always the thesis' instantaneous form ``h_k(x_hat_k)``, a function of the current state.
+is the thesis' instantaneous form ``h_k(x_hat_k)``, a function of the current state, unless ``filter_model``
+says otherwise (``delayed_state``: the fix; ``stored_estimate``: hypothesis h of the anomaly study).
 
 Scenario interface used (see :class:`ScenarioGeometry`): the trajectory (``scenario.traj``)
 and, for SV measurements, ``scenario.sv_state(k, channel) -> (r_ecef, v_ecef)`` with the
