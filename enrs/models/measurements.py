@@ -81,6 +81,7 @@ and their visibility (``scenario.transponder_visible``, (n, 6) bool).
 from __future__ import annotations
 
 import math
+import os
 import weakref
 from collections.abc import Sequence
 
@@ -359,6 +360,87 @@ class _MapTable:
         self.A, self.B, self.c, self.L, self.J = A, B, c, L, J
 
 
+#: Whether ``predict_sparse`` (the engine's path) evaluates h and H by the compiled kernel
+#: (:func:`_eval_kernel`, numba); ``ENRS_COMPILED=0`` keeps the numpy products, as the engine's update.
+USE_COMPILED = os.environ.get("ENRS_COMPILED", "1") != "0"
+_EVAL: dict = {}
+
+
+def _eval_kernel():
+    """The numba form of :meth:`_Measurement._evaluate` (sparse, with H), compiled once; None without numba.
+
+    ``cache=True``, fastmath off (IEEE arithmetic): a run's numbers do not depend on its batch.
+    """
+    if "kernel" not in _EVAL:
+        try:
+            import numba
+        except ImportError:  # numba is a dependency, but the numpy path stays complete without it
+            _EVAL["kernel"] = None
+        else:
+            try:
+                _EVAL["kernel"] = numba.njit(cache=True, fastmath=False, nogil=True)(_evaluate_runs)
+            except RuntimeError:  # no writable cache location
+                _EVAL["kernel"] = numba.njit(cache=False, fastmath=False, nogil=True)(_evaluate_runs)
+    return _EVAL["kernel"]
+
+
+def _warm_eval() -> None:
+    """Compile (or load) the kernel's one specialization now: before the engine forks its workers."""
+    if USE_COMPILED and not _EVAL.get("warm") and _eval_kernel() is not None:
+        f, i = np.zeros(1), np.zeros(1, dtype=np.intp)
+        _eval_kernel()(np.zeros((1, 1)), i, np.zeros((1, 7)), np.ones(3), f + 0.0, 1.0, 0.0, np.zeros((6, 1)),
+                       f, True, np.empty(1), np.empty((1, 1)))
+        _EVAL["warm"] = True
+
+
+def _evaluate_runs(x, cols, L, d, w, R0, rdot0, J, c, rate, z, H):  # pragma: no cover - compiled
+    """h (B,) and H over ``cols`` (B, m) at the states ``x`` (B, n), run by run, into ``z`` and ``H``.
+
+    The formulas of :meth:`_Measurement._nonlinear` on ``lin = x[cols] L``, each run on its own
+    numbers only (equal to the numpy path to round-off: BLAS may sum a product in another order).
+    """
+    m = cols.shape[0]
+    lin = np.empty(7)
+    g = np.empty(6)
+    for b in range(x.shape[0]):
+        for q in range(7):
+            acc = 0.0
+            for a in range(m):
+                acc += x[b, cols[a]] * L[a, q]
+            lin[q] = acc
+        de0 = d[0] + lin[0]
+        de1 = d[1] + lin[1]
+        de2 = d[2] + lin[2]
+        rho = math.sqrt(de0 * de0 + de1 * de1 + de2 * de2)
+        if rate:
+            we0 = w[0] + lin[3]
+            we1 = w[1] + lin[4]
+            we2 = w[2] + lin[5]
+            S = de0 * we0 + de1 * we1 + de2 * we2
+            Sr = S / rho
+            z[b] = Sr - rdot0 - lin[6]
+            g[3] = de0 / rho
+            g[4] = de1 / rho
+            g[5] = de2 / rho
+            g[0] = (we0 - Sr * g[3]) / rho
+            g[1] = (we1 - Sr * g[4]) / rho
+            g[2] = (we2 - Sr * g[5]) / rho
+            nr = 6
+        else:
+            # |d + e| - |d| without cancellation: e.(2 d + e) / (|d + e| + |d|)
+            num = lin[0] * (de0 + d[0]) + lin[1] * (de1 + d[1]) + lin[2] * (de2 + d[2])
+            z[b] = num / (rho + R0) - lin[6]
+            g[0] = de0 / rho
+            g[1] = de1 / rho
+            g[2] = de2 / rho
+            nr = 3
+        for a in range(m):
+            acc = g[0] * J[0, a]
+            for r in range(1, nr):
+                acc += g[r] * J[r, a]
+            H[b, a] = acc - c[a]
+
+
 # ---------------------------------------------------------------------------
 # Measurements
 # ---------------------------------------------------------------------------
@@ -526,6 +608,7 @@ class _Measurement:
         """
         ks = np.asarray(ks, dtype=np.intp)
         channels = np.asarray(channels, dtype=np.intp)
+        _warm_eval()
         for ch in np.unique(channels).tolist():
             for lay in (self._truth, self._filt):
                 cache = self._lin_cache.get((ch, id(lay)), {})
@@ -574,6 +657,13 @@ class _Measurement:
         """
         rate = self.rate if rate is None else rate
         t, i = self._linear_maps(k, ch, lay)
+        if sparse and jacobian and USE_COMPILED and x.flags.c_contiguous:
+            kernel = _eval_kernel()
+            if kernel is not None:  # one compiled call: lin, h and H per run, the formulas below
+                z = np.empty(x.shape[0])
+                Hs = np.empty((x.shape[0], t.cols.size))
+                kernel(x, t.cols, t.L[i], t.d[i], t.w[i], t.R0[i], t.rdot0[i], t.J[i], t.c[i], rate, z, Hs)
+                return z, t.cols, Hs
         # np.take, not x[:, cols]: fancy indexing lays the result out batch-innermost, so the
         # per-run strides (and BLAS's code path) would depend on the number of runs.
         lin = np.matmul(np.take(x, t.cols, axis=1)[:, None, :], t.L[i])[:, 0, :]
