@@ -12,6 +12,7 @@ back to one run at a time when the runs disagree.
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -147,6 +148,109 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
             return np.full(1, np.nan)
         return np.concatenate([_nees(P[b:b + 1], diag[b:b + 1], e[b:b + 1]) for b in range(B)])
     return np.matmul(en[:, None, :], sol)[:, 0, 0]
+
+
+def nees(P: np.ndarray, e: np.ndarray, compiled: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """NEES e^T P^-1 e (as :func:`_nees`) and the asymmetry max |P - P^T| per run.
+
+    ``P`` (B, n, n) float64, or (1, n, n) shared by every run; ``e`` (B, n). The compiled kernel
+    (:func:`_nees_kernel`) factors each run's correlation matrix by Cholesky (a shared P once)
+    and falls back to :func:`_nees`'s solve, run by run, where the factorization breaks down
+    (a matrix that is not positive definite to working precision). ``compiled``: None is
+    :data:`USE_COMPILED`.
+    """
+    B = e.shape[0]
+    kern = nees_kernel() if (USE_COMPILED if compiled is None else compiled) else None
+    if kern is None or not (P.flags.c_contiguous and e.flags.c_contiguous and P.dtype == np.float64):
+        diag = np.diagonal(P, axis1=1, axis2=2)
+        asym = np.abs(P - np.swapaxes(P, 1, 2)).max(axis=(1, 2))
+        Pb = np.broadcast_to(P, (B,) + P.shape[1:]) if P.shape[0] != B else P
+        return _nees(Pb, np.broadcast_to(diag, e.shape), e), np.broadcast_to(asym, (B,)).copy()
+    out = np.empty(B)
+    asym = np.empty(P.shape[0])
+    n = P.shape[1]
+    failed = kern(P, e, out, asym, np.empty(n), np.empty(n), np.empty(n, dtype=np.intp))
+    if failed:
+        for b in np.flatnonzero(np.isinf(out)).tolist():  # not positive definite: the solve, as alone
+            pb = b if P.shape[0] == B else 0
+            out[b] = _nees(P[pb:pb + 1], np.diagonal(P[pb:pb + 1], axis1=1, axis2=2), e[b:b + 1])[0]
+    return out, np.broadcast_to(asym, (B,)).copy()
+
+
+def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
+    """:func:`_nees` by Cholesky, run by run (a shared P (1, n, n) factored once); returns #breakdowns.
+
+    Over each run's states with positive variance, C = (P_ij / d_i) / d_j = L L^T (LAPACK's
+    potrf, through numba) and NEES = |L^-1 (e / d)|^2. A run whose C is not positive definite
+    to working precision (or not finite) is marked +inf for the caller's solve.
+    """
+    B = e.shape[0]
+    n = P.shape[1]
+    shared = P.shape[0] == 1
+    failed = 0
+    ok = True
+    m = 0
+    L = np.empty((0, 0))
+    for b in range(B):
+        if b == 0 or not shared:
+            Pb = P[0] if shared else P[b]
+            a = 0.0
+            for i in range(n):
+                for j in range(i):
+                    t = abs(Pb[i, j] - Pb[j, i])
+                    if t > a or t != t:  # a NaN stays (as numpy's max)
+                        a = t
+            asym[0 if shared else b] = a
+            m = 0
+            for i in range(n):
+                if Pb[i, i] > 0:
+                    keep[m] = i
+                    d[m] = math.sqrt(Pb[i, i])
+                    m += 1
+            C = np.empty((m, m))
+            for i in range(m):
+                Pi = Pb[keep[i]]
+                di = d[i]
+                for j in range(m):
+                    C[i, j] = Pi[keep[j]] / di / d[j]
+            ok = True
+            try:
+                L = np.linalg.cholesky(C)  # LAPACK's potrf (a hand-written loop was slower)
+            except Exception:  # not positive definite (or not finite)
+                ok = False
+        if not ok:
+            out[b] = np.inf
+            failed += 1
+            continue
+        acc = 0.0
+        for i in range(m):  # L v = e / d; NEES = |v|^2
+            t = e[b, keep[i]] / d[i]
+            Li = L[i]
+            for k in range(i):
+                t -= Li[k] * y[k]
+            y[i] = t / Li[i]
+            acc += y[i] * y[i]
+        out[b] = acc
+    return failed
+
+
+def nees_kernel():
+    """The numba kernel of :func:`nees` (compiled on first use), or None without numba."""
+    if "nees" not in _KERNEL:
+        _KERNEL["nees"] = _jit(_nees_kernel)
+    return _KERNEL["nees"]
+
+
+def _jit(fn):
+    """``fn`` compiled by numba as the update kernel is (cache, IEEE arithmetic), or None without numba."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    try:
+        return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+    except RuntimeError:  # "no locator available": nowhere to write the cache
+        return numba.njit(cache=False, fastmath=False, nogil=True)(fn)
 
 
 # ---------------------------------------------------------------------------
@@ -501,13 +605,16 @@ def compiled_kernel():
     return kernel
 
 
-def warm_compiled(dtype) -> None:
-    """Compile (or load from numba's cache) the kernel for ``dtype`` now, if it is in use.
+def warm_compiled(dtype, update: bool = True) -> None:
+    """Compile (or load from numba's cache) the kernels for ``dtype`` now, if they are in use.
 
     Called before forking workers, so that they inherit the machine code instead of each
-    loading or compiling it.
+    loading or compiling it. ``update``: the scalar update's too (not only the NEES's).
     """
     if not USE_COMPILED or compiled_kernel() is None:
+        return
+    nees(np.eye(2)[None].copy(), np.ones((1, 2)), compiled=True)
+    if not update:
         return
     dt = np.dtype(dtype)
     P = np.eye(2, dtype=dt)[None].copy()

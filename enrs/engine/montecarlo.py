@@ -217,8 +217,7 @@ def fork_map(prep: Prepared, block_fn: Callable, jobs: Sequence[tuple], workers:
     as jobs finish, so a caller can gather one block at a time. Shared by the Monte Carlo and
     the smoother (:mod:`enrs.engine.smoother`).
     """
-    if prep.n_updates:
-        warm_compiled(prep.fdtype)  # the workers inherit the compiled update
+    warm_compiled(prep.fdtype, update=bool(prep.n_updates))  # the workers inherit the compiled kernels
     ctx = mp.get_context("fork")
     counter = ctx.Value("q", 0)
     _SHARED.update(prep=prep, block_fn=block_fn, counter=counter)

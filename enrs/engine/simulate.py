@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from enrs.engine.kalman import ScalarUpdater, _nees, _truth_step, symmetrize
+from enrs.engine.kalman import ScalarUpdater, _truth_step, nees, symmetrize
 from enrs.engine.prepare import Prepared
 from enrs.engine.seeds import _STREAM_EVENTS, _STREAM_MEAS, _STREAM_PROCESS, _STREAM_X0, run_seed_sequence
 
@@ -73,11 +73,8 @@ class Recorder:
         self.truth[:, i] = xt
         diag = np.diagonal(Pd, axis1=1, axis2=2)
         self.sigma[:, i] = np.sqrt(np.clip(np.take(diag, self.iperm, axis=1), 0.0, None))
-        self.asym[:, i] = np.abs(Pd - np.swapaxes(Pd, 1, 2)).max(axis=(1, 2))
-        # A shared P (1, n, n) broadcast over the runs: every per-run product sees the same matrix.
-        Pb = np.broadcast_to(Pd, (B,) + Pd.shape[1:]) if Pd.shape[0] != B else Pd
-        ep = np.take(e, self.perm, axis=1)
-        self.nees[:, i] = _nees(Pb, np.broadcast_to(diag, ep.shape), ep)
+        # A shared P (1, n, n) serves every run (its factor computed once): the same numbers per run.
+        self.nees[:, i], self.asym[:, i] = nees(Pd, np.take(e, self.perm, axis=1))
         if prep.problem.check_psd:
             d = np.sqrt(np.where(diag > 0, diag, 1.0))
             C = Pd / d[:, :, None] / d[:, None, :]
