@@ -481,10 +481,16 @@ class PropagationPlan:
 
 
 def _diagonal_view(P: np.ndarray, a: int, b: int) -> np.ndarray:
-    """A writable (B, b - a) view of the diagonal entries a..b-1 of every P[r]."""
-    sub = P[:, a:b, a:b]
-    return np.lib.stride_tricks.as_strided(sub, shape=(P.shape[0], b - a),
-                                           strides=(P.strides[0], P.strides[1] + P.strides[2]))
+    """A writable (B, b - a) view of the diagonal entries a..b-1 of every P[r] (P C-contiguous).
+
+    A basic slice of the flat rows (as_strided would cost more than the addition it serves).
+    """
+    if not P.flags.c_contiguous:  # a reshape would copy
+        sub = P[:, a:b, a:b]
+        return np.lib.stride_tricks.as_strided(sub, shape=(P.shape[0], b - a),
+                                               strides=(P.strides[0], P.strides[1] + P.strides[2]))
+    n1 = P.shape[1] + 1
+    return P.reshape(P.shape[0], -1)[:, a * n1:b * n1:n1]
 
 
 def symmetrize(P: np.ndarray, work: np.ndarray) -> None:
@@ -552,6 +558,20 @@ class ScalarUpdater:
         if self.kernel is not None and P.flags.c_contiguous and x.flags.c_contiguous:
             return self._compiled(x, P, cols, h, r, R, iperm)
         return _joseph_cols(x, P, cols, h, r, R, work, self.rows, iperm)
+
+    def update_fast(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
+                    R: float, work: np.ndarray, iperm: np.ndarray) -> None:
+        """:meth:`update` (same numbers) straight into the kernel when the arrays already have its types.
+
+        For the engine's inner loop: ``cols``, ``iperm`` intp; ``h``, ``r`` C-contiguous in P's
+        dtype. Anything else goes through :meth:`update`. Returns nothing.
+        """
+        k = self._kernel
+        if (k is not None and h.dtype == P.dtype and r.dtype == P.dtype and P.flags.c_contiguous
+                and x.flags.c_contiguous and h.flags.c_contiguous and r.flags.c_contiguous):
+            k(x, P, cols, h, r, P.dtype.type(R), iperm, self.rows, self.s)
+        else:
+            self.update(x, P, cols, h, r, R, work, iperm)
 
     def update_runs(self, x: np.ndarray, P: np.ndarray, groups, r: np.ndarray, R: float,
                     work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:

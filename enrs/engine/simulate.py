@@ -302,7 +302,7 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
             if pos is None or pos[0] is not cols:
                 pos = prop.positions[id(cols)] = (cols, np.take(prop.iperm, np.asarray(cols, dtype=np.intp)))
             r = z - z_hat if fdt is np.float64 else (np.asarray(z, fdt) - np.asarray(z_hat, fdt)).astype(fdt)
-            upd.update(x_hat, P, pos[1], np.asarray(Hc, dtype=fdt), r, slot.R_filter, work, prop.iperm)
+            upd.update_fast(x_hat, P, pos[1], np.asarray(Hc, dtype=fdt), r, slot.R_filter, work, prop.iperm)
             return
         groups = [(slice(None), np.asarray(cols, dtype=np.intp), np.asarray(Hc, dtype=fdt))]
     else:

@@ -388,17 +388,20 @@ def _warm_eval() -> None:
     """Compile (or load) the kernel's one specialization now: before the engine forks its workers."""
     if USE_COMPILED and not _EVAL.get("warm") and _eval_kernel() is not None:
         f, i = np.zeros(1), np.zeros(1, dtype=np.intp)
-        _eval_kernel()(np.zeros((1, 1)), i, np.zeros((1, 7)), np.ones(3), f + 0.0, 1.0, 0.0, np.zeros((6, 1)),
-                       f, True, np.empty(1), np.empty((1, 1)))
+        _eval_kernel()(np.zeros((1, 1)), i, np.zeros((1, 1, 7)), np.ones((1, 3)), np.zeros((1, 3)), np.ones(1),
+                       np.zeros(1), np.zeros((1, 6, 1)), np.zeros((1, 1)), 0, True, np.empty(1), np.empty((1, 1)))
         _EVAL["warm"] = True
 
 
-def _evaluate_runs(x, cols, L, d, w, R0, rdot0, J, c, rate, z, H):  # pragma: no cover - compiled
+def _evaluate_runs(x, cols, Ls, ds, ws, R0s, rdot0s, Js, cs, row, rate, z, H):  # pragma: no cover - compiled
     """h (B,) and H over ``cols`` (B, m) at the states ``x`` (B, n), run by run, into ``z`` and ``H``.
 
     The formulas of :meth:`_Measurement._nonlinear` on ``lin = x[cols] L``, each run on its own
     numbers only (equal to the numpy path to round-off: BLAS may sum a product in another order).
+    The maps are a :class:`_MapTable`'s arrays, read at sample ``row`` (no views made per call).
     """
+    L, d, w, J, c = Ls[row], ds[row], ws[row], Js[row], cs[row]
+    R0, rdot0 = R0s[row], rdot0s[row]
     m = cols.shape[0]
     lin = np.empty(7)
     g = np.empty(6)
@@ -662,7 +665,7 @@ class _Measurement:
             if kernel is not None:  # one compiled call: lin, h and H per run, the formulas below
                 z = np.empty(x.shape[0])
                 Hs = np.empty((x.shape[0], t.cols.size))
-                kernel(x, t.cols, t.L[i], t.d[i], t.w[i], t.R0[i], t.rdot0[i], t.J[i], t.c[i], rate, z, Hs)
+                kernel(x, t.cols, t.L, t.d, t.w, t.R0, t.rdot0, t.J, t.c, i, rate, z, Hs)
                 return z, t.cols, Hs
         # np.take, not x[:, cols]: fancy indexing lays the result out batch-innermost, so the
         # per-run strides (and BLAS's code path) would depend on the number of runs.
