@@ -20,8 +20,9 @@ beside them, since absolute times on a shared machine are only as good as its id
 3. Per run >= 20 times faster than a loop on filterpy's ``ExtendedKalmanFilter`` (same Phi, Qd,
    measurement objects, truth simulated alongside) on 48-ENRS, the engine simulating the
    thesis' 25 runs as one batch; both timed in this process, alternately, best of three. The
-   engine is also timed with its numpy scalar update instead of the compiled (numba) one, so
-   the kernel's share is a ratio measured on the same data at the same load.
+   engine is also timed on its numpy path (``ENRS_COMPILED=0``: numpy scalar update, NEES and
+   measurement evaluation instead of the compiled (numba) kernels), so the kernels' share is a
+   ratio measured on the same data at the same load.
 4. Covariance propagation within 2x of the dense matmul rate for its block sizes: the
    propagation over the whole run (the engine's composite transitions in its dense-first state
    order, :class:`enrs.engine.kalman.PropagationPlan`) timed alone, its work counted as the
@@ -255,20 +256,21 @@ def measure_filterpy(duration: float | None, batch: int, reps: int = 3) -> dict:
     prep = engine.prepare(problem.build_problem(cfg))
     _ = prep.plan
     from enrs.engine import kalman
+    from enrs.models import measurements
 
     ours, numpy_path, theirs = [], [], []
-    default = kalman.USE_COMPILED
+    default = kalman.USE_COMPILED, measurements.USE_COMPILED
     kalman.warm_compiled(prep.fdtype)  # compile (or load) outside the timings
     try:
         for _ in range(reps):
             for compiled, times in ((True, ours), (False, numpy_path)):
-                kalman.USE_COMPILED = compiled
+                kalman.USE_COMPILED = measurements.USE_COMPILED = compiled  # as ENRS_COMPILED=0 would
                 t = time.perf_counter()
                 engine.run_monte_carlo(prep, runs=batch, seed=0)
                 times.append((time.perf_counter() - t) / batch)
             theirs.append(filterpy_loop(prep))
     finally:
-        kalman.USE_COMPILED = default
+        kalman.USE_COMPILED, measurements.USE_COMPILED = default
     return {
         "engine_per_run_s": min(ours),
         "engine_numpy_update_per_run_s": min(numpy_path),
@@ -456,8 +458,8 @@ def main(argv=None) -> int:
         print(
             f"\n[3] 48-ENRS per run: engine {fp['engine_per_run_s'] * 1e3:.0f} ms (batch of 25), "
             f"filterpy EKF loop {fp['filterpy_per_run_s'] * 1e3:.0f} ms; ratio {fp['ratio']:.1f}x "
-            f"(best of 3 each, {fp['load']}); with the numpy scalar update instead of the compiled "
-            f"one {fp['engine_numpy_update_per_run_s'] * 1e3:.0f} ms, {fp['ratio_numpy_update']:.1f}x"
+            f"(best of 3 each, {fp['load']}); on the numpy path (ENRS_COMPILED=0) instead of the compiled "
+            f"kernels {fp['engine_numpy_update_per_run_s'] * 1e3:.0f} ms, {fp['ratio_numpy_update']:.1f}x"
             + ("" if fp["compiled_kernel"] else " (numba unavailable: both are the numpy path)")
         )
         summary.append((3, f"{fp['ratio']:.1f}x", _status(fp["ratio"] >= 20)))
