@@ -182,7 +182,8 @@ def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
 
     Over each run's states with positive variance, C = (P_ij / d_i) / d_j = L L^T (LAPACK's
     potrf, through numba) and NEES = |L^-1 (e / d)|^2. A run whose C is not positive definite
-    to working precision (or not finite) is marked +inf for the caller's solve.
+    to working precision, not finite, or whose P is not exactly symmetric (the engine records
+    P symmetric) is marked +inf for the caller's solve.
     """
     B = e.shape[0]
     n = P.shape[1]
@@ -196,7 +197,7 @@ def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
             Pb = P[0] if shared else P[b]
             a = 0.0
             for i in range(n):
-                for j in range(i):
+                for j in range(i + 1):  # with the diagonal: a NaN there makes numpy's max NaN too
                     t = abs(Pb[i, j] - Pb[j, i])
                     if t > a or t != t:  # a NaN stays (as numpy's max)
                         a = t
@@ -213,11 +214,12 @@ def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
                 di = d[i]
                 for j in range(m):
                     C[i, j] = Pi[keep[j]] / di / d[j]
-            ok = True
-            try:
-                L = np.linalg.cholesky(C)  # LAPACK's potrf (a hand-written loop was slower)
-            except Exception:  # not positive definite (or not finite)
-                ok = False
+            ok = a == 0.0  # potrf reads one triangle: an asymmetric P (never recorded) goes to the solve
+            if ok:
+                try:
+                    L = np.linalg.cholesky(C)  # LAPACK's potrf (a hand-written loop was slower)
+                except Exception:  # not positive definite (or not finite)
+                    ok = False
         if not ok:
             out[b] = np.inf
             failed += 1
