@@ -294,10 +294,10 @@ class _Composite:
             st, ln, self.idx = starts, lengths, np.arange(len(starts))
 
             def phi_at(t):
-                return b.phi[t].astype(np.float64)
+                return b.phi[t].astype(np.float64, copy=False)  # the gather already copies
 
             def q_at(t):
-                return b.q[t].astype(np.float64)
+                return b.q[t].astype(np.float64, copy=False)
         else:  # one composite per distinct interval length
             ln, self.idx = np.unique(lengths, return_inverse=True)
             self.idx = self.idx.reshape(-1)
