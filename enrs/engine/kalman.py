@@ -258,15 +258,19 @@ def _jit(fn):
 # ---------------------------------------------------------------------------
 # Propagation between the steps where the filter is looked at
 # ---------------------------------------------------------------------------
-def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool):
+def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool, g: int | None = None):
     """Phi_c = Phi_{s+L-1} ... Phi_s and Qd_c = sum Phi.. Qd Phi..^T over each interval (s, L).
 
     ``phi_at(t)``, ``q_at(t)``: the step matrices (or diagonals) at the steps ``t`` (array). An
     interval of one step gets the step's own matrices, bitwise; longer ones the recursion
     Phi_c <- Phi_t Phi_c, Qd_c <- Phi_t Qd_c Phi_t^T + Qd_t, vectorized over the intervals.
+    ``g``: only the first g rows of Phi have off-diagonal entries, at every step (so in every
+    composite); the other rows' products are then their exact elementwise scalings, and only
+    the g dense rows take matrix products (g/nb of the work).
     """
     Phi = np.array(phi_at(starts))
     Q = np.array(q_at(starts))
+    nb = Phi.shape[-1]
     for r in range(1, int(lengths.max(initial=1))):
         m = np.flatnonzero(lengths > r)
         t = starts[m] + r
@@ -274,10 +278,29 @@ def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool
         if diag:
             Phi[m] = ph * Phi[m]
             Q[m] = ph * Q[m] * ph + qd
-        else:
+        elif g is None or g == nb:
             Phi[m] = np.matmul(ph, Phi[m])
             Qm = np.matmul(np.matmul(ph, Q[m]), np.swapaxes(ph, 1, 2)) + qd
             Q[m] = 0.5 * (Qm + np.swapaxes(Qm, 1, 2))
+        else:
+            phS = ph[:, :g, :]
+            phD = np.diagonal(ph, axis1=1, axis2=2)[:, g:]
+            every = m.size == len(Phi)  # all intervals still open: work in place, no gathers
+            Pm = Phi if every else Phi[m]
+            Pm[:, :g, :] = np.matmul(phS, Pm)  # the product reads Pm before the rows are replaced
+            Pm[:, g:, :] *= phD[:, :, None]
+            A = Q if every else Q[m]  # Phi_t Q_c by rows, then (Phi_t Q_c) Phi_t^T by columns
+            A[:, :g, :] = np.matmul(phS, A)
+            A[:, g:, :] *= phD[:, :, None]
+            Qm = np.empty_like(A)
+            Qm[:, :, :g] = np.matmul(A, np.swapaxes(phS, 1, 2))
+            np.multiply(A[:, :, g:], phD[:, None, :], out=Qm[:, :, g:])
+            Qm += qd
+            np.add(Qm, np.swapaxes(Qm, 1, 2), out=A)
+            A *= 0.5
+            if not every:
+                Phi[m] = Pm
+                Q[m] = A
     return Phi, Q
 
 
@@ -314,7 +337,12 @@ class _Composite:
             self.phi, self.q = _composite(lambda t: np.diagonal(phi_at(t), axis1=1, axis2=2),
                                           lambda t: np.diagonal(q_at(t), axis1=1, axis2=2), st, ln, True)
         else:
-            self.phi, self.q = _composite(phi_at, q_at, st, ln, False)
+            # rows with an off-diagonal entry at some step (counted per row: no mask gather)
+            dense = (np.count_nonzero(b.phi.reshape(-1, nb, nb), axis=(0, 2))
+                     > np.count_nonzero(np.diagonal(b.phi, axis1=-2, axis2=-1).reshape(-1, nb), axis=0))
+            g = int(dense.sum())
+            lead = bool(dense[:g].all())  # the structure the dense-row products need (the INS core first)
+            self.phi, self.q = _composite(phi_at, q_at, st, ln, False, g if lead else None)
         self.phi = self.phi.astype(b.phi.dtype)
         self.q = self.q.astype(b.phi.dtype)
         if self.diag:
