@@ -12,6 +12,7 @@ back to one run at a time when the runs disagree.
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -149,18 +150,127 @@ def _nees(P: np.ndarray, diag: np.ndarray, e: np.ndarray) -> np.ndarray:
     return np.matmul(en[:, None, :], sol)[:, 0, 0]
 
 
+def nees(P: np.ndarray, e: np.ndarray, compiled: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """NEES e^T P^-1 e (as :func:`_nees`) and the asymmetry max |P - P^T| per run.
+
+    ``P`` (B, n, n) float64, or (1, n, n) shared by every run; ``e`` (B, n). The compiled kernel
+    (:func:`_nees_kernel`) factors each run's correlation matrix by Cholesky (a shared P once)
+    and falls back to :func:`_nees`'s solve, run by run, where the factorization breaks down
+    (a matrix that is not positive definite to working precision). ``compiled``: None is
+    :data:`USE_COMPILED`.
+    """
+    B = e.shape[0]
+    kern = nees_kernel() if (USE_COMPILED if compiled is None else compiled) else None
+    if kern is None or not (P.flags.c_contiguous and e.flags.c_contiguous and P.dtype == np.float64):
+        diag = np.diagonal(P, axis1=1, axis2=2)
+        asym = np.abs(P - np.swapaxes(P, 1, 2)).max(axis=(1, 2))
+        Pb = np.broadcast_to(P, (B,) + P.shape[1:]) if P.shape[0] != B else P
+        return _nees(Pb, np.broadcast_to(diag, e.shape), e), np.broadcast_to(asym, (B,)).copy()
+    out = np.empty(B)
+    asym = np.empty(P.shape[0])
+    n = P.shape[1]
+    failed = kern(P, e, out, asym, np.empty(n), np.empty(n), np.empty(n, dtype=np.intp))
+    if failed:
+        for b in np.flatnonzero(np.isinf(out)).tolist():  # not positive definite: the solve, as alone
+            pb = b if P.shape[0] == B else 0
+            out[b] = _nees(P[pb:pb + 1], np.diagonal(P[pb:pb + 1], axis1=1, axis2=2), e[b:b + 1])[0]
+    return out, np.broadcast_to(asym, (B,)).copy()
+
+
+def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
+    """:func:`_nees` by Cholesky, run by run (a shared P (1, n, n) factored once); returns #breakdowns.
+
+    Over each run's states with positive variance, C = (P_ij / d_i) / d_j = L L^T (LAPACK's
+    potrf, through numba) and NEES = |L^-1 (e / d)|^2. A run whose C is not positive definite
+    to working precision, not finite, or whose P is not exactly symmetric (the engine records
+    P symmetric) is marked +inf for the caller's solve.
+    """
+    B = e.shape[0]
+    n = P.shape[1]
+    shared = P.shape[0] == 1
+    failed = 0
+    ok = True
+    m = 0
+    L = np.empty((0, 0))
+    for b in range(B):
+        if b == 0 or not shared:
+            Pb = P[0] if shared else P[b]
+            a = 0.0
+            for i in range(n):
+                for j in range(i + 1):  # with the diagonal: a NaN there makes numpy's max NaN too
+                    t = abs(Pb[i, j] - Pb[j, i])
+                    if t > a or t != t:  # a NaN stays (as numpy's max)
+                        a = t
+            asym[0 if shared else b] = a
+            m = 0
+            for i in range(n):
+                if Pb[i, i] > 0:
+                    keep[m] = i
+                    d[m] = math.sqrt(Pb[i, i])
+                    m += 1
+            C = np.empty((m, m))
+            for i in range(m):
+                Pi = Pb[keep[i]]
+                di = d[i]
+                for j in range(m):
+                    C[i, j] = Pi[keep[j]] / di / d[j]
+            ok = a == 0.0  # potrf reads one triangle: an asymmetric P (never recorded) goes to the solve
+            if ok:
+                try:
+                    L = np.linalg.cholesky(C)  # LAPACK's potrf (a hand-written loop was slower)
+                except Exception:  # not positive definite (or not finite)
+                    ok = False
+        if not ok:
+            out[b] = np.inf
+            failed += 1
+            continue
+        acc = 0.0
+        for i in range(m):  # L v = e / d; NEES = |v|^2
+            t = e[b, keep[i]] / d[i]
+            Li = L[i]
+            for k in range(i):
+                t -= Li[k] * y[k]
+            y[i] = t / Li[i]
+            acc += y[i] * y[i]
+        out[b] = acc
+    return failed
+
+
+def nees_kernel():
+    """The numba kernel of :func:`nees` (compiled on first use), or None without numba."""
+    if "nees" not in _KERNEL:
+        _KERNEL["nees"] = _jit(_nees_kernel)
+    return _KERNEL["nees"]
+
+
+def _jit(fn):
+    """``fn`` compiled by numba as the update kernel is (cache, IEEE arithmetic), or None without numba."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    try:
+        return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+    except RuntimeError:  # "no locator available": nowhere to write the cache
+        return numba.njit(cache=False, fastmath=False, nogil=True)(fn)
+
+
 # ---------------------------------------------------------------------------
 # Propagation between the steps where the filter is looked at
 # ---------------------------------------------------------------------------
-def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool):
+def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool, g: int | None = None):
     """Phi_c = Phi_{s+L-1} ... Phi_s and Qd_c = sum Phi.. Qd Phi..^T over each interval (s, L).
 
     ``phi_at(t)``, ``q_at(t)``: the step matrices (or diagonals) at the steps ``t`` (array). An
     interval of one step gets the step's own matrices, bitwise; longer ones the recursion
     Phi_c <- Phi_t Phi_c, Qd_c <- Phi_t Qd_c Phi_t^T + Qd_t, vectorized over the intervals.
+    ``g``: only the first g rows of Phi have off-diagonal entries, at every step (so in every
+    composite); the other rows' products are then their exact elementwise scalings, and only
+    the g dense rows take matrix products (g/nb of the work).
     """
     Phi = np.array(phi_at(starts))
     Q = np.array(q_at(starts))
+    nb = Phi.shape[-1]
     for r in range(1, int(lengths.max(initial=1))):
         m = np.flatnonzero(lengths > r)
         t = starts[m] + r
@@ -168,10 +278,29 @@ def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool
         if diag:
             Phi[m] = ph * Phi[m]
             Q[m] = ph * Q[m] * ph + qd
-        else:
+        elif g is None or g == nb:
             Phi[m] = np.matmul(ph, Phi[m])
             Qm = np.matmul(np.matmul(ph, Q[m]), np.swapaxes(ph, 1, 2)) + qd
             Q[m] = 0.5 * (Qm + np.swapaxes(Qm, 1, 2))
+        else:
+            phS = ph[:, :g, :]
+            phD = np.diagonal(ph, axis1=1, axis2=2)[:, g:]
+            every = m.size == len(Phi)  # all intervals still open: work in place, no gathers
+            Pm = Phi if every else Phi[m]
+            Pm[:, :g, :] = np.matmul(phS, Pm)  # the product reads Pm before the rows are replaced
+            Pm[:, g:, :] *= phD[:, :, None]
+            A = Q if every else Q[m]  # Phi_t Q_c by rows, then (Phi_t Q_c) Phi_t^T by columns
+            A[:, :g, :] = np.matmul(phS, A)
+            A[:, g:, :] *= phD[:, :, None]
+            Qm = np.empty_like(A)
+            Qm[:, :, :g] = np.matmul(A, np.swapaxes(phS, 1, 2))
+            np.multiply(A[:, :, g:], phD[:, None, :], out=Qm[:, :, g:])
+            Qm += qd
+            np.add(Qm, np.swapaxes(Qm, 1, 2), out=A)
+            A *= 0.5
+            if not every:
+                Phi[m] = Pm
+                Q[m] = A
     return Phi, Q
 
 
@@ -188,10 +317,10 @@ class _Composite:
             st, ln, self.idx = starts, lengths, np.arange(len(starts))
 
             def phi_at(t):
-                return b.phi[t].astype(np.float64)
+                return b.phi[t].astype(np.float64, copy=False)  # the gather already copies
 
             def q_at(t):
-                return b.q[t].astype(np.float64)
+                return b.q[t].astype(np.float64, copy=False)
         else:  # one composite per distinct interval length
             ln, self.idx = np.unique(lengths, return_inverse=True)
             self.idx = self.idx.reshape(-1)
@@ -208,7 +337,12 @@ class _Composite:
             self.phi, self.q = _composite(lambda t: np.diagonal(phi_at(t), axis1=1, axis2=2),
                                           lambda t: np.diagonal(q_at(t), axis1=1, axis2=2), st, ln, True)
         else:
-            self.phi, self.q = _composite(phi_at, q_at, st, ln, False)
+            # rows with an off-diagonal entry at some step (counted per row: no mask gather)
+            dense = (np.count_nonzero(b.phi.reshape(-1, nb, nb), axis=(0, 2))
+                     > np.count_nonzero(np.diagonal(b.phi, axis1=-2, axis2=-1).reshape(-1, nb), axis=0))
+            g = int(dense.sum())
+            lead = bool(dense[:g].all())  # the structure the dense-row products need (the INS core first)
+            self.phi, self.q = _composite(phi_at, q_at, st, ln, False, g if lead else None)
         self.phi = self.phi.astype(b.phi.dtype)
         self.q = self.q.astype(b.phi.dtype)
         if self.diag:
@@ -377,10 +511,16 @@ class PropagationPlan:
 
 
 def _diagonal_view(P: np.ndarray, a: int, b: int) -> np.ndarray:
-    """A writable (B, b - a) view of the diagonal entries a..b-1 of every P[r]."""
-    sub = P[:, a:b, a:b]
-    return np.lib.stride_tricks.as_strided(sub, shape=(P.shape[0], b - a),
-                                           strides=(P.strides[0], P.strides[1] + P.strides[2]))
+    """A writable (B, b - a) view of the diagonal entries a..b-1 of every P[r] (P C-contiguous).
+
+    A basic slice of the flat rows (as_strided would cost more than the addition it serves).
+    """
+    if not P.flags.c_contiguous:  # a reshape would copy
+        sub = P[:, a:b, a:b]
+        return np.lib.stride_tricks.as_strided(sub, shape=(P.shape[0], b - a),
+                                               strides=(P.strides[0], P.strides[1] + P.strides[2]))
+    n1 = P.shape[1] + 1
+    return P.reshape(P.shape[0], -1)[:, a * n1:b * n1:n1]
 
 
 def symmetrize(P: np.ndarray, work: np.ndarray) -> None:
@@ -449,6 +589,20 @@ class ScalarUpdater:
             return self._compiled(x, P, cols, h, r, R, iperm)
         return _joseph_cols(x, P, cols, h, r, R, work, self.rows, iperm)
 
+    def update_fast(self, x: np.ndarray, P: np.ndarray, cols: np.ndarray, h: np.ndarray, r: np.ndarray,
+                    R: float, work: np.ndarray, iperm: np.ndarray) -> None:
+        """:meth:`update` (same numbers) straight into the kernel when the arrays already have its types.
+
+        For the engine's inner loop: ``cols``, ``iperm`` intp; ``h``, ``r`` C-contiguous in P's
+        dtype. Anything else goes through :meth:`update`. Returns nothing.
+        """
+        k = self._kernel
+        if (k is not None and h.dtype == P.dtype and r.dtype == P.dtype and P.flags.c_contiguous
+                and x.flags.c_contiguous and h.flags.c_contiguous and r.flags.c_contiguous):
+            k(x, P, cols, h, r, P.dtype.type(R), iperm, self.rows, self.s)
+        else:
+            self.update(x, P, cols, h, r, R, work, iperm)
+
     def update_runs(self, x: np.ndarray, P: np.ndarray, groups, r: np.ndarray, R: float,
                     work: np.ndarray, iperm: np.ndarray | None = None) -> np.ndarray:
         """:meth:`update` run by run: ``groups`` of (run slice, cols, h), for H patterns that differ."""
@@ -501,13 +655,16 @@ def compiled_kernel():
     return kernel
 
 
-def warm_compiled(dtype) -> None:
-    """Compile (or load from numba's cache) the kernel for ``dtype`` now, if it is in use.
+def warm_compiled(dtype, update: bool = True) -> None:
+    """Compile (or load from numba's cache) the kernels for ``dtype`` now, if they are in use.
 
     Called before forking workers, so that they inherit the machine code instead of each
-    loading or compiling it.
+    loading or compiling it. ``update``: the scalar update's too (not only the NEES's).
     """
     if not USE_COMPILED or compiled_kernel() is None:
+        return
+    nees(np.eye(2)[None].copy(), np.ones((1, 2)), compiled=True)
+    if not update:
         return
     dt = np.dtype(dtype)
     P = np.eye(2, dtype=dt)[None].copy()
