@@ -42,10 +42,32 @@ EXPECTED_S = {
     "01_introduction": 6, "appendix_b_dynamics": 4, "appendix_a_states": 4,
     "08_anomaly": 50, "05c_error_budget": 10,  # added by hand, not yet measured
 }
-#: Notebooks that fill the results store, with the call that marks a reader of what they store:
-#: the thesis program (05_results) and the velocity-aiding study (08_anomaly). A reader starts
-#: only after its writers, so it loads their results and never computes them a second time.
-WRITERS = {"05_results": "thesis_program", "08_anomaly": "run_study"}
+#: Notebooks that fill the results store, with the calls that mark a reader of what they store:
+#: the thesis program and its covariance analyses (05_results; 05c_error_budget reads only the
+#: latter) and the velocity-aiding study (08_anomaly). A reader starts only after its writers,
+#: so it loads their results and never computes them a second time.
+WRITERS = {"05_results": ("thesis_program", "thesis_covariance"), "08_anomaly": ("run_study",)}
+#: The slowest model tests (``pytest --durations``, 2-core machine, 2026-12-22, load 3-5), queued
+#: first: under ``--dist loadgroup`` the book group starts first anyway (the largest work unit)
+#: and these start beside it instead of leaving one worker alone at the end (the 2-hour
+#: strapdown run came last and ran alone for about 3 minutes). Only tests whose time is their
+#: own call, not a module fixture that the rest of their module would have to build again.
+SLOW_FIRST = (
+    "tests/test_strapdown.py::test_linear_matches_nonlinear_over_the_whole_2h_fighter_profile",  # 184 s
+    "tests/test_engine.py::test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest",  # 28
+    "tests/test_sweep.py::test_run_resume_and_collect",  # 25
+    "tests/test_strapdown.py::test_linear_matches_nonlinear_over_2h_fighter_like_maneuvers",  # 25
+    "tests/test_reliability.py::test_ctrl_c_with_two_workers_is_one_line",  # 18
+    "tests/test_ln93.py::test_93_vs_41_on_fighter_profile",  # 17
+    "tests/test_reliability.py::test_a_failing_sweep_point_is_one_line_and_the_kernel_is_quiet",  # 15
+    "tests/test_engine.py::test_matched_linear_filter_is_consistent",  # 14
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Queue :data:`SLOW_FIRST` before the other tests (a stable sort: the rest keep their order)."""
+    rank = {nodeid: i for i, nodeid in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("[", 1)[0], len(rank)))
 
 
 @dataclass(frozen=True)
@@ -137,8 +159,9 @@ def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple
     """
     order = sorted(notebooks, key=lambda nb: (nb.stem not in WRITERS, -EXPECTED_S.get(nb.stem, 10), nb.name))
     present = {nb.stem for nb in order}
-    waits = {nb: {w for w, marker in WRITERS.items()
-                  if w in present and w != nb.stem and marker in nb.read_text()} for nb in order}
+    waits = {nb: {w for w, markers in WRITERS.items()
+                  if w in present and w != nb.stem and any(m in nb.read_text() for m in markers)}
+             for nb in order}
     finished: set[str] = set()
     results: list[tuple[str, str | None]] = []
     with ThreadPoolExecutor(max_workers=slots) as pool:

@@ -8,7 +8,9 @@ from enrs.study import config, version
 def test_model_version_tracks_model_data_not_presentation(tmp_path):
     root = config.CONFIG_DIR.parent
     shutil.copytree(root / "enrs", tmp_path / "enrs", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(root / "data", tmp_path / "data", ignore=shutil.ignore_patterns("results", "sweeps"))
+    # the outputs and caches under data/ (GBs while the book tests fill them) are no inputs of the digest
+    shutil.copytree(root / "data", tmp_path / "data",
+                    ignore=shutil.ignore_patterns("results", "sweeps", "cache"))
     base = version._model_version(tmp_path)
     assert base == version._model_version(tmp_path) == version.MODEL_VERSION
     (tmp_path / "enrs" / "report" / "tables.py").write_text("# presentation only\n")

@@ -60,17 +60,20 @@ def _linear(tr, x0, gyro, accel, n=None):
     """x_dot = F11 x + [-C_bt b_g; C_bt b_a] (biases measured-minus-true), Phi = expm per sample."""
     n = len(tr.t) if n is None else n
     F = lc.F11_series(tr, VC, np.arange(n))
+    m = len(S)
+    Fa = np.zeros((n - 1, m + 6, m + 6))
+    Fa[:, :m, :m] = 0.5 * (F[:-1] + F[1:])
+    Cbt = 0.5 * (tr.C_bt[: n - 1] + tr.C_bt[1:n])
+    Fa[:, np.array(PHI)[:, None], np.arange(13, 16)] = -Cbt  # drifts opposite to a measured-rate error
+    Fa[:, np.array(DV)[:, None], np.arange(16, 19)] = Cbt
+    # one call on the stack: the same per-matrix expm, without 7200 Python-level calls
+    Phi = expm(Fa * np.diff(tr.t[:n])[:, None, None])
     xa = np.concatenate([x0, gyro, accel])
-    out = np.empty((n, len(S)))
+    out = np.empty((n, m))
     out[0] = x0
     for k in range(n - 1):
-        Fa = np.zeros((len(S) + 6, len(S) + 6))
-        Fa[: len(S), : len(S)] = 0.5 * (F[k] + F[k + 1])
-        Cbt = 0.5 * (tr.C_bt[k] + tr.C_bt[k + 1])
-        Fa[np.ix_(PHI, np.arange(13, 16))] = -Cbt  # platform drifts opposite to a measured-rate error
-        Fa[np.ix_(DV, np.arange(16, 19))] = Cbt
-        xa = expm(Fa * (tr.t[k + 1] - tr.t[k])) @ xa
-        out[k + 1] = xa[: len(S)]
+        xa = Phi[k] @ xa
+        out[k + 1] = xa[:m]
     return out
 
 
@@ -252,12 +255,12 @@ def test_baro_error_column_matches_nonlinear_baro_loop():
     xa = np.zeros(len(S) + 1)
     xa[-1] = b0
     lin = [xa[:-1]]
-    for k in range(len(t) - 1):
-        Fa = np.zeros((len(S) + 1, len(S) + 1))
-        Fa[:-1, :-1] = 0.5 * (F[k] + F[k + 1])
-        Fa[:-1, -1] = col
-        Fa[-1, -1] = -1.0 / VC.tau_baro_rate_s
-        xa = expm(Fa) @ xa
+    Fa = np.zeros((len(t) - 1, len(S) + 1, len(S) + 1))
+    Fa[:, :-1, :-1] = 0.5 * (F[:-1] + F[1:])
+    Fa[:, :-1, -1] = col
+    Fa[:, -1, -1] = -1.0 / VC.tau_baro_rate_s
+    for Phi in expm(Fa):  # one call on the stack (1-s samples: Fa is per second)
+        xa = Phi @ xa
         lin.append(xa[:-1])
     lin = np.array(lin)
     v = S.indices(["dV_z", "dh", "dh_L", "dS3", "dS4"])

@@ -7,6 +7,8 @@ the states its result has; :func:`consistency_table` summarizes sigma_filter / s
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pandas as pd
 
@@ -164,9 +166,15 @@ def figure_plan(ds) -> list[tuple[str, tuple[str, ...]]]:
 
 def _atmosphere_reading(ds) -> str:
     """The ``rrs_atmosphere`` reading of the result's configuration (baseline ``range_ft``)."""
+    return _atmosphere_reading_of(ds.attrs.get("config", "") or "")
+
+
+@functools.lru_cache(maxsize=64)
+def _atmosphere_reading_of(config_text: str) -> str:
+    # asked once per figure panel (dozens per appendix) of the same result: parse its YAML once
     import yaml
 
-    cfg = yaml.safe_load(ds.attrs.get("config", "") or "") or {}
+    cfg = yaml.safe_load(config_text) or {}
     readings = cfg.get("readings") or {}
     if isinstance(readings, list):
         readings = dict(readings)
