@@ -320,9 +320,10 @@ def profile_figure(profile: str = "fighter", letter: str = "", number: int = 1, 
     """
     import matplotlib.pyplot as plt
 
-    from enrs.scenario.profiles import build_profile
+    from enrs.scenario.build import build_scenario
 
-    traj = build_profile(profile, dt=2.0)  # the trajectory alone (no constellation), at the filter step
+    # the trajectory at the filter step, from the scenario disk cache: every appendix draws it
+    traj = build_scenario(profile, 2.0).traj
     t = np.asarray(traj.t) / 60.0
     fig, axes = plt.subplots(3, 1, figsize=(7.0, 6.5), sharex=True, layout="constrained")
     for ax, y, label in zip(

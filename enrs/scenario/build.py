@@ -116,7 +116,9 @@ def _key(profile_name: str, dt: float) -> str:
 @functools.lru_cache(maxsize=8)
 def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
     directory = cache_dir()
-    path = None if directory is None else directory / f"{profile_name}-{_key(profile_name, dt)}.pickle"
+    # one file per (profile, dt): the notebooks and tests use several steps of one profile at once
+    tag = f"dt{dt!r}"
+    path = None if directory is None else directory / f"{profile_name}-{tag}-{_key(profile_name, dt)}.pickle"
     if path is not None and path.exists():
         try:
             with open(path, "rb") as fh:
@@ -137,7 +139,8 @@ def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
                 pickle.dump(sc, fh, protocol=pickle.HIGHEST_PROTOCOL)
             os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the whole new one
             for old in path.parent.glob(f"{profile_name}-*.pickle"):  # builds of older code
-                if old != path:
+                old_tag = old.name[len(profile_name) + 1:].split("-", 1)[0]
+                if old != path and (old_tag == tag or not old_tag.startswith("dt")):  # no tag: old name
                     old.unlink(missing_ok=True)
         except OSError:
             pass  # a read-only or full disk only costs the cache
