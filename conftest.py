@@ -29,18 +29,18 @@ EXECUTED = "executed"
 #: Per-notebook limit when the book tests execute notebooks (each must run in < 60 s).
 NOTEBOOK_TIMEOUT_S = int(os.environ.get("ENRS_NOTEBOOK_TIMEOUT_S", "600"))
 BOOK_BUILD_TIMEOUT_S = 1800
-#: Seconds each notebook took at its small defaults (a test build on the 2-core machine,
-#: 2026-12-15, load 1-3), to start the long ones first: two at a time in name order left one
-#: slot idle for about 20 s at the end. A notebook missing here counts 10 s; the order changes
-#: no output.
+#: CPU seconds each notebook took at its small defaults (papermill, one at a time from cold caches
+#: in the writers-first order, on the shared 2-core machine, 2026-12-22, load 1.4-5), to start the
+#: long ones first; 05b after its INS-agreement span was halved. A notebook missing here counts
+#: 10 s; the order changes no output.
 EXPECTED_S = {
-    "07_beyond": 72, "05b_sensitivities": 70, "05_results": 26, "sweep_summary": 22, "05a_precision": 18,
-    "appendix_c_ins_comparison": 17, "appendix_d_128nrs": 16, "appendix_k_48enrs": 15, "appendix_e_97nrs": 15,
-    "03b_ins_model": 13, "appendix_h_48enrsp": 12, "appendix_j_46ciris": 11, "appendix_f_69nrs": 11,
-    "03a_scenario": 11, "appendix_i_22dgps": 10, "appendix_g_89enrs": 9, "experiment": 8,
-    "03c_aiding_models": 8, "03_nrs": 8, "06_conclusions": 6, "04_enrs": 6, "02_ekf": 6,
-    "01_introduction": 6, "appendix_b_dynamics": 4, "appendix_a_states": 4,
-    "08_anomaly": 50, "05c_error_budget": 10,  # added by hand, not yet measured
+    "05b_sensitivities": 42, "07_beyond": 54, "08_anomaly": 51, "05_results": 45, "sweep_summary": 38,
+    "appendix_j_46ciris": 23, "appendix_c_ins_comparison": 21, "05c_error_budget": 21,
+    "appendix_i_22dgps": 18, "appendix_g_89enrs": 17, "appendix_d_128nrs": 17, "appendix_e_97nrs": 17,
+    "03b_ins_model": 16,
+    "05a_precision": 15, "03a_scenario": 14, "appendix_f_69nrs": 14, "appendix_h_48enrsp": 13,
+    "appendix_k_48enrs": 13, "experiment": 12, "03_nrs": 12, "03c_aiding_models": 11, "06_conclusions": 11,
+    "02_ekf": 9, "01_introduction": 7, "04_enrs": 7, "appendix_b_dynamics": 4, "appendix_a_states": 4,
 }
 #: Notebooks that fill the results store, with the calls that mark a reader of what they store:
 #: the thesis program and its covariance analyses (05_results; 05c_error_budget reads only the
