@@ -7,6 +7,8 @@ the states its result has; :func:`consistency_table` summarizes sigma_filter / s
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pandas as pd
 
@@ -164,9 +166,15 @@ def figure_plan(ds) -> list[tuple[str, tuple[str, ...]]]:
 
 def _atmosphere_reading(ds) -> str:
     """The ``rrs_atmosphere`` reading of the result's configuration (baseline ``range_ft``)."""
+    return _atmosphere_reading_of(ds.attrs.get("config", "") or "")
+
+
+@functools.lru_cache(maxsize=64)
+def _atmosphere_reading_of(config_text: str) -> str:
+    # asked once per figure panel (dozens per appendix) of the same result: parse its YAML once
     import yaml
 
-    cfg = yaml.safe_load(ds.attrs.get("config", "") or "") or {}
+    cfg = yaml.safe_load(config_text) or {}
     readings = cfg.get("readings") or {}
     if isinstance(readings, list):
         readings = dict(readings)
@@ -312,9 +320,10 @@ def profile_figure(profile: str = "fighter", letter: str = "", number: int = 1, 
     """
     import matplotlib.pyplot as plt
 
-    from enrs.scenario.profiles import build_profile
+    from enrs.scenario.build import build_scenario
 
-    traj = build_profile(profile, dt=2.0)  # the trajectory alone (no constellation), at the filter step
+    # the trajectory at the filter step, from the scenario disk cache: every appendix draws it
+    traj = build_scenario(profile, 2.0).traj
     t = np.asarray(traj.t) / 60.0
     fig, axes = plt.subplots(3, 1, figsize=(7.0, 6.5), sharex=True, layout="constrained")
     for ax, y, label in zip(
