@@ -12,7 +12,9 @@
   duration_s: null
   workers: 2
 05c_error_budget: *thesis_program
-06_conclusions: *thesis_program
+06_conclusions:
+  <<: *thesis_program
+  study_duration_s: null     # the velocity-aiding study over the whole profile, as 08_anomaly
 appendix_d_128nrs: *thesis_program
 appendix_e_97nrs: *thesis_program
 appendix_f_69nrs: *thesis_program

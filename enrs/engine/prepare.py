@@ -87,7 +87,8 @@ def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtyp
         if not (sqrt_q and not block.time_invariant):
             q = psd_sqrt(qd) if sqrt_q else qd
         # diagonal iff every nonzero is on the diagonal (counted: a mask gather would copy the stack)
-        diag = all(np.count_nonzero(a) == np.count_nonzero(np.diagonal(a, axis1=-2, axis2=-1)) for a in (phi, q))
+        diag = all(np.count_nonzero(a) == np.count_nonzero(np.diagonal(a, axis1=-2, axis2=-1))
+                   for a in (phi, q))
         out.append(_BlockDisc(sl, np.asarray(phi, dtype=dtype), np.asarray(q, dtype=dtype),
                               not block.time_invariant, diag))
     return out

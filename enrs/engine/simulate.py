@@ -64,7 +64,6 @@ class Recorder:
         ``P`` is in the internal order (``perm``); every quantity recorded is in the state order.
         """
         prep = self.prep
-        B = x_true.shape[0]
         xt = np.take(x_true, prep.map, axis=1)
         xh = np.asarray(x_hat, dtype=np.float64)
         Pd = np.ascontiguousarray(P, dtype=np.float64)

@@ -28,7 +28,6 @@ is chi^2(N n) at each time (Bar-Shalom, Li and Kirubarajan 2001, sec. 5.4).
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats as _st
 
 __all__ = [
     "TABLE_KEYS",
@@ -42,6 +41,14 @@ __all__ = [
     "summarize",
     "table_row",
 ]
+
+
+def _chi2():
+    # scipy.stats costs about 1.2 s of import; every notebook kernel imports this module, few need it.
+    from scipy.stats import chi2
+
+    return chi2
+
 
 #: Output quantity (enrs.models.errormap.OUTPUT_NAMES) -> key of the table row (units in the key).
 TABLE_KEYS = {
@@ -151,8 +158,9 @@ def sigma_true_ci(s: np.ndarray, n_runs: int, level: float = 0.95) -> tuple[np.n
     if not 0 < level < 1:
         raise ValueError(f"level must be in (0, 1), got {level!r}")
     dof = n_runs - 1
-    lo = np.sqrt(dof / _st.chi2.ppf(0.5 + level / 2, dof))
-    hi = np.sqrt(dof / _st.chi2.ppf(0.5 - level / 2, dof))
+    chi2 = _chi2()
+    lo = np.sqrt(dof / chi2.ppf(0.5 + level / 2, dof))
+    hi = np.sqrt(dof / chi2.ppf(0.5 - level / 2, dof))
     s = np.asarray(s, float)
     return s * lo, s * hi
 
@@ -160,8 +168,9 @@ def sigma_true_ci(s: np.ndarray, n_runs: int, level: float = 0.95) -> tuple[np.n
 def nees_bounds(n_states: int, n_runs: int, level: float = 0.95) -> tuple[float, float]:
     """Two-sided bounds of the run-averaged NEES of a consistent filter at one time."""
     dof = n_states * n_runs
-    return (float(_st.chi2.ppf(0.5 - level / 2, dof) / n_runs),
-            float(_st.chi2.ppf(0.5 + level / 2, dof) / n_runs))
+    chi2 = _chi2()
+    return (float(chi2.ppf(0.5 - level / 2, dof) / n_runs),
+            float(chi2.ppf(0.5 + level / 2, dof) / n_runs))
 
 
 def summarize(ds, t_start: float | None = None, printed: bool = False):

@@ -400,9 +400,10 @@ def _eval_kernel():
 def _warm_eval() -> None:
     """Compile (or load) the kernel's one specialization now: before the engine forks its workers."""
     if USE_COMPILED and not _EVAL.get("warm") and _eval_kernel() is not None:
-        f, i = np.zeros(1), np.zeros(1, dtype=np.intp)
-        _eval_kernel()(np.zeros((1, 1)), i, np.zeros((1, 1, 7)), np.ones((1, 3)), np.zeros((1, 3)), np.ones(1),
-                       np.zeros(1), np.zeros((1, 6, 1)), np.zeros((1, 1)), 0, True, np.empty(1), np.empty((1, 1)))
+        i = np.zeros(1, dtype=np.intp)
+        _eval_kernel()(np.zeros((1, 1)), i, np.zeros((1, 1, 7)), np.ones((1, 3)), np.zeros((1, 3)),
+                       np.ones(1), np.zeros(1), np.zeros((1, 6, 1)), np.zeros((1, 1)), 0, True,
+                       np.empty(1), np.empty((1, 1)))
         _EVAL["warm"] = True
 
 
