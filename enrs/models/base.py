@@ -114,3 +114,30 @@ class CompositeModel:
 
     def P0(self) -> np.ndarray:
         return self._assemble([b.P0() for b in self.blocks])
+
+
+def markov_noise_model(states: StateSet, variance: float, tau_s: float, what: str,
+                       variance_name: str = "variance") -> ConstantModel:
+    """Independent first-order Markov states of one variance and correlation time (a noise block).
+
+    The anomaly study holds measurement noise as truth states this way (the DGPS receiver's
+    pseudorange noise, the RRS interrogator's range noise), so that two measurements read the same
+    draw. F = -I / tau, Qc = 2 variance / tau I, P0 = variance I (stationary from the start).
+
+    Parameters
+    ----------
+    states : StateSet
+        The block's states, one per channel.
+    variance : float
+        Stationary variance of each state (in the states' unit squared).
+    tau_s : float
+        Correlation time, s.
+    what, variance_name : str
+        Name of the model and of the caller's variance parameter, for the error message.
+    """
+    for name, v in ((variance_name, variance), ("tau_s", tau_s)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and np.isfinite(v)):
+            raise ValueError(f"{what}: {name} must be a positive number, got {v!r}")
+    eye = np.eye(len(states))
+    return ConstantModel(states, -eye / tau_s, 2.0 * variance / tau_s * eye, variance * eye)
+

@@ -92,16 +92,10 @@ def receiver_noise_model(variance_ft2: float = 9.0, tau_s: float = RECEIVER_NOIS
     ConstantModel
         States :func:`receiver_noise_states`; F = -I / tau, Qc = 2 variance / tau I, P0 = variance I.
     """
-    import numpy as np
+    from enrs.models.base import markov_noise_model
 
-    from enrs.models.base import ConstantModel
-
-    for name, v in (("variance_ft2", variance_ft2), ("tau_s", tau_s)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and np.isfinite(v)):
-            raise ValueError(f"receiver noise model: {name} must be a positive number, got {v!r}")
-    eye = np.eye(n_channels)
-    return ConstantModel(receiver_noise_states(n_channels), -eye / tau_s, 2.0 * variance_ft2 / tau_s * eye,
-                         variance_ft2 * eye)
+    return markov_noise_model(receiver_noise_states(n_channels), variance_ft2, tau_s, "receiver noise model",
+                              "variance_ft2")
 
 
 def receiver_noise_channel_states(channel: int) -> list[str]:

@@ -528,6 +528,14 @@ class _Measurement:
             g = self._geo_cache[key] = (r_u - r_s, v_u - v_s)
         return g
 
+    def previous_sample(self, k: int) -> int:
+        """Trajectory sample of the previous epoch (one interval before ``k``)."""
+        traj = self.geometry.traj
+        kp = int(traj.index_at(float(traj.t[k]) - self.interval_s))
+        if kp < 0 or kp >= k:
+            raise ValueError(f"{self.name}: no previous epoch before sample {k} (t = {traj.t[k]!r} s)")
+        return kp
+
     def channels(self, k: int) -> list[int]:
         """Visible channel ids at trajectory sample ``k``."""
         k = self.geometry.check_k(k)
@@ -883,14 +891,6 @@ class RRSRangeRate(_Measurement):
     def __repr__(self) -> str:
         return f"{type(self).__name__}(R={self.R}, range_noise={self.range_noise!r})"
 
-    def previous_sample(self, k: int) -> int:
-        """Trajectory sample of the previous epoch (one interval before ``k``)."""
-        traj = self.geometry.traj
-        kp = int(traj.index_at(float(traj.t[k]) - self.interval_s))
-        if kp < 0 or kp >= k:
-            raise ValueError(f"{self.name}: no previous epoch before sample {k} (t = {traj.t[k]!r} s)")
-        return kp
-
     def _noise_term(self, ks, ch: int, n_now: np.ndarray, n_prev: np.ndarray) -> np.ndarray:
         """-(n_k - n_{k-1}) / T: the range-difference noise, for samples ``ks`` ((E,) or scalar)."""
         t = np.asarray(self.geometry.traj.t, float)
@@ -1136,14 +1136,6 @@ class DGPSDeltaRange(_Measurement):
             return chans
         kp = int(self.geometry.traj.index_at(float(self.geometry.traj.t[k]) - self.interval_s))
         return [ch for ch in chans if self.geometry.same_sv(kp, k, ch)]
-
-    def previous_sample(self, k: int) -> int:
-        """Trajectory sample of the previous epoch (one interval before ``k``)."""
-        traj = self.geometry.traj
-        kp = int(traj.index_at(float(traj.t[k]) - self.interval_s))
-        if kp < 0 or kp >= k:
-            raise ValueError(f"{self.name}: no previous epoch before sample {k} (t = {traj.t[k]!r} s)")
-        return kp
 
     def precompute(self, ks, channels) -> None:
         """As :meth:`_Measurement.precompute`, with the truth pseudorange at both epochs."""

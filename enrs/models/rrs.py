@@ -93,13 +93,7 @@ def range_noise_model(variance_ft2: float = 4.0, tau_s: float = RANGE_NOISE_TAU_
     ConstantModel
         States :func:`range_noise_states`; F = -I / tau, Qc = 2 variance / tau I, P0 = variance I.
     """
-    import numpy as np
+    from enrs.models.base import markov_noise_model
 
-    from enrs.models.base import ConstantModel
-
-    for name, v in (("variance_ft2", variance_ft2), ("tau_s", tau_s)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and np.isfinite(v)):
-            raise ValueError(f"range noise model: {name} must be a positive number, got {v!r}")
-    eye = np.eye(n_transponders)
-    return ConstantModel(range_noise_states(n_transponders), -eye / tau_s, 2.0 * variance_ft2 / tau_s * eye,
-                         variance_ft2 * eye)
+    return markov_noise_model(range_noise_states(n_transponders), variance_ft2, tau_s, "range noise model",
+                              "variance_ft2")
