@@ -54,7 +54,9 @@ TARGETS = {
     2: "1,000 runs of 48-ENRS <= 60 s, peak memory < 4 GB (2 cores)",
     3: "per run >= 20x faster than the filterpy EKF loop (48-ENRS)",
     4: "covariance propagation within 2x of the dense matmul rate",
-    5: "scenario and discretization caches cut the per-kernel rebuild",
+    # The target 5 is `make book` <= 5 min and `make test` <= 3 min on a fresh clone: those
+    # are timed by running make (README), not here; this prints only the rebuild the caches remove.
+    5: "make book <= 5 min, make test <= 3 min (timed by make; here only the cached rebuild)",
 }
 
 
@@ -428,8 +430,8 @@ def main(argv=None) -> int:
                 (
                     5,
                     f"kernel rebuild (3 scenarios + 12 preparations) {r_cold['total_s']:.1f} s -> "
-                    f"{r_warm['total_s']:.1f} s cached ({ratio:.0f}x); make book / make test not run here",
-                    _status(ratio >= 3),
+                    f"{r_warm['total_s']:.1f} s cached ({ratio:.0f}x)",
+                    "not judged here (make book / make test: README)",
                 )
             )
         if 2 in only:
