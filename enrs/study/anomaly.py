@@ -478,7 +478,8 @@ _THESIS_COLUMNS = ("latitude_ft", "longitude_ft", "altitude_ft", "east_vel_fps",
                    "up_vel_fps", "east_tilt_arcsec", "north_tilt_arcsec", "azimuth_arcsec")
 
 #: Least share of the thesis' signature a hypothesis must explain to reproduce it (:func:`signature_rule`).
-#: Stated before the runs: half the squared size of the thesis' log-ratio vector; any hypothesis
+#: Stated before the nine-quantity runs (after the position ratios had been seen): half the squared
+#: size of the thesis' log-ratio vector; any hypothesis
 #: inside it also points the thesis' way (cosine >= 0.71), and an effect of the right shape but
 #: less than ~30 % of the thesis' size (or overshooting it by 70 %) falls outside.
 SIGNATURE_MIN_EXPLAINED = 0.5
