@@ -642,15 +642,11 @@ def compiled_kernel():
     if "kernel" in _KERNEL:
         return _KERNEL["kernel"]
     try:
-        import numba
+        import numba  # noqa: F401 - only to record why the numpy path is in use
     except ImportError as exc:  # numba is a dependency, but the numpy path stays complete without it
         _KERNEL.update(kernel=None, error=repr(exc))
         return None
-    try:
-        jit = numba.njit(cache=True, fastmath=False, nogil=True)
-        kernel = jit(_joseph_kernel)
-    except RuntimeError:  # "no locator available": nowhere to write the cache
-        kernel = numba.njit(cache=False, fastmath=False, nogil=True)(_joseph_kernel)
+    kernel = _jit(_joseph_kernel)
     _KERNEL.update(kernel=kernel, error=None)
     return kernel
 
@@ -661,10 +657,11 @@ def warm_compiled(dtype, update: bool = True) -> None:
     Called before forking workers, so that they inherit the machine code instead of each
     loading or compiling it. ``update``: the scalar update's too (not only the NEES's).
     """
-    if not USE_COMPILED or compiled_kernel() is None:
+    if not USE_COMPILED:
         return
-    nees(np.eye(2)[None].copy(), np.ones((1, 2)), compiled=True)
-    if not update:
+    if nees_kernel() is not None:
+        nees(np.eye(2)[None].copy(), np.ones((1, 2)), compiled=True)
+    if not update or compiled_kernel() is None:  # a problem without updates never loads the update's
         return
     dt = np.dtype(dtype)
     P = np.eye(2, dtype=dt)[None].copy()
