@@ -712,7 +712,7 @@ def sampling_ratios(n_seeds: int, duration_s: float | None = None, workers: int 
         p, v = PAIRS[fam]
         preps = {}
         for n in (p, v):
-            cfg = load_config(n).with_overrides(duration=duration_s)
+            cfg = _base_config(n).with_overrides(duration=duration_s)
             preps[n] = (cfg, prepare(build_problem(cfg), workers=workers))
         seeds = [preps[p][0].seed + i for i in range(int(n_seeds))]
         vals = []
