@@ -98,56 +98,57 @@ def _configure_caches() -> None:
 # ---------------------------------------------------------------------------
 # Phases (each in its own process)
 # ---------------------------------------------------------------------------
-def phase_program(runs: int | None, duration: float | None, workers: int) -> dict:
-    """Target 1: the twelve configurations and Appendix C, with per-configuration timings."""
-    t_all = time.perf_counter()
-    cpu0 = _cpu_seconds()
-    _configure_caches()
+#: The program's jobs, longest first (measured), so that the last job to start is a short one.
+_PROGRAM_ORDER = ("128-NRS", "48-ENRS", "C-93-free", "97-NRS", "89-ENRS", "46-CIRIS-2", "46-CIRIS-1",
+                  "69-NRS", "48-ENRS-P", "46-CIRIS-P", "C-41-free", "22-DGPS-2", "22-DGPS-1", "22-DGPS-P")
+
+
+def _program_job(name: str, runs: int | None, duration: float | None) -> dict:
+    """One configuration of the program (or an Appendix C model, ``C-<n>-free``), timed."""
     from enrs import engine
     from enrs.engine import stats
-    from enrs.report.program import THESIS_FILTERS
     from enrs.scenario.build import build_scenario
     from enrs.study import config, inscompare, problem, results
 
-    rows = []
-    for name in THESIS_FILTERS:  # the twelve of the thesis (configs/ also holds variants)
-        cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
-        t0 = time.perf_counter()
-        sc = build_scenario(cfg.profile)
-        t1 = time.perf_counter()
-        prep = engine.prepare(problem.build_problem(cfg, scenario=sc), workers=workers)
-        _ = prep.plan
-        t2 = time.perf_counter()
-        mc = engine.run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, workers=workers)
-        row = stats.table_row(results.to_dataset(mc, cfg))
-        t3 = time.perf_counter()
-        rows.append(
-            {
-                "config": name,
-                "n_truth": prep.n_t,
-                "n_filter": prep.n_f,
-                "runs": cfg.runs,
-                "updates_per_run": prep.n_updates,
-                "scenario_s": t1 - t0,
-                "prepare_s": t2 - t1,
-                "run_s": t3 - t2,
-                "table": row,
-            }
-        )
-    runs_c = runs or 10  # Appendix C: a 10-run Monte Carlo of each model
-    for n_states in (93, 41):
-        t0 = time.perf_counter()
-        mc = inscompare.run_free_mc(
-            inscompare.free_model(n_states), runs=runs_c, duration=duration, workers=workers
-        )
-        rows.append(
-            {
-                "config": f"C-{n_states}-free",
-                "runs": runs_c,
-                "run_s": time.perf_counter() - t0,
-                "prepare_s": mc.info["prepare_seconds"],
-            }
-        )
+    t0 = time.perf_counter()
+    if name.startswith("C-"):  # Appendix C: a 10-run Monte Carlo of each free-inertial model
+        runs_c = runs or 10
+        mc = inscompare.run_free_mc(inscompare.free_model(int(name.split("-")[1])), runs=runs_c,
+                                    duration=duration, workers=1)
+        return {"config": name, "runs": runs_c, "run_s": time.perf_counter() - t0,
+                "prepare_s": mc.info["prepare_seconds"], "pid": os.getpid()}
+    cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
+    sc = build_scenario(cfg.profile)
+    t1 = time.perf_counter()
+    prep = engine.prepare(problem.build_problem(cfg, scenario=sc))
+    _ = prep.plan
+    t2 = time.perf_counter()
+    mc = engine.run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, workers=1)
+    row = stats.table_row(results.to_dataset(mc, cfg))
+    return {"config": name, "n_truth": prep.n_t, "n_filter": prep.n_f, "runs": cfg.runs,
+            "updates_per_run": prep.n_updates, "scenario_s": t1 - t0, "prepare_s": t2 - t1,
+            "run_s": time.perf_counter() - t2, "table": row, "pid": os.getpid()}
+
+
+def phase_program(runs: int | None, duration: float | None, workers: int) -> dict:
+    """Target 1: the twelve configurations and Appendix C, side by side over ``workers`` processes.
+
+    As the book's thesis program does (:func:`enrs.study.results.load_or_run_many`): one
+    Monte Carlo to a worker (:func:`enrs.engine.parallel.fork_imap`), the longest first.
+    """
+    t_all = time.perf_counter()
+    cpu0 = _cpu_seconds()
+    _configure_caches()
+    from enrs.engine.parallel import fork_imap
+    from enrs.report.program import THESIS_FILTERS
+
+    names = [n for n in _PROGRAM_ORDER if n.startswith("C-") or n in THESIS_FILTERS]
+    assert sorted(n for n in names if not n.startswith("C-")) == sorted(THESIS_FILTERS), "program changed"
+    rows: list = [None] * len(names)
+    for i, row in fork_imap(_program_job, [(n, runs, duration) for n in names], workers):
+        rows[i] = row
+    order = [*THESIS_FILTERS, "C-93-free", "C-41-free"]
+    rows.sort(key=lambda r: order.index(r["config"]))
     return {
         "rows": rows,
         "total_s": time.perf_counter() - t_all,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from enrs.engine import joseph_scalar_update, prepare, run_monte_carlo
+from enrs.engine import joseph_scalar_update, montecarlo, prepare, run_monte_carlo
 from enrs.engine.kalman import _nees
 from enrs.study.config import load_config
 from enrs.study.problem import build_problem
@@ -22,7 +22,7 @@ from enrs.study.problem import build_problem
 pytestmark = pytest.mark.xdist_group("determinism")
 
 SEED = 1991
-RUNS = 5  # blocks of 3+2, 2+2+1, 2+1+1+1 runs over 2, 3, 4 workers
+RUNS = 5  # blocks of 3+2, 2+2+1, 2+1+1+1 runs over 2, 3, 4 workers (with blocks of one run allowed)
 #: Thesis configurations, shortened (s): long enough for several epochs of every measurement.
 CASES = {"22-DGPS-P": 300.0, "48-ENRS": 120.0}
 
@@ -56,8 +56,10 @@ def test_cases_exercise_every_measurement_kind(case):
 
 
 @pytest.mark.parametrize("workers", [2, 3, 4])
-def test_any_number_of_workers_gives_the_same_bits(case, workers):
+def test_any_number_of_workers_gives_the_same_bits(case, workers, monkeypatch):
     prep, ref = case
+    # The engine keeps 8 runs a block before it splits over workers; split 5 runs anyway.
+    monkeypatch.setattr(montecarlo, "_BLOCK_RUNS", (1, montecarlo._BLOCK_RUNS[1]))
     mc = run_monte_carlo(prep, runs=RUNS, seed=SEED, workers=workers)
     assert mc.info["workers"] == workers
     _assert_same(ref.arrays, mc.arrays, what=f"{prep.problem.name}, {workers} workers")

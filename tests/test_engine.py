@@ -19,6 +19,7 @@ from enrs.engine import (
     Problem,
     TunedModel,
     filter_health,
+    montecarlo,
     prepare,
     run_monte_carlo,
     stats,
@@ -210,11 +211,13 @@ def test_matches_filterpy_kalman_filter_step_by_step():
     assert checked == 3 * 60
 
 
-def test_results_do_not_depend_on_workers_or_batching():
+def test_results_do_not_depend_on_workers_or_batching(monkeypatch):
     p = small_problem(span=1200.0)
     prep = prepare(p)
     a = run_monte_carlo(prep, runs=6, seed=42, workers=1)
+    monkeypatch.setattr(montecarlo, "_BLOCK_RUNS", (1, 64))  # 6 runs in 2 blocks, over 2 workers
     b = run_monte_carlo(prep, runs=6, seed=42, workers=2)
+    assert b.info["workers"] == 2
     for k in a.arrays:
         assert np.array_equal(a.arrays[k], b.arrays[k], equal_nan=True), k
     # Any single run reproduces alone, and run i uses SeedSequence(seed).spawn(N)[i].
@@ -688,3 +691,20 @@ def test_a_callers_disk_cache_choice_is_kept_and_off_turns_it_off(tmp_path, monk
     monkeypatch.setenv("ENRS_CACHE_DIR", "off")
     problem.disk_cache_on()
     assert discretize.disk_cache() == (None, None)
+
+
+@pytest.mark.parametrize(
+    ("runs", "n_f", "workers", "sizes"),
+    [
+        (10, 48, 2, [10]),  # a 10-run set of 48 states: one block, no fork (per-step cost dominates)
+        (25, 48, 2, [13, 12]),  # 25 runs: split over the two workers, 8 or more runs a block
+        (10, 128, 2, [5, 5]),  # 128 states: P's 2.4-MB cap makes two blocks of 9 or fewer
+        (16, 22, 1, [16]),
+        (200, 22, 2, [50, 50, 50, 50]),  # at most 64 runs a block
+        (3, 48, 4, [3]),
+    ],
+)
+def test_run_blocks_keep_eight_runs_before_they_split_over_workers(runs, n_f, workers, sizes):
+    blocks = montecarlo._blocks(list(range(runs)), n_f, workers)
+    assert [len(b) for b in blocks] == sizes
+    assert [r for b in blocks for r in b] == list(range(runs))

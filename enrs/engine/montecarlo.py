@@ -15,13 +15,13 @@ import os
 import time as _time
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from enrs.engine.kalman import warm_compiled
+from enrs.engine.parallel import fork_imap
 from enrs.engine.prepare import Prepared, prepare
 from enrs.engine.problem import Problem
 from enrs.engine.simulate import simulate_block
@@ -181,8 +181,6 @@ def filter_health(arrays: dict, times: np.ndarray, precision: str = "float64",
     return summary, messages
 
 
-_SHARED: dict[str, Any] = {}
-
 #: A block's covariance stack (with its scratch copy: 16 n^2 bytes a run) should stay near a
 #: core's L2 cache (2 MB here): every scalar update sweeps it. With the compiled update (which
 #: needs no scratch) 2.4 MB pays: 48-ENRS at 64 runs a block 13 % faster per run than at 27;
@@ -192,50 +190,44 @@ _BLOCK_RUNS = (8, 64)
 
 
 def _blocks(ids: list[int], n_f: int, workers: int) -> list[list[int]]:
-    """The runs in blocks: at most ``_BLOCK_RUNS[1]`` and about ``_BLOCK_BYTES`` of P each, and
-    at least one block per worker. A run's numbers do not depend on its block."""
+    """The runs in blocks: at most ``_BLOCK_RUNS[1]`` and about ``_BLOCK_BYTES`` of P each.
+
+    The runs are split over the workers only while every block keeps ``_BLOCK_RUNS[0]`` runs:
+    a block's cost is mostly per step, not per run (48-ENRS, 2 h: 0.6 s for one run, 1.2 s for
+    ten), so two blocks of five cost twice the CPU of one block of ten for a few percent of wall
+    time. A run's numbers do not depend on its block.
+    """
     size = int(np.clip(_BLOCK_BYTES // (16 * max(n_f, 1) ** 2), *_BLOCK_RUNS))
-    n_blocks = max(workers, -(-len(ids) // size))
+    n_blocks = max(min(workers, len(ids) // _BLOCK_RUNS[0]), -(-len(ids) // size), 1)
     return [list(a) for a in np.array_split(np.asarray(ids, dtype=int), n_blocks) if len(a)]
-
-
-def _worker(*job) -> dict[str, np.ndarray]:
-    prep, block_fn, counter = _SHARED["prep"], _SHARED["block_fn"], _SHARED["counter"]
-
-    def bump(n):
-        with counter.get_lock():
-            counter.value += n
-
-    return block_fn(prep, *job, progress=bump)
 
 
 def fork_map(prep: Prepared, block_fn: Callable, jobs: Sequence[tuple], workers: int, bar=None):
     """``block_fn(prep, *job, progress=...)`` for every job, in ``workers`` forked processes.
 
-    The workers inherit ``prep`` (and the compiled scalar update, warmed here once) by fork;
-    their run-step counts feed ``bar`` (tqdm, optional). Yields ``(index of the job, result)``
-    as jobs finish, so a caller can gather one block at a time. Shared by the Monte Carlo and
-    the smoother (:mod:`enrs.engine.smoother`).
+    The workers inherit ``prep`` (and the compiled scalar update, warmed here once) by fork
+    (:func:`enrs.engine.parallel.fork_imap`); their run-step counts feed ``bar`` (tqdm,
+    optional). Yields ``(index of the job, result)`` as jobs finish, so a caller can gather one
+    block at a time. Shared by the Monte Carlo and the smoother (:mod:`enrs.engine.smoother`).
     """
     warm_compiled(prep.fdtype, update=bool(prep.n_updates))  # the workers inherit the compiled kernels
-    ctx = mp.get_context("fork")
-    counter = ctx.Value("q", 0)
-    _SHARED.update(prep=prep, block_fn=block_fn, counter=counter)
-    try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
-            futs = {ex.submit(_worker, *job): i for i, job in enumerate(jobs)}
-            pending = set(futs)
-            shown = 0
-            while pending:
-                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                for f in done:
-                    yield futs[f], f.result()
-                if bar is not None:
-                    v = counter.value
-                    bar.update(v - shown)
-                    shown = v
-    finally:
-        _SHARED.clear()
+    counter = mp.get_context("fork").Value("q", 0)
+    shown = [0]
+
+    def bump(n):
+        with counter.get_lock():
+            counter.value += n
+
+    def run(*job):
+        return block_fn(prep, *job, progress=bump)
+
+    def poll():
+        if bar is not None:
+            v = counter.value
+            bar.update(v - shown[0])
+            shown[0] = v
+
+    yield from fork_imap(run, jobs, workers, poll=poll)
 
 
 def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, workers: int = 1,
@@ -307,6 +299,7 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
             arrays[k][lo:lo + len(a)] = a
 
     starts = np.cumsum([0] + [len(b) for b in blocks])
+    workers = min(workers, len(blocks))  # 10 runs of a small filter are one block: no fork
     if workers == 1:
         tick = bar.update if bar is not None else None
         for lo, block in zip(starts, blocks, strict=False):

@@ -95,7 +95,8 @@ def thesis_program(names=None, runs: int | None = None, duration_s: float | None
     names, runs, duration_s
         As :func:`thesis_configs`.
     workers : int
-        Worker processes per Monte Carlo (the numbers do not depend on it).
+        Worker processes: the configurations to compute run side by side, one to a process
+        (:func:`enrs.study.results.load_or_run_many`); the numbers do not depend on it.
     progress : bool
         tqdm progress bars.
     directory : path, optional
@@ -106,14 +107,11 @@ def thesis_program(names=None, runs: int | None = None, duration_s: float | None
     dict
         filter name -> xarray.Dataset (schema of :mod:`enrs.study.results`).
     """
-    from enrs.study.results import load_or_run
+    from enrs.study.results import load_or_run_many
 
     cfgs = thesis_configs(names, runs, duration_s)
-    out = {}
-    for name, cfg in cfgs.items():
-        ds, _ = load_or_run(cfg, workers=workers, progress=progress, directory=directory)
-        out[name] = ds
-    return out
+    done = load_or_run_many(list(cfgs.values()), workers=workers, progress=progress, directory=directory)
+    return {name: ds for name, (ds, _) in zip(cfgs, done, strict=True)}
 
 
 def _statistics(name: str, configs) -> dict:

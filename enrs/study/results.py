@@ -56,7 +56,7 @@ from enrs.study.config import Config
 from enrs.study.version import MODEL_VERSION
 
 __all__ = ["RESULTS_DIR", "STALE_AGE_S", "ResultsWarning", "ResultNotSavedError", "to_dataset",
-           "write_atomic", "result_path", "load_or_run", "load_result", "verify_result",
+           "write_atomic", "result_path", "load_or_run", "load_or_run_many", "load_result", "verify_result",
            "clean_stale_temporaries", "temporary_prefix", "memory_estimate", "available_memory",
            "check_memory"]
 
@@ -425,6 +425,63 @@ def load_or_run(cfg: Config, workers: int = 1, progress: bool = False, directory
             raise ResultNotSavedError(msg, ds, path) from None
         warnings.warn(msg, ResultsWarning, stacklevel=2)
     return ds, False
+
+
+def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=None,
+                     force: bool = False) -> list:
+    """:func:`load_or_run` of several configurations, the ones to compute side by side.
+
+    A thesis Monte Carlo of 10 runs is one block of runs (:mod:`enrs.engine.montecarlo`): its
+    cost is mostly per step, so splitting it over two workers buys little wall time for twice
+    the CPU. Here the configurations to compute are spread over ``workers`` forked processes
+    instead, one Monte Carlo to a process (:func:`enrs.engine.parallel.fork_imap`), the ones
+    with the most run-seconds first; a single one left to compute gets all the workers. Each
+    result file is written by the process that computed it, atomically, as it finishes, so a
+    failure in one configuration keeps the others' files. The numbers are those of
+    :func:`load_or_run` alone, for any ``workers``.
+
+    Parameters
+    ----------
+    cfgs : sequence of Config
+    workers : int
+        Worker processes.
+    progress : bool
+        tqdm progress bars (only when the configurations are computed one after the other).
+    directory : path, optional
+        Results directory (default :data:`RESULTS_DIR`).
+    force : bool
+        Recompute even the configurations whose files exist.
+
+    Returns
+    -------
+    list of (xarray.Dataset, bool)
+        ``(dataset, cached)`` of each configuration, in the order of ``cfgs``.
+    """
+    from enrs.engine.parallel import fork_imap
+
+    cfgs = list(cfgs)
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    out: list = [None] * len(cfgs)
+    todo = []
+    for i, cfg in enumerate(cfgs):
+        if not force and result_path(cfg, directory).is_file():
+            out[i] = load_or_run(cfg, directory=directory)  # verifies; recomputes a bad file here
+        else:
+            todo.append(i)
+    if len(todo) <= 1 or workers == 1:
+        for i in todo:
+            out[i] = load_or_run(cfgs[i], workers=workers, progress=progress, directory=directory,
+                                 force=force)
+        return out
+    todo.sort(key=lambda i: -cfgs[i].runs * (cfgs[i].duration or 7200.0))  # longest first (stable)
+
+    def run(i):
+        return load_or_run(cfgs[i], workers=1, directory=directory, force=force)
+
+    for j, res in fork_imap(run, [(i,) for i in todo], workers):
+        out[todo[j]] = res
+    return out
 
 
 # --- covariance analysis ------------------------------------------------------------

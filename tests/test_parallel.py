@@ -1,0 +1,89 @@
+"""The engine's one pool (enrs.engine.parallel.fork_imap) and the side-by-side thesis program.
+
+Promises tested: results by job index whatever the number of workers, closures inherited by
+fork, a worker's warnings raised again in the caller, a failure raised after the running jobs
+end (their files kept), and ``load_or_run_many`` giving the bits of ``load_or_run`` alone on
+thesis configurations.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from enrs.engine.parallel import fork_imap
+from enrs.study import config, results
+
+pytestmark = pytest.mark.xdist_group("parallel")
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_results_arrive_by_job_index_for_any_number_of_workers(workers):
+    table = np.arange(12.0) ** 2  # a closure's data, inherited by fork (nothing of it is pickled)
+
+    def job(i, scale):
+        return float(table[i] * scale), os.getpid()
+
+    got = dict(fork_imap(job, [(i, 0.5) for i in range(12)], workers))
+    assert sorted(got) == list(range(12))
+    assert [got[i][0] for i in range(12)] == [float(v * 0.5) for v in table]
+    pids = {pid for _, pid in got.values()}
+    if workers == 1:
+        assert pids == {os.getpid()}  # no fork at all
+    else:
+        assert os.getpid() not in pids and 1 <= len(pids) <= workers
+
+
+class ModelWarning(UserWarning):
+    """A warning class of a module (a worker's warning is pickled back by its class)."""
+
+
+def test_a_workers_warnings_are_raised_again_in_the_caller():
+    def job(i):
+        if i == 2:
+            warnings.warn(f"job {i} looked odd", ModelWarning, stacklevel=1)
+        return i
+
+    with pytest.warns(ModelWarning, match="job 2 looked odd"):
+        assert sorted(i for i, _ in fork_imap(job, [(i,) for i in range(4)], 2)) == [0, 1, 2, 3]
+
+
+def test_a_failure_is_raised_after_the_running_jobs_and_keeps_their_files(tmp_path):
+    def job(i):
+        if i == 0:
+            raise ValueError("bad parameter 'q' in job 0")
+        time.sleep(0.4)
+        (tmp_path / f"{i}.done").write_text("ok")
+        return i
+
+    with pytest.raises(ValueError, match="bad parameter 'q' in job 0"):
+        for _ in fork_imap(job, [(i,) for i in range(10)], 2):
+            pass
+    done = sorted(int(p.stem) for p in tmp_path.glob("*.done"))
+    assert 1 in done  # it was running beside job 0: it ended and its file stays
+    assert done == [1], done  # the jobs waiting when job 0 failed never started
+
+
+def test_bad_workers_is_one_clear_error():
+    with pytest.raises(ValueError, match="workers must be a positive integer, got 0"):
+        list(fork_imap(abs, [(1,)], 0))
+
+
+def test_load_or_run_many_equals_load_or_run_alone_bitwise(tmp_path):
+    """Three thesis configurations (pseudorange only, ranges and rates, straight profile) side by side."""
+    names = ["22-DGPS-P", "46-CIRIS-1", "22-DGPS-2"]
+    cfgs = [config.load_config(n).with_overrides(runs=2, duration=300.0) for n in names]
+    many = results.load_or_run_many(cfgs, workers=2, directory=tmp_path / "many")
+    assert [cached for _, cached in many] == [False] * 3
+    for cfg, (ds, _) in zip(cfgs, many, strict=True):
+        alone, _ = results.load_or_run(cfg, directory=tmp_path / "alone")
+        assert ds.attrs["config_key"] == cfg.key()
+        for var in ("error", "sigma_filter", "nees"):
+            assert np.array_equal(ds[var].values, alone[var].values, equal_nan=True), (cfg.name, var)
+        assert results.result_path(cfg, tmp_path / "many").is_file()
+    again = results.load_or_run_many(cfgs, workers=2, directory=tmp_path / "many")
+    assert [cached for _, cached in again] == [True] * 3
