@@ -111,12 +111,13 @@ def _program_job(name: str, runs: int | None, duration: float | None) -> dict:
     from enrs.study import config, inscompare, problem, results
 
     t0 = time.perf_counter()
+    start = time.time()  # wall clock, comparable across the workers (the timeline of the program)
     if name.startswith("C-"):  # Appendix C: a 10-run Monte Carlo of each free-inertial model
         runs_c = runs or 10
         mc = inscompare.run_free_mc(inscompare.free_model(int(name.split("-")[1])), runs=runs_c,
                                     duration=duration, workers=1)
         return {"config": name, "runs": runs_c, "run_s": time.perf_counter() - t0,
-                "prepare_s": mc.info["prepare_seconds"], "pid": os.getpid()}
+                "prepare_s": mc.info["prepare_seconds"], "pid": os.getpid(), "start": start}
     cfg = config.load_config(name).with_overrides(runs=runs, duration=duration)
     sc = build_scenario(cfg.profile)
     t1 = time.perf_counter()
@@ -127,7 +128,7 @@ def _program_job(name: str, runs: int | None, duration: float | None) -> dict:
     row = stats.table_row(results.to_dataset(mc, cfg))
     return {"config": name, "n_truth": prep.n_t, "n_filter": prep.n_f, "runs": cfg.runs,
             "updates_per_run": prep.n_updates, "scenario_s": t1 - t0, "prepare_s": t2 - t1,
-            "run_s": time.perf_counter() - t2, "table": row, "pid": os.getpid()}
+            "run_s": time.perf_counter() - t2, "table": row, "pid": os.getpid(), "start": start}
 
 
 def phase_program(runs: int | None, duration: float | None, workers: int) -> dict:

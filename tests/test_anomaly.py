@@ -392,6 +392,8 @@ def test_sampling_ratios_small():
     assert d.shape == (2, 1) and list(d.index) == [1991, 1992] and (d > 0).all().all()
     again = A.sampling_ratios(1, duration_s=60.0, families=("DGPS",))
     assert again.iloc[0, 0] == d.iloc[0, 0]  # reproducible from its seeds
+    two = A.sampling_ratios(2, duration_s=60.0, families=("DGPS",), workers=2)  # draws side by side
+    assert np.array_equal(two.to_numpy(), d.to_numpy()) and two.index.equals(d.index)
     common = A.sampling_ratios(1, duration_s=60.0, families=("DGPS",), common_seed=True)
     assert common.iloc[0, 0] != d.iloc[0, 0]
     t = A.sampling_table(d, {"DGPS": 1.0})
@@ -640,6 +642,10 @@ def test_monte_carlo_table_small(tmp_path):
     assert mc.loc["h_stored_estimate", "CIRIS_position"] == mc.loc["baseline", "CIRIS_position"]
     assert mc.loc["h_stored_estimate", "DGPS_up_velocity"] != mc.loc["baseline", "DGPS_up_velocity"]
     assert len(list(tmp_path.glob("*.nc"))) == 3 + 3 + 2  # the position-only files once
+    # computed side by side, the table is the same to the bit (its bootstrap draws run in table order)
+    mc2, sig2 = A.monte_carlo_table(["baseline", "h_stored_estimate"], duration_s=60.0, runs=3,
+                                    directory=tmp_path / "two", n_boot=50, workers=2)
+    assert mc2.equals(mc) and sig2.equals(sig)
     st = A.signature_table(sig)
     assert list(st.index) == ["thesis", "baseline", "h_stored_estimate"]
     from enrs.report import anomaly as R

@@ -361,7 +361,8 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     duration_s, runs : optional
         Resize (None: the configuration's own).
     workers : int
-        Worker processes: of each Monte Carlo, or (covariance) analyses run side by side.
+        Worker processes: the configurations (Monte Carlos or covariance analyses) run side by
+        side, one to a worker.
     directory : path, optional
         Results store (default data/results).
     fixed : bool
@@ -372,7 +373,7 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     DataFrame
         Index (hypothesis, filter), one column per output quantity.
     """
-    from enrs.study.results import load_or_run, load_or_run_covariance
+    from enrs.study.results import load_or_run_covariance
 
     if mode not in ("covariance", "monte_carlo"):
         raise ValueError(f"mode must be 'covariance' or 'monte_carlo', got {mode!r}")
@@ -388,21 +389,22 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     cfgs = {(h, name): hypothesis_config(name, h, duration_s, runs, fixed=fixed)
             for h in keys for name in filters}
     rows = {}
+    todo = list({c.key(): c for c in cfgs.values()}.values())  # a switch a filter ignores: one file
     if mode == "covariance" and workers > 1:
         # one analysis per distinct configuration, in worker processes (each is exact: no seeds)
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from enrs.engine.parallel import fork_imap
 
-        todo = list({c.key(): c for c in cfgs.values()}.values())
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
-            done = dict(zip((c.key() for c in todo), pool.map(_covariance_row, todo, [directory] * len(todo)),
-                            strict=True))
+        done = {todo[i].key(): row for i, row in fork_imap(_covariance_row, [(c, directory) for c in todo],
+                                                            workers)}
+        return _frame({k: done[c.key()] for k, c in cfgs.items()})
+    if mode == "monte_carlo":  # side by side, one Monte Carlo to a worker (results.load_or_run_many)
+        from enrs.study.results import load_or_run_many
+
+        done = {c.key(): quantity_row(ds) for c, (ds, _) in
+                zip(todo, load_or_run_many(todo, workers=workers, directory=directory), strict=True)}
         return _frame({k: done[c.key()] for k, c in cfgs.items()})
     for k, cfg in cfgs.items():
-        if mode == "covariance":
-            res, _ = load_or_run_covariance(cfg, directory=directory)
-        else:
-            res, _ = load_or_run(cfg, workers=workers, directory=directory)
+        res, _ = load_or_run_covariance(cfg, directory=directory)
         rows[k] = quantity_row(res)
     return _frame(rows)
 
@@ -619,12 +621,17 @@ def monte_carlo_table(hypotheses: Sequence[str] = MC_HYPOTHESES, duration_s: flo
         sigma_true (temporal averages) by (hypothesis, filter), as :func:`run_hypotheses`.
     """
     from enrs.engine import stats
-    from enrs.study.results import load_or_run
+    from enrs.study.results import load_or_run_many
 
     rng = np.random.default_rng(seed)
     lo_q, hi_q = (1.0 - level) / 2.0, (1.0 + level) / 2.0
     rows, sig_rows = {}, {}
     boots: dict = {}
+    # every Monte Carlo first, side by side (a position-only filter a switch leaves alone is one file)
+    todo = list({c.key(): c for c in (hypothesis_config(n, h, duration_s, runs) for h in hypotheses
+                                      for pair in PAIRS.values() for n in pair)}.values())
+    datasets = {c.key(): ds for c, (ds, _) in
+                zip(todo, load_or_run_many(todo, workers=workers, directory=directory), strict=True)}
     for h in hypotheses:
         row = {}
         for fam, pair in PAIRS.items():
@@ -632,8 +639,8 @@ def monte_carlo_table(hypotheses: Sequence[str] = MC_HYPOTHESES, duration_s: flo
             for n in pair:
                 cfg = hypothesis_config(n, h, duration_s, runs)
                 key = cfg.key()
-                if key not in boots:  # a position-only filter a switch leaves alone is one file
-                    ds, _ = load_or_run(cfg, workers=workers, directory=directory)
+                if key not in boots:  # bootstrapped once per file, in the order of the table
+                    ds = datasets[key]
                     e = np.asarray(ds["q_error"].values, float)
                     names = [str(q) for q in ds["quantity"].values]
                     idx = [names.index(q) for q in QUANTITIES]
@@ -701,7 +708,9 @@ def sampling_ratios(n_seeds: int, duration_s: float | None = None, workers: int 
     DataFrame
         Index seed, one column per family (the position ratio).
     """
-    from enrs.engine import prepare, run_monte_carlo, stats
+    from enrs.engine import prepare
+    from enrs.engine.kalman import warm_compiled
+    from enrs.engine.parallel import fork_imap
     from enrs.study.problem import build_problem
 
     if int(n_seeds) != n_seeds or n_seeds < 1:
@@ -715,17 +724,23 @@ def sampling_ratios(n_seeds: int, duration_s: float | None = None, workers: int 
             cfg = _base_config(n).with_overrides(duration=duration_s)
             preps[n] = (cfg, prepare(build_problem(cfg), workers=workers))
         seeds = [preps[p][0].seed + i for i in range(int(n_seeds))]
-        vals = []
-        for seed in seeds:
-            row = {}
-            for n, (cfg, prep) in preps.items():
-                sd = seed if (n == p or common_seed) else seed + SEED_OFFSET
-                mc = run_monte_carlo(prep, runs=cfg.runs, seed=sd, workers=workers)
-                avg = stats.sigma_true(mc.arrays["q_error"]).mean(axis=0)
-                row[n] = dict(zip(mc.output_names, avg, strict=True))
-            vals.append(float(np.mean([row[v][q] / row[p][q] for q in HORIZONTAL])))
-        out[fam] = vals
+        for _cfg, prep in preps.values():  # the workers inherit the compiled kernels
+            warm_compiled(prep.fdtype, update=bool(prep.n_updates))
+        jobs = [(preps[n], seed if (n == p or common_seed) else seed + SEED_OFFSET)
+                for seed in seeds for n in (p, v)]
+        got = dict(fork_imap(_draw, jobs, workers))  # the draws side by side; a draw's numbers are its own
+        out[fam] = [float(np.mean([got[2 * i + 1][q] / got[2 * i][q] for q in HORIZONTAL]))
+                    for i in range(len(seeds))]
     return pd.DataFrame(out, index=pd.Index(seeds, name="seed"))
+
+
+def _draw(cfg_prep, seed: int) -> dict:
+    """One Monte Carlo of a prepared configuration on ``seed``, as the thesis' tables reduce it."""
+    from enrs.engine import run_monte_carlo, stats
+
+    cfg, prep = cfg_prep
+    mc = run_monte_carlo(prep, runs=cfg.runs, seed=seed, workers=1)
+    return dict(zip(mc.output_names, stats.sigma_true(mc.arrays["q_error"]).mean(axis=0), strict=True))
 
 
 def sampling_table(draws: pd.DataFrame, exact: Mapping[str, float] | None = None) -> pd.DataFrame:

@@ -292,15 +292,14 @@ def smoothed_run(cfg: Config, workers: int = 1, progress: bool = False, cache: b
 def run_program(names: Sequence[str], runs: int | None = None, duration_s: float | None = None,
                 workers: int = 1, smooth: bool = True, directory=None) -> dict:
     """Run or load the configurations ``names`` (forward and, with ``smooth``, smoothed), by name."""
-    from enrs.study.results import load_or_run
+    from enrs.study.results import load_or_run_many
 
-    out = {}
-    for name, cfg in resized(names, runs, duration_s).items():
-        if smooth:
-            out[name], _ = load_or_run_smoothed(cfg, workers=workers, directory=directory)
-        else:
-            out[name], _ = load_or_run(cfg, workers=workers, directory=directory)
-    return out
+    cfgs = resized(names, runs, duration_s)
+    if not smooth:  # the forward runs side by side, one to a worker
+        done = load_or_run_many(list(cfgs.values()), workers=workers, directory=directory)
+        return {name: ds for name, (ds, _) in zip(cfgs, done, strict=True)}
+    return {name: load_or_run_smoothed(cfg, workers=workers, directory=directory)[0]
+            for name, cfg in cfgs.items()}
 
 
 # ---------------------------------------------------------------------------
@@ -411,19 +410,21 @@ def retune_added_noise(name: str, factors: Sequence[float] = RETUNE_FACTORS, run
         covered), ``factor`` (the smallest that covers them, or None), ``best`` (the factor with
         the largest worst ratio over the required quantities) and ``ratio_41``.
     """
-    from enrs.study.results import load_or_run
+    from enrs.study.results import load_or_run_many
 
     if name not in T93_FILTERS:
         raise ValueError(f"no 93-state truth configuration for {name!r} (known: {', '.join(T93_FILTERS)})")
     base41 = resized([name], runs, duration_s)[name]
     base93 = resized([T93_FILTERS[name]], runs, duration_s)[T93_FILTERS[name]]
+    cfgs = [with_added_noise_factor(base93, float(f)) for f in factors]
+    cfgs = ([base41] if reference is None else []) + cfgs
+    done = [ds for ds, _ in load_or_run_many(cfgs, workers=workers, directory=directory)]  # side by side
     if reference is None:
-        reference, _ = load_or_run(base41, workers=workers, directory=directory)
+        reference = done.pop(0)
     r41 = consistency_ratio(reference)
     required = [q for q in _KEYS if r41[q] >= COVERS]
     ratios, sigmas = {}, {}
-    for f in factors:
-        ds, _ = load_or_run(with_added_noise_factor(base93, float(f)), workers=workers, directory=directory)
+    for f, ds in zip(factors, done, strict=True):
         ratios[float(f)] = consistency_ratio(ds)
         sigmas[float(f)] = sigma_true_row(ds)
     ratios = pd.DataFrame(ratios).T
