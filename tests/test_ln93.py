@@ -322,6 +322,47 @@ def test_discretize_along_matches_van_loan(traj, params):
         _check_discretize_along(traj, params)
 
 
+def test_discretize_along_computes_a_prefix_and_extends_it_to_the_bit(traj, params, tmp_path, monkeypatch):
+    """A span of 100 steps computes the two leading chunks only; a later call for every step computes
+    the rest, in memory and on disk, and both equal the whole computed at once, bit for bit."""
+    from enrs.engine import discretize as D
+
+    m = L.LN93Model(L.INS41, params)
+    whole = discretize_along(m, traj, 2.0, cache=False, chunk=64)
+    K = len(step_indices(traj, 2.0))
+    computed = []
+    real_chunk = D._chunk
+
+    def counting(*args):
+        computed.append(args[-1])
+        return real_chunk(*args)
+
+    monkeypatch.setattr(D, "_chunk", counting)
+    monkeypatch.setattr(D, "_DISK", dict(D._DISK))  # this process's choice comes back afterwards
+    for disk in (None, tmp_path / "disc"):
+        D.clear_cache()
+        D.set_disk_cache(disk, "test-salt")
+        try:
+            computed.clear()
+            Phi, Qd = discretize_along(m, traj, 2.0, chunk=64, steps=100)
+            assert len(Phi) == 128 and computed == [0, 64], computed  # whole chunks, no more
+            assert np.array_equal(Phi, whole[0][:128]) and np.array_equal(Qd, whole[1][:128])
+            assert discretize_along(m, traj, 2.0, chunk=64, steps=128)[0] is Phi  # held: nothing computed
+            computed.clear()
+            Phi2, Qd2 = discretize_along(m, traj, 2.0, chunk=64)
+            assert computed == list(range(128, K, 64)), computed  # only what the prefix lacked
+            assert np.array_equal(Phi2, whole[0]) and np.array_equal(Qd2, whole[1])
+            if disk is not None:  # a new process finds the whole stack on disk and computes nothing
+                D.clear_cache()
+                computed.clear()
+                Phi3, _ = discretize_along(m, traj, 2.0, chunk=64, steps=10)
+                assert computed == [] and len(Phi3) == K and np.array_equal(Phi3, whole[0])
+        finally:
+            D.clear_cache()
+    with pytest.raises(ValueError, match="steps must be a non-negative integer"):
+        discretize_along(m, traj, 2.0, steps=-1)
+
+
 def _check_discretize_along(traj, params):
     m = L.LN93Model(L.INS93, params)
     Phi, Qd = discretize_along(m, traj, 10.0, cache=False, hold="start")

@@ -83,7 +83,7 @@ def discretize(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np
 # ---------------------------------------------------------------------------
 
 __all__ += ["van_loan_batch", "step_indices", "discretize_along", "clear_cache", "set_disk_cache",
-            "disk_cache", "cached_array"]
+            "disk_cache", "cached_array", "cached_prefix"]
 
 #: In-memory cache: key -> (model, Phi, Qd), least recently used first, within a byte budget
 #: ((Phi, Qd) of the 41-state INS over 2 h at 2 s is 97 MB, of the 93-state 500 MB).
@@ -171,6 +171,44 @@ def cached_array(name: str, key: str | None, compute):
         except (OSError, ValueError):
             pass  # unreadable: recompute
     out = compute()
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        for n, a in out.items():
+            tmp = base / f".{name}.{n}.{os.getpid()}.tmp.npy"
+            np.save(tmp, np.asarray(a))
+            os.replace(tmp, files[n])
+        done.touch()
+    except OSError:
+        pass  # a read-only or full disk only costs the cache
+    return out
+
+
+def cached_prefix(name: str, key: str | None, need: int, compute, have=None):
+    """A stack of steps whose first ``need`` are wanted, kept on disk (as :func:`cached_array`)
+    with as many leading steps as were ever computed.
+
+    ``compute(prefix)`` returns the arrays of steps [0, need) given ``prefix`` (arrays of a
+    computed leading part, or None). ``have``: such a prefix already in memory. A stored prefix
+    shorter than ``need`` is extended and replaced (atomically); a longer one is returned whole.
+    """
+    directory = _DISK["dir"]
+    if key is None or directory is None:
+        return compute(have)
+    base = directory / key
+    files = {n: base / f"{name}.{n}.npy" for n in ("phi", "qd")}
+    done = base / f"{name}.done"
+    if done.exists():
+        try:
+            stored = {n: np.load(f, mmap_mode="r") for n, f in files.items()}
+            if len(stored["phi"]) != len(stored["qd"]):  # read between another writer's two files
+                raise ValueError("phi and qd of different lengths")
+            if len(stored["phi"]) >= need:
+                return stored
+            if have is None or len(stored["phi"]) > len(have["phi"]):
+                have = stored
+        except (OSError, ValueError):
+            pass  # unreadable: recompute
+    out = compute(have)
     try:
         base.mkdir(parents=True, exist_ok=True)
         for n, a in out.items():
@@ -317,7 +355,8 @@ def _step_means(model, traj, ks, stride):
 
 
 def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: int = 512,
-                     hold: str = "mean", blas_threads: int | None = 1, workers: int = 1):
+                     hold: str = "mean", blas_threads: int | None = 1, workers: int = 1,
+                     steps: int | None = None):
     """Phi and Qd of ``model`` for every ``dt_step`` propagation step along ``traj``.
 
     Computed once per (model, trajectory, step) and cached (read-only arrays), so every
@@ -347,6 +386,11 @@ def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: 
         OpenBLAS threads while computing (restored afterwards); ``None`` leaves them alone.
     workers : int
         Forked processes sharing the chunks (the numbers do not depend on it).
+    steps : int, optional
+        Only the first ``steps`` steps are needed (None: all). The leading chunks that hold them
+        are computed, and the cache keeps that prefix: a later call that needs more computes only
+        the chunks after it. A chunk's numbers are its own, so a prefix extended is the
+        whole computed at once, to the bit; a 10-minute run no longer pays for 2 hours.
 
     Notes
     -----
@@ -355,36 +399,49 @@ def discretize_along(model, traj, dt_step: float, *, cache: bool = True, chunk: 
 
     Returns
     -------
-    Phi, Qd : ndarray (K, n, n)
+    Phi, Qd : ndarray (L, n, n)
         Transition and discrete noise of step j, from ``traj.t[ks[j]]`` over ``dt_step``,
-        with ``ks = step_indices(traj, dt_step)``.
+        with ``ks = step_indices(traj, dt_step)``: every step (L = K = len(ks)), or with
+        ``steps`` at least the first ``steps`` (L a multiple of the chunk, or K).
     """
     if hold not in ("mean", "start"):
         raise ValueError(f"hold must be 'mean' or 'start', got {hold!r}")
     ks = step_indices(traj, dt_step)
     stride = int(round(dt_step / float(getattr(traj, "dt", traj.t[1] - traj.t[0]))))
-    mkey = model.cache_key() if hasattr(model, "cache_key") else ("id", id(model))
-    t = np.asarray(traj.t)
-    key = (mkey, getattr(traj, "name", ""), len(t), float(t[0]), float(t[-1]), float(dt_step), hold)
-    if cache and key in _CACHE and (mkey[0] != "id" or _CACHE[key][0] is model):
-        _CACHE.move_to_end(key)
-        return _CACHE[key][1:]
+    if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 0):
+        raise ValueError(f"steps must be a non-negative integer or None, got {steps!r}")
     if hold == "mean":  # bound the samples held at once to about 4 * chunk
         chunk = max(1, min(chunk, (4 * chunk) // (stride + 1)))
+    K = len(ks)
+    need = K if steps is None else min(K, -(-int(steps) // chunk) * chunk)  # whole chunks
+    mkey = model.cache_key() if hasattr(model, "cache_key") else ("id", id(model))
+    t = np.asarray(traj.t)
+    # the chunk is in the key: a prefix extends only along the same chunk boundaries
+    key = (mkey, getattr(traj, "name", ""), len(t), float(t[0]), float(t[-1]), float(dt_step), hold, chunk)
+    have = None
+    if cache and key in _CACHE and (mkey[0] != "id" or _CACHE[key][0] is model):
+        _CACHE.move_to_end(key)
+        if len(_CACHE[key][1]) >= need:
+            return _CACHE[key][1:]
+        have = {"phi": _CACHE[key][1], "qd": _CACHE[key][2]}
 
-    def compute():
+    def compute(prefix):
+        """The steps [0, need): ``prefix`` (a computed leading part, or None) and the chunks after it."""
         n = len(model.states)
-        Phi = np.empty((len(ks), n, n))
-        Qd = np.empty((len(ks), n, n))
-        starts = list(range(0, len(ks), chunk))
+        s_from = 0 if prefix is None else len(prefix["phi"])
+        Phi = np.empty((need, n, n))
+        Qd = np.empty((need, n, n))
+        if s_from:
+            Phi[:s_from], Qd[:s_from] = prefix["phi"], prefix["qd"]
+        starts = list(range(s_from, need, chunk))
         with _blas_threads(blas_threads):
-            for s0, (ph, qd) in zip(starts, _map_chunks(model, traj, ks, stride, chunk, hold, dt_step, starts,
-                                                        workers), strict=True):
+            for s0, (ph, qd) in zip(starts, _map_chunks(model, traj, ks[:need], stride, chunk, hold, dt_step,
+                                                        starts, workers), strict=True):
                 Phi[s0:s0 + len(ph)], Qd[s0:s0 + len(ph)] = ph, qd
         return {"phi": Phi, "qd": Qd}
 
     dkey = _disk_key(key + (_traj_digest(traj),)) if cache else None
-    out = cached_array("disc", dkey, compute)
+    out = cached_prefix("disc", dkey, need, compute, have)
     Phi, Qd = out["phi"], out["qd"]
     Phi.setflags(write=False)
     Qd.setflags(write=False)

@@ -76,8 +76,8 @@ def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtyp
             phi, qd = discretize(F0, np.asarray(block.Qc(traj, k0), float), dt)
         else:
             # cached per model, profile and step (and on disk after discretize.set_disk_cache)
-            Phi_all, Qd_all = discretize_along(block, traj, dt, workers=workers)
             first = int(np.searchsorted(step_indices(traj, dt), k0))
+            Phi_all, Qd_all = discretize_along(block, traj, dt, workers=workers, steps=first + len(ks))
             if first + len(ks) > len(Phi_all):
                 raise ValueError(f"{block.states.label}: the trajectory is too short for {len(ks)} steps "
                                  f"of {dt} s")
