@@ -363,6 +363,22 @@ def test_discretize_along_computes_a_prefix_and_extends_it_to_the_bit(traj, para
         discretize_along(m, traj, 2.0, steps=-1)
 
 
+def test_discretization_and_its_square_root_over_two_workers_give_the_same_bits(traj, params, monkeypatch):
+    from enrs.engine import discretize as D
+    from enrs.engine.problem import psd_sqrt
+
+    monkeypatch.setattr(D, "_spare_cores", lambda w: w)  # fork even on a busy machine
+    m = L.LN93Model(L.INS41, params)
+    one = discretize_along(m, traj, 2.0, cache=False, chunk=64)
+    two = discretize_along(m, traj, 2.0, cache=False, chunk=64, workers=2)
+    assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
+    D.clear_cache()
+    Phi, Qd = discretize_along(m, traj, 2.0, chunk=64)
+    S = D.sqrt_along(Qd, 3, 50, workers=2)
+    assert np.array_equal(S, psd_sqrt(Qd[3:53]))
+    D.clear_cache()
+
+
 def _check_discretize_along(traj, params):
     m = L.LN93Model(L.INS93, params)
     Phi, Qd = discretize_along(m, traj, 10.0, cache=False, hold="start")

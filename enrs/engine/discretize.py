@@ -464,9 +464,6 @@ def _chunk(model, traj, ks, stride, chunk, hold, dt_step, s0):
     return _discretize_chunk(F, Q, dt_step)
 
 
-_WORK: dict = {}
-
-
 def _spare_cores(workers: int) -> int:
     """``workers``, or 1 when the machine is already busy: forked chunks only pay on idle cores
     (measured on a shared 2-core machine at a load average of 5: 40 % slower than one process)."""
@@ -505,17 +502,12 @@ def sqrt_along(Qd: np.ndarray, first: int, count: int, workers: int = 1) -> np.n
         if w <= 1 or count < 2:
             with _blas_threads(1):
                 return {"sqrt": psd_sqrt(part)}
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from enrs.engine.parallel import fork_imap
 
         bounds = np.linspace(0, count, w + 1).astype(int)
-        _WORK["sqrt"] = part
-        try:
-            with ProcessPoolExecutor(max_workers=w, mp_context=mp.get_context("fork")) as ex:
-                pieces = list(ex.map(_sqrt_worker, zip(bounds[:-1], bounds[1:], strict=True)))
-        finally:
-            _WORK.clear()
-        return {"sqrt": np.concatenate(pieces)}
+        jobs = [(part, a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        pieces = dict(fork_imap(_sqrt_worker, jobs, w))
+        return {"sqrt": np.concatenate([pieces[i] for i in range(len(jobs))])}
 
     S = cached_array(f"sqrt-{first}-{count}", dkey, compute)["sqrt"]
     S.setflags(write=False)
@@ -525,17 +517,16 @@ def sqrt_along(Qd: np.ndarray, first: int, count: int, workers: int = 1) -> np.n
     return S
 
 
-def _sqrt_worker(bounds):
+def _sqrt_worker(stack, a, b):
     from enrs.engine.problem import psd_sqrt
 
-    a, b = bounds
     with _blas_threads(1):
-        return psd_sqrt(_WORK["sqrt"][a:b])
+        return psd_sqrt(stack[a:b])
 
 
-def _chunk_worker(starts):
+def _chunk_worker(args, starts):
     with _blas_threads(1):
-        return [_chunk(*_WORK["args"], s0) for s0 in starts]
+        return [_chunk(*args, s0) for s0 in starts]
 
 
 def _map_chunks(model, traj, ks, stride, chunk, hold, dt_step, starts, workers):
@@ -549,18 +540,11 @@ def _map_chunks(model, traj, ks, stride, chunk, hold, dt_step, starts, workers):
         for s0 in starts:
             yield _chunk(*args, s0)
         return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    from enrs.engine.parallel import fork_imap
 
     parts = [starts[i::workers] for i in range(workers)]
-    _WORK["args"] = args
-    try:
-        with ProcessPoolExecutor(max_workers=len(parts), mp_context=mp.get_context("fork")) as ex:
-            results = list(ex.map(_chunk_worker, parts))
-    finally:
-        _WORK.clear()
-    by_start = {s0: r for part, res in zip(parts, results, strict=True)
-                for s0, r in zip(part, res, strict=True)}
+    results = dict(fork_imap(_chunk_worker, [(args, part) for part in parts], len(parts)))
+    by_start = {s0: r for i, part in enumerate(parts) for s0, r in zip(part, results[i], strict=True)}
     for s0 in starts:
         yield by_start[s0]
 
