@@ -279,12 +279,19 @@ def psd_sqrt(M: np.ndarray) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     n = M.shape[-1]
     diag = np.einsum("...ii->...i", M)
-    off = M - diag[..., None] * np.eye(n)
-    if not off.any():
+    if np.count_nonzero(M) == np.count_nonzero(diag):  # no off-diagonal term (counted: no copy)
         return np.sqrt(np.clip(diag, 0.0, None))[..., None] * np.eye(n)
     d = np.sqrt(np.clip(diag, 0.0, None))
     inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-    C = M * inv[..., :, None] * inv[..., None, :]
-    w, V = np.linalg.eigh(0.5 * (C + np.swapaxes(C, -1, -2)))
-    S = V * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
-    return d[..., :, None] * S
+    # in place, in the order of (M * a) * b, 0.5 * (C + C^T) and d * (V * s): the same bits as
+    # the plain expressions, with two stack-sized temporaries instead of six
+    C = M * inv[..., :, None]
+    C *= inv[..., None, :]
+    sym = C + np.swapaxes(C, -1, -2)
+    del C
+    sym *= 0.5
+    w, V = np.linalg.eigh(sym)
+    del sym
+    V *= np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+    V *= d[..., :, None]
+    return V
