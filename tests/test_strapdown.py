@@ -4,13 +4,15 @@ a. linear propagation of states 1-13 (+ constant sensor biases) vs. the nonlinea
    2 h of fighter-like maneuvering and over the scenario's whole 2-hour fighter profile;
 b. (in test_ln93_core.py) Schuler / Earth-rate / Foucault eigenvalues;
 c. every entry of F11 vs. a finite-difference linearization of the nonlinear error dynamics
-   on turning, climbing and diving flight, and each printed misprint is detected.
+   on turning, climbing and diving flight, and each printed misprint is detected;
+d. the compiled strapdown integration (which a. uses) against the numpy reference loop.
 """
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from enrs.engine.threads import blas_threads
 from enrs.models import ln93_core as lc
 from enrs.models import strapdown as sd
 from enrs.models.ln93_core import GENERAL_STATES as S
@@ -66,8 +68,10 @@ def _linear(tr, x0, gyro, accel, n=None):
     Cbt = 0.5 * (tr.C_bt[: n - 1] + tr.C_bt[1:n])
     Fa[:, np.array(PHI)[:, None], np.arange(13, 16)] = -Cbt  # drifts opposite to a measured-rate error
     Fa[:, np.array(DV)[:, None], np.arange(16, 19)] = Cbt
-    # one call on the stack: the same per-matrix expm, without 7200 Python-level calls
-    Phi = expm(Fa * np.diff(tr.t[:n])[:, None, None])
+    # one call on the stack: the same per-matrix expm, without 7200 Python-level calls; one BLAS
+    # thread (19 x 19 matrices: threading them made this 2-20 s instead of 0.3 s on 2 shared cores)
+    with blas_threads(1):
+        Phi = expm(Fa * np.diff(tr.t[:n])[:, None, None])
     xa = np.concatenate([x0, gyro, accel])
     out = np.empty((n, m))
     out[0] = x0
@@ -98,6 +102,52 @@ def test_perturb_inverts_error_states():
     x = _x0() * 30
     x[S.index("dh_L")], x[S.index("dS3")], x[S.index("dS4")] = 3.0, 1e-4, 0.02
     np.testing.assert_allclose(sd.error_states(sd.perturb(X0, x), X0), x, rtol=1e-9, atol=1e-10)
+
+
+# relative agreement of the compiled integration with the numpy reference, of each state's peak
+COMPILED_RTOL = 1e-12
+# S3, S4 integrate h - h_L, a difference of two altitudes computed from ~2e7 ft ECEF positions:
+# their round-off floor is ~1e-9 of their peak (a 1-ulp change of the initial position moves S4
+# by 7.5e-9 of its peak over 600 s; the two paths differ by 1e-9 over these spans)
+COMPILED_RTOL_LOOP = 1e-8
+
+
+@pytest.mark.parametrize("source", ["recorded", "maneuver"])
+@pytest.mark.parametrize("baro_loop", [True, False])
+def test_compiled_integration_matches_the_numpy_reference(source, baro_loop):
+    """The numba RK4 loop (the slow tests' path) against the numpy loop, over a short span.
+
+    Three runs with opposite sensor and baro errors, a start inside the profile (or at a turn),
+    states kept every 7th step: catches a kernel whose equations, stage times or sensors differ.
+    """
+    pytest.importorskip("numba")
+    if source == "recorded":
+        tr = _profile()
+        k0 = 20000  # 2000 s in: flying, not on the runway
+        X0 = sd.pack_state(tr.r_ecef[k0], tr.v_ecef[k0], tr.C_te[k0] @ tr.C_bt[k0], tr.alpha[k0], tr.h[k0])
+        sensors, dt, t0 = sd.recorded_sensors(tr.t, tr.f_b, tr.w_ib_b), tr.dt, float(tr.t[k0])
+    else:
+        X0 = _start(32.85, -106.1, 2.0e4, [300.0, 700.0, 0.0], (0.0, 0.0, np.arctan2(300, 700)))
+        sensors, dt, t0 = _fighter_like(), 1.0, 300.0  # the first turn starts at 300 s
+    nsteps = 120 if baro_loop else 40
+    s = np.array([0.0, 1.0, -3.0])
+    runs = np.array([X0, sd.perturb(X0, _x0()), sd.perturb(X0, -3 * _x0())])
+    err = sd.SensorErrors(s[:, None] * GYRO, s[:, None] * ACCEL, np.array([0.0, 30.0, -20.0]))
+    vc = VC if baro_loop else None
+    ref = sd.integrate(runs, dt, nsteps, sensors, err, vc, out_every=7, t0=t0, compiled=False)
+    new = sd.integrate(runs, dt, nsteps, sensors, err, vc, out_every=7, t0=t0, compiled=True)
+    np.testing.assert_array_equal(new[0], ref[0])
+    peak = np.abs(ref[1]).max(axis=(0, 1))
+    tol = np.full(sd.NSTATE, COMPILED_RTOL)
+    tol[[sd._S3, sd._S4]] = COMPILED_RTOL_LOOP
+    worst = np.abs(new[1] - ref[1]).max(axis=(0, 1))
+    assert np.all(worst <= tol * peak), worst / np.where(peak > 0, peak, 1.0)
+    for a, b in zip(new[2], ref[2], strict=True):  # f_b, w_b at the kept samples
+        assert np.abs(a - b).max() <= COMPILED_RTOL * np.abs(b).max()
+    if not baro_loop:  # the loop states stay at their initial values
+        assert np.all(new[1][:, :, sd._HL:] == runs[None, :, sd._HL:])
+    with pytest.raises(ValueError, match="compiled integration needs"):
+        sd.integrate(runs, dt, 1, lambda t, X: sensors(t, X), err, vc, compiled=True)
 
 
 def test_linear_matches_nonlinear_over_2h_fighter_like_maneuvers():
@@ -259,7 +309,9 @@ def test_baro_error_column_matches_nonlinear_baro_loop():
     Fa[:, :-1, :-1] = 0.5 * (F[:-1] + F[1:])
     Fa[:, :-1, -1] = col
     Fa[:, -1, -1] = -1.0 / VC.tau_baro_rate_s
-    for Phi in expm(Fa):  # one call on the stack (1-s samples: Fa is per second)
+    with blas_threads(1):  # one call on the stack (1-s samples: Fa is per second), small matrices
+        Phis = expm(Fa)
+    for Phi in Phis:
         xa = Phi @ xa
         lin.append(xa[:-1])
     lin = np.array(lin)
