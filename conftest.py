@@ -20,6 +20,12 @@ from pathlib import Path
 import pytest
 import yaml
 
+# One BLAS thread in every test process and notebook kernel (inherited by the xdist workers and by
+# papermill's kernels): the suite already runs two workers and two notebooks on two cores, and the
+# small matrices of these models run slower on threads that compete (a stacked 19x19 expm in the
+# strapdown test: 0.3 s on one thread, 2-20 s on OpenBLAS's threads of the shared cores).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 REPO = Path(__file__).resolve().parent
 BOOK_SRC = REPO / "book"
 NOTEBOOK_SRC = REPO / "notebooks"
@@ -50,13 +56,12 @@ WRITERS = {"05_results": ("thesis_program", "thesis_covariance"), "08_anomaly": 
 #: The slowest model tests (``pytest --durations``, 2-core machine, 2026-12-22, load 3-5), queued
 #: first: under ``--dist loadgroup`` the book group starts first anyway (the largest work unit)
 #: and these start beside it instead of leaving one worker alone at the end (the 2-hour
-#: strapdown run came last and ran alone for about 3 minutes). Only tests whose time is their
-#: own call, not a module fixture that the rest of their module would have to build again.
+#: strapdown run, 184 s before its loop was compiled, came last and ran alone for about 3 minutes).
+#: Only tests whose time is their own call, not a module fixture that the rest of their module
+#: would have to build again.
 SLOW_FIRST = (
-    "tests/test_strapdown.py::test_linear_matches_nonlinear_over_the_whole_2h_fighter_profile",  # 184 s
     "tests/test_engine.py::test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest",  # 28
     "tests/test_sweep.py::test_run_resume_and_collect",  # 25
-    "tests/test_strapdown.py::test_linear_matches_nonlinear_over_2h_fighter_like_maneuvers",  # 25
     "tests/test_reliability.py::test_ctrl_c_with_two_workers_is_one_line",  # 18
     "tests/test_ln93.py::test_93_vs_41_on_fighter_profile",  # 17
     "tests/test_reliability.py::test_a_failing_sweep_point_is_one_line_and_the_kernel_is_quiet",  # 15
