@@ -81,9 +81,7 @@ def thesis_covariance(names=None, runs: int | None = None, duration_s: float | N
     dict
         filter name -> :class:`enrs.engine.CovarianceResult` (with ``q_var_budget``).
     """
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
+    from enrs.engine.parallel import fork_imap
     from enrs.report.program import thesis_configs
     from enrs.study.results import covariance_path, load_or_run_covariance
 
@@ -93,9 +91,8 @@ def thesis_covariance(names=None, runs: int | None = None, duration_s: float | N
     todo = [cfg for cfg in cfgs.values() if not covariance_path(cfg, True, directory).is_file()]
     if workers > 1 and len(todo) > 1:
         # Table 5.8's order puts the slowest (128-NRS) first, so the pool ends evenly
-        ctx = mp.get_context("fork")
-        with ProcessPoolExecutor(max_workers=min(int(workers), len(todo)), mp_context=ctx) as ex:
-            list(ex.map(_compute_covariance, [(cfg, directory) for cfg in todo]))
+        for _ in fork_imap(_compute_covariance, [((cfg, directory),) for cfg in todo], workers):
+            pass  # each worker stores its analysis; they are loaded below
     out = {}
     for name, cfg in cfgs.items():
         out[name], _ = load_or_run_covariance(cfg, budget=True, directory=directory)
