@@ -12,9 +12,13 @@ beside them, since absolute times on a shared machine are only as good as its id
 
 1. The whole thesis program: the twelve configurations at the thesis' run counts over their
    2-hour profiles, plus Appendix C (10 free-inertial runs each of the 93- and the 41-state
-   INS), two worker processes, in a fresh process: *cold* (empty scenario and
-   discretization caches) <= 30 s, *warm* (caches filled by the cold pass) <= 15 s. Every
-   Monte Carlo is computed (the results store is not used); a table row is formed for each.
+   INS), two worker processes, in a fresh process: *cold* (scenario and discretization caches
+   off, numba's empty) <= 30 s, *warm* (caches filled by the cold pass) <= 15 s. Every Monte
+   Carlo is computed (the results store is not used); a table row is formed for each. The
+   fourteen Monte Carlos run side by side, one to a worker, the longest first
+   (:func:`enrs.engine.parallel.fork_imap`), as the book's thesis program does
+   (:func:`enrs.study.results.load_or_run_many`): a 10-run set is one block of runs, whose cost is
+   mostly per step, so it is not split over the workers.
 2. A 1,000-run Monte Carlo of 48-ENRS over the 2-hour profile on two workers <= 60 s, peak
    memory < 4 GB (this process plus its workers' peaks).
 3. Per run >= 20 times faster than a loop on filterpy's ``ExtendedKalmanFilter`` (same Phi, Qd,

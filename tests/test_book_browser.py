@@ -26,8 +26,10 @@ import functools
 import html
 import http.server
 import os
+import queue
 import re
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlparse
@@ -49,6 +51,9 @@ CHROMIUM_ARGS = [
 #: The reader's window: the book's column is what the theme leaves of it (about 700 px).
 VIEWPORT = {"width": 1300, "height": 900}
 PAGE_TIMEOUT_MS = 60_000
+#: Chromiums opening pages at once: the pass ends the suite, when the other pytest worker is
+#: usually done, so a second browser halves its time (about 160 s in one, under load).
+BROWSERS = 2
 # Pages Sphinx generates besides the book's own (they carry no content of ours), and index.html,
 # a redirect to the root page that is checked on its own.
 SKIP_PAGES = {"genindex.html", "search.html", "index.html"}
@@ -299,6 +304,40 @@ def _inspect(context, url: str, host: str) -> PageReport:
     return report
 
 
+def _inspect_all(pages: list[str], server: str, host: str, browsers: int = BROWSERS) -> dict[str, PageReport]:
+    """:func:`_inspect` every page, ``browsers`` Chromium instances at a time (one per thread).
+
+    Playwright's sync API belongs to the thread that started it, so each thread runs its own
+    Chromium; the threads take the next page from one queue as they become free.
+    """
+    from playwright.sync_api import sync_playwright
+
+    todo: queue.SimpleQueue = queue.SimpleQueue()
+    for rel in pages:
+        todo.put(rel)
+    reports: dict[str, PageReport] = {}
+
+    def work() -> None:
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+            try:
+                context = b.new_context(viewport=VIEWPORT)
+                while True:
+                    try:
+                        rel = todo.get_nowait()
+                    except queue.Empty:
+                        break
+                    reports[rel] = _inspect(context, f"{server}/{rel}", host)
+                context.close()
+            finally:
+                b.close()
+
+    with ThreadPoolExecutor(max_workers=browsers) as pool:
+        for fut in [pool.submit(work) for _ in range(max(1, browsers))]:
+            fut.result()
+    return {rel: reports[rel] for rel in pages}
+
+
 @pytest.fixture(scope="module")
 def browser_reports(built_book, server, browser) -> dict[str, PageReport]:
     """Open every built page once in headless Chromium and record what happened."""
@@ -308,8 +347,8 @@ def browser_reports(built_book, server, browser) -> dict[str, PageReport]:
         if p.name not in SKIP_PAGES and "_static" not in p.parts
     )
     host = urlparse(server).netloc
+    reports = _inspect_all(pages, server, host)
     context = browser.new_context(viewport=VIEWPORT)
-    reports = {rel: _inspect(context, f"{server}/{rel}", host) for rel in pages}
     page = context.new_page()
     page.goto(f"{server}/index.html", wait_until="load", timeout=PAGE_TIMEOUT_MS)
     page.wait_for_url("**/intro.html", timeout=PAGE_TIMEOUT_MS)
