@@ -9,6 +9,10 @@
 # does: finished points are kept, so an interrupted or repeated run resumes).
 
 SHELL := bash
+# One BLAS thread per process (notebook kernels, sweep points, tests): the book runs two notebooks
+# at a time, each with worker processes, and the models' matrices are small. The 41- vs 93-state
+# covariance of 05b took 0.39 s on one thread against 1.8 s on OpenBLAS's threads at load 2.5.
+export OPENBLAS_NUM_THREADS ?= 1
 .SHELLFLAGS := -euo pipefail -c
 .DELETE_ON_ERROR:
 .SUFFIXES:
