@@ -76,8 +76,16 @@ interval's composite T, built for all intervals at once, and only the sources wi
 noise carry a composite noise, each on the joint states its noise reaches; the filter's P goes
 by the same composite restricted to e; the m scalar updates of a step are one rank-2m update
 (:func:`_epoch_update`) except where a filter variance collapses (the receiver clock's first
-epochs), where they stay sequential; the truth Jacobians of a slot are one ``synthesize_many``
-call.
+epochs), where they stay sequential, and the filter's own m sequential updates are one compiled
+call (:func:`_filter_updates`, the numpy loop's numbers; the loop with ``ENRS_COMPILED=0``); the
+composite transition of a range of steps is assembled when needed (:meth:`_Analysis.transition`),
+never the stack over every step; the composite noise adds the constant inputs as one
+precomputed sum and the time-varying ones for a chunk of steps at once. The linearization is
+batched per measurement slot where the measurement offers the optional methods: one
+``predict_many`` call gives h_f and H_f of all its updates, and one ``synthesize_many`` call their
+truth Jacobians, perturbing only the states ``synthesize_columns(ch)`` names (a derivative in any
+other state is exactly zero); the per-update ``predict``/``synthesize`` form
+(``_BATCHED_LINEARIZATION = False``) gives the same numbers bitwise (tests/test_covariance_fast.py).
 
 SV-change resets (:class:`~enrs.engine.prepare._Reset`) do what :func:`~enrs.engine.simulate.simulate_block`
 does: the channel's truth states are redrawn from their P0 (independent of everything), the
@@ -108,6 +116,7 @@ always done in float64 (a float32 configuration's filter arithmetic is not repro
 from __future__ import annotations
 
 import math
+import os
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -131,8 +140,12 @@ JACOBIAN_STEP = 1e-4
 
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
-_CHUNK_ELEMENTS = 2e5  # composite noise of this many entries at a time (in cache)
+_CHUNK_ELEMENTS = 5e4  # composite noise of this many entries at a time (in cache)
 _COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
+#: Linearize the updates of a measurement in one ``predict_many`` / ``synthesize_many`` call where the
+#: measurement offers them; False: one ``predict`` and one ``synthesize`` per update, the reference
+#: form tests/test_covariance_fast.py compares the batched one with.
+_BATCHED_LINEARIZATION = True
 
 
 @dataclass(frozen=True)
@@ -292,6 +305,35 @@ class CovarianceResult:
 # ---------------------------------------------------------------------------
 # Preparation of the joint system
 # ---------------------------------------------------------------------------
+class _Getter:
+    """Step -> the Q of one noise input: ``get(j)``; ``get.stack(ts)`` for many steps at once.
+
+    ``many(ts)``: the stack of ``one(t)`` computed in one pass (the same numbers, each step its own
+    product); ``const``: the same matrix at every step (``one(0)``).
+    """
+
+    __slots__ = ("one", "many", "const")
+
+    def __init__(self, one: Callable[[int], np.ndarray], many: Callable | None = None, const: bool = False):
+        self.one, self.many, self.const = one, many, const
+
+    def __call__(self, j: int) -> np.ndarray:
+        return self.one(j)
+
+    def stack(self, ts: np.ndarray) -> np.ndarray:
+        if self.many is not None:
+            return self.many(np.asarray(ts, np.intp))
+        return np.stack([self.one(int(t)) for t in ts])
+
+
+def _diag_stack(d: np.ndarray) -> np.ndarray:
+    """(K, r) diagonals -> (K, r, r) diagonal matrices (np.diag of each)."""
+    out = np.zeros(d.shape + (d.shape[-1],))
+    i = np.arange(d.shape[-1])
+    out[:, i, i] = d
+    return out
+
+
 @dataclass
 class _Noise:
     """One additive covariance input Gamma Q Gamma^T on joint indices ``ext``."""
@@ -300,7 +342,7 @@ class _Noise:
     ext: np.ndarray  # joint indices
     src: np.ndarray  # positions into the support of Q
     sign2: np.ndarray  # outer product of the signs
-    get: Callable[[int], np.ndarray]  # step -> Q on the support (len(sup), len(sup))
+    get: _Getter  # step -> Q on the support (len(sup), len(sup))
 
     def __post_init__(self) -> None:
         self.ix = np.ix_(self.ext, self.ext)
@@ -341,6 +383,23 @@ class _Batch:
     b: np.ndarray  # (m,) residuals at the nominal
     R_t: np.ndarray  # (m,) truth measurement noise variances
     source: np.ndarray  # (m,) the (compressed) source of each R_t
+    hz: np.ndarray  # the filter's H of the updates on their nonzero columns: update i's columns ...
+    h: np.ndarray  # ... hz[offs[i]:offs[i + 1]] and values h[offs[i]:offs[i + 1]]
+    offs: np.ndarray  # (m + 1,)
+    R_f: np.ndarray  # (m,) filter measurement noise variances
+
+
+@dataclass
+class _Linear:
+    """All the scalar updates of a run linearized at the nominal, in the engine's order (row q: update q)."""
+
+    step: np.ndarray  # (E,) step of the update
+    slot: np.ndarray  # (E,) measurement slot
+    channel: np.ndarray  # (E,) channel
+    a_t: np.ndarray  # (E, n_t) the residual's dependence on x_t: H_t + H_p - S^T H_f
+    Hp: np.ndarray | None  # (E, n_t) its dependence on x_t(prev) (zero rows but for the delayed slots)
+    Hf: np.ndarray  # (E, n_f) the filter's H
+    b: np.ndarray  # (E,) the residual at the nominal
 
 
 class _Analysis:
@@ -356,7 +415,8 @@ class _Analysis:
                  batched: bool = True):
         p = prep.problem
         self.prep = prep
-        self.sparse_ops = batched  # False: the reference forms (per-call Jacobians, dense step operations)
+        # False: the reference form of the linearization (one predict and one synthesize per update)
+        self.batched_lin = batched and _BATCHED_LINEARIZATION
         n_t, n_f = prep.n_t, prep.n_f
         self.n_t, self.n_f = n_t, n_f
         self.map = np.asarray(prep.map, int)
@@ -388,38 +448,55 @@ class _Analysis:
             off += len(U[m])
         self.n = off
         self._reduce_blocks()
-        self.updates = self._place(raw)
+        self._place(raw)
         self._resolve_sources(sources)
         self._build_noise()
         self._build_resets()
         self._compress()
-        self.batches = {j: self._batch(lst) for j, lst in self.updates.items()}
+        self.batches = self._batches()
+        del self._rows  # the dense rows of the updates are needed only to form the batches
 
-    def _batch(self, ups: list[_Update]) -> _Batch:
-        """The updates of one step as one block (joint support, a's as columns, b, R_t, sources)."""
-        nz = np.unique(np.concatenate([up.nz for up in ups]))
-        A = np.zeros((len(nz), len(ups)))
-        for i, up in enumerate(ups):
-            A[np.searchsorted(nz, up.nz), i] = up.a
-        ein = (nz >= self.e_sl.start) & (nz < self.e_sl.stop)
+    def _batches(self) -> dict:
+        """The updates of each step as one block (joint support, a's as columns, b, R_t, sources).
+
+        The a's of a step are consecutive rows of the dense ``self._rows`` (the engine's order):
+        their union support and the columns are taken from there at once.
+        """
         slots = self.prep.problem.measurements
-        Rt = np.array([float(slots[up.slot].R_truth) for up in ups])
-        return _Batch(nz, A, np.flatnonzero(ein), nz[ein] - self.n_x,
-                      np.array([up.b for up in ups], float), Rt,
-                      np.array([self.r_of[up.slot] for up in ups], int))
+        R_t = np.array([float(s.R_truth) for s in slots])
+        R_f = np.array([float(s.R_filter) for s in slots])
+        r_of = np.asarray(self.r_of, int)
+        e_lo, e_hi = self.e_sl.start, self.e_sl.stop
+        hz, h, cut = self._hrows
+        out = {}
+        for j, (p0, p1) in self._spans.items():
+            rows = self._rows[p0:p1]
+            nz = np.flatnonzero(np.any(rows != 0, axis=0))
+            ein = (nz >= e_lo) & (nz < e_hi)
+            sl = self._slot_of[p0:p1]
+            c0, c1 = cut[p0], cut[p1]
+            out[j] = _Batch(nz, np.ascontiguousarray(rows[:, nz].T), np.flatnonzero(ein), nz[ein] - self.n_x,
+                            self._b[p0:p1].copy(), R_t[sl], r_of[sl], hz[c0:c1], h[c0:c1],
+                            cut[p0:p1 + 1] - c0, R_f[sl])
+        return out
 
     # --- linearization at the nominal --------------------------------------
-    def _linearize(self) -> dict:
+    def _linearize(self) -> _Linear:
         """Every scalar update the engine will process, linearized at the nominal (error states 0).
 
         Mirrors the skipping of :func:`~enrs.engine.simulate.simulate_block` (a delayed
         measurement needs its channel at the previous epoch, not reset since), which depends only
-        on the schedule and the resets. Returns ``{step: [(slot, channel, a_t, H_p, H_f, b)]}``
-        over the full truth coordinates: ``a_t = H_t + H_p - S^T H_f`` the residual's dependence
-        on x_t, ``H_p`` (delayed slots) on x_t(prev). Where truth and filter evaluate one function
-        (the central differences of ``synthesize`` agree with ``predict``'s exact H to 1e-6, see
-        :class:`_Jacobian`), ``predict``'s H is used for the shared states, so that a_t is
-        exactly zero there.
+        on the schedule and the resets. Returns the updates in the engine's order over the full
+        truth coordinates (:class:`_Linear`): ``a_t = H_t + H_p - S^T H_f`` the residual's
+        dependence on x_t, ``H_p`` (delayed slots) on x_t(prev). Where truth and filter evaluate
+        one function (the central differences of ``synthesize`` agree with ``predict``'s exact H
+        to 1e-6, see :class:`_Jacobian`), ``predict``'s H is used for the shared states, so that
+        a_t is exactly zero there.
+
+        Fast path (``batched``): per measurement slot, the truth Jacobians of all its updates in
+        one ``synthesize_many`` (perturbing only the states ``synthesize_columns`` names, where
+        the measurement offers it) and the filter's h and H in one ``predict_many``; otherwise,
+        and in the reference form, one ``synthesize`` and one ``predict`` per update.
         """
         prep = self.prep
         p = prep.problem
@@ -433,10 +510,8 @@ class _Analysis:
         has_prev = [False] * len(slots)
         prev_chans: list[set] = [set() for _ in slots]
         stale: list[set] = [set() for _ in slots]
-        out: dict[int, list] = {}
         self.jac_diff = 0.0
         self.n_exact = 0
-        zf = np.zeros((1, n_f))
         pairs = []  # (step, slot, sample, channel, has_prev), in the engine's order
         for j in range(1, prep.n_steps + 1):
             for rs in prep.resets.get(j, ()):
@@ -455,38 +530,30 @@ class _Analysis:
                 has_prev[ep.slot] = True
                 prev_chans[ep.slot] = set(ep.channels)
                 stale[ep.slot] = set()
-        # The truth Jacobians of each slot in one batch where the measurement offers synthesize_many
-        jacs: list = [None] * len(pairs)
+        E = len(pairs)
+        cols = np.array(pairs, np.intp).reshape(E, 5)
+        step, slot_of, ks_all, chs_all = cols[:, 0], cols[:, 1], cols[:, 2], cols[:, 3]
+        with_prev = cols[:, 4].astype(bool) | np.asarray(needs_prev, bool)[slot_of]  # predict gets x_prev
+        a_t_all = np.zeros((E, n_t))
+        Hp_all = np.zeros((E, n_t)) if self.delayed else None
+        Hf_all = np.zeros((E, n_f))
+        b_all = np.zeros(E)
         for m, s in enumerate(slots):
-            idx = [q for q, pr in enumerate(pairs) if pr[1] == m]
-            if not idx:
+            idx = np.flatnonzero(slot_of == m)
+            if not len(idx):
                 continue
+            ks, chs = ks_all[idx], chs_all[idx]
             sp = sig if needs_prev[m] else None
-            if self.sparse_ops and hasattr(s.meas, "synthesize_many"):
-                ks, chs = [pairs[q][2] for q in idx], [pairs[q][3] for q in idx]
+            # the truth Jacobians at zero (central differences of synthesize)
+            if self.batched_lin and hasattr(s.meas, "synthesize_many"):
                 z0, Ht, Hp = jac[m].many(s.meas, ks, chs, sig, sp)
-                for r, q in enumerate(idx):
-                    jacs[q] = (z0[r], Ht[r], None if Hp is None else Hp[r])
             else:
-                for q in idx:
-                    jacs[q] = jac[m](s.meas, pairs[q][2], pairs[q][3], sig, sp)
-        # Per slot, vectorized over its pairs: the filter's H at the nominal, b, and where truth and
-        # filter are one function, predict's exact H on the shared states.
-        res: list = [None] * len(pairs)
-        for m, s in enumerate(slots):
-            idx = [q for q, pr in enumerate(pairs) if pr[1] == m]
-            if not idx:
-                continue
-            Hf = np.empty((len(idx), n_f))
-            zh = np.empty(len(idx))
-            for r, q in enumerate(idx):
-                _j, _m, k, ch, hp = pairs[q]
-                z, H = s.meas.predict(k, ch, zf, zf if (needs_prev[m] or hp) else None)
-                zh[r] = float(np.asarray(z, np.float64).reshape(-1)[0])
-                Hf[r] = np.asarray(H, np.float64).reshape(-1)
-            z0 = np.array([jacs[q][0] for q in idx], np.float64)
-            Ht = np.stack([jacs[q][1] for q in idx]).astype(np.float64)
-            Hp = None if not needs_prev[m] else np.stack([jacs[q][2] for q in idx]).astype(np.float64)
+                res = [jac[m](s.meas, int(k), int(ch), sig, sp) for k, ch in zip(ks, chs, strict=True)]
+                z0 = np.array([r[0] for r in res], np.float64)
+                Ht = np.stack([r[1] for r in res]).astype(np.float64)
+                Hp = None if not needs_prev[m] else np.stack([r[2] for r in res]).astype(np.float64)
+            # the filter's prediction and H at the nominal
+            zh, Hf = self._predict_nominal(s.meas, ks, chs, with_prev[idx])
             # A residual at the nominal below 1e-9 of the noise sigma is round-off (the
             # range-rate's S/|d| - d.w/|d| at zero is ~1e-13 ft/s), not a bias.
             b = z0 - zh
@@ -504,13 +571,42 @@ class _Analysis:
                 self.n_exact += len(ex)
             a_t = Ht if Hp is None else Ht + Hp
             a_t[:, self.map] -= Hf
-            for r, q in enumerate(idx):
-                res[q] = (m, pairs[q][3], a_t[r], None if Hp is None else Hp[r], Hf[r], float(b[r]))
-        for (j, *_rest), item in zip(pairs, res, strict=True):
-            out.setdefault(j, []).append(item)
-        return out
+            a_t_all[idx] = a_t
+            if Hp is not None:
+                Hp_all[idx] = Hp
+            Hf_all[idx] = Hf
+            b_all[idx] = b
+        return _Linear(step, slot_of, chs_all, a_t_all, Hp_all, Hf_all, b_all)
 
-    def _needed(self, raw: dict) -> tuple[np.ndarray, dict]:
+    def _predict_nominal(self, meas, ks: np.ndarray, chs: np.ndarray, with_prev: np.ndarray) -> tuple:
+        """The filter's z_hat (E,) and H (E, n_f) at x_hat = 0 for the pairs (``ks``, ``chs``).
+
+        ``predict`` gets the previous epoch's (zero) state where ``with_prev`` (a delayed
+        measurement, or one with an earlier epoch), as the per-update form passes it. One
+        ``predict_many`` call per kind where the measurement offers it (the fast path).
+        """
+        n_f = self.n_f
+        zh = np.empty(len(ks))
+        Hf = np.empty((len(ks), n_f))
+        if self.batched_lin and hasattr(meas, "predict_many"):
+            X = np.zeros((1, 1, n_f))
+            for prev in (False, True):
+                sel = np.flatnonzero(with_prev == prev)
+                if not len(sel):
+                    continue
+                zero = np.zeros(len(sel), np.intp)
+                z, H = meas.predict_many(ks[sel], chs[sel], X, zero, *((X, zero) if prev else (None, None)))
+                zh[sel] = np.asarray(z, np.float64)[:, 0]
+                Hf[sel] = np.asarray(H, np.float64)[:, 0, :]
+            return zh, Hf
+        zf = np.zeros((1, n_f))
+        for r, (k, ch) in enumerate(zip(ks.tolist(), chs.tolist(), strict=True)):
+            z, H = meas.predict(k, ch, zf, zf if with_prev[r] else None)
+            zh[r] = float(np.asarray(z, np.float64).reshape(-1)[0])
+            Hf[r] = np.asarray(H, np.float64).reshape(-1)
+        return zh, Hf
+
+    def _needed(self, raw: _Linear) -> tuple[np.ndarray, dict]:
         """The truth states the estimation errors and outputs depend on, closed under Phi_t.
 
         x_t enters e only through D = Phi_f S - S Phi_t (filter dynamics differing from the
@@ -521,13 +617,8 @@ class _Analysis:
         """
         prep = self.prep
         n_t = self.n_t
-        need = np.zeros(n_t, bool)
-        U = {m: np.zeros(n_t, bool) for m in self.delayed}
-        for lst in raw.values():
-            for m, _ch, a_t, Hp, _Hf, _b in lst:
-                need |= a_t != 0
-                if Hp is not None:
-                    U[m] |= Hp != 0
+        need = np.any(raw.a_t != 0, axis=0)
+        U = {m: np.any(raw.Hp[raw.slot == m] != 0, axis=0) for m in self.delayed}
         for m in self.delayed:
             need |= U[m]
         for _rows, tsl, D, fi, tb in self.dterms:
@@ -563,25 +654,51 @@ class _Analysis:
             need = new
         return np.flatnonzero(need), {m: np.flatnonzero(U[m]) for m in self.delayed}
 
-    def _place(self, raw: dict) -> dict:
-        """The linearized updates in joint coordinates."""
-        out: dict[int, list[_Update]] = {}
+    def _place(self, raw: _Linear) -> None:
+        """The linearized updates in joint coordinates, in the engine's order.
+
+        Keeps for :meth:`_batches` the dense joint rows ``a`` of every update (``_rows``), the
+        span of each step's updates in them (``_spans``), their slots and residuals b; and for
+        :meth:`step_updates` the nonzeros of every a and H_f.
+        """
+        E = len(raw.step)
         outside = np.ones(self.n_t, bool)
         outside[self.N] = False
-        for j, lst in raw.items():
-            for m, ch, a_t, Hp, Hf, b in lst:
-                if np.any(a_t[outside] != 0):  # cannot happen: N holds every a_t's support
-                    raise RuntimeError("covariance analysis: a residual depends on a dropped truth state")
-                a = np.zeros(self.n)
-                a[:self.n_x] = a_t[self.N]
-                a[self.e_sl] = -Hf
-                if Hp is not None:
-                    U = self.d_sup[m]
-                    a[self.d_off[m]:self.d_off[m] + len(U)] = -Hp[U]
-                nz = np.flatnonzero(a)
-                hz = np.flatnonzero(Hf)
-                out.setdefault(j, []).append(_Update(m, ch, nz, a[nz], hz, Hf[hz], b))
-        return out
+        if np.any(raw.a_t[:, outside] != 0):  # cannot happen: N holds every a_t's support
+            raise RuntimeError("covariance analysis: a residual depends on a dropped truth state")
+        A = np.zeros((E, self.n))
+        A[:, :self.n_x] = raw.a_t[:, self.N]
+        A[:, self.e_sl] = -raw.Hf
+        for m in self.delayed:
+            U = self.d_sup[m]
+            sel = np.flatnonzero(raw.slot == m)
+            A[sel[:, None], self.d_off[m] + np.arange(len(U))[None, :]] = -raw.Hp[sel[:, None], U[None, :]]
+        A += 0.0  # -0.0 (of -H_f at a zero) as +0.0, as a zero-filled row would hold it
+        self._arows = _row_nonzeros(A)
+        self._hrows = _row_nonzeros(raw.Hf)
+        steps, first, count = np.unique(raw.step, return_index=True, return_counts=True)
+        self._spans = {j: (p0, p0 + c) for j, p0, c in zip(steps.tolist(), first.tolist(), count.tolist(),
+                                                            strict=True)}  # fmt: skip
+        self._meta = raw.slot.tolist(), raw.channel.tolist(), raw.b.tolist()
+        self._rows, self._slot_of, self._b = A, raw.slot, raw.b
+        self._updates = None
+
+    def step_updates(self, j: int) -> list[_Update]:
+        """The updates of step ``j`` one by one (the sequential forms: the reference run, and the
+        steps where a filter variance collapses)."""
+        p0, p1 = self._spans.get(j, (0, 0))
+        (ac, av, acut), (hc, hv, hcut) = self._arows, self._hrows
+        slot, chan, b = self._meta
+        return [_Update(slot[q], chan[q], ac[acut[q]:acut[q + 1]], av[acut[q]:acut[q + 1]],
+                        hc[hcut[q]:hcut[q + 1]], hv[hcut[q]:hcut[q + 1]], b[q]) for q in range(p0, p1)]
+
+    @property
+    def updates(self) -> dict[int, list[_Update]]:
+        """``{step: [_Update, ...]}`` in the engine's order, built on first use (the batched run
+        reads :attr:`batches` instead)."""
+        if self._updates is None:
+            self._updates = {j: self.step_updates(j) for j in self._spans}
+        return self._updates
 
     # --- structure --------------------------------------------------------
     def _pair_blocks(self) -> None:
@@ -829,20 +946,25 @@ class _Analysis:
             self.noise.append(_Noise(s, ext, src, sign2, get))
 
     @staticmethod
-    def _sqrt_getter(b, rows: np.ndarray):
+    def _sqrt_getter(b, rows: np.ndarray) -> _Getter:
         if b.diag:
             if b.varying:
-                return lambda j: np.diag(np.diagonal(b.q[j])[rows] ** 2)
+                return _Getter(lambda j: np.diag(np.diagonal(b.q[j])[rows] ** 2),
+                               lambda ts: _diag_stack(np.diagonal(b.q[ts], axis1=1, axis2=2)[:, rows] ** 2))
             q = np.diag(np.diagonal(b.q)[rows] ** 2)
-            return lambda j: q
+            return _Getter(lambda j: q, const=True)
         if b.varying:
             def get(j):
                 s = b.q[j][rows]
                 return s @ s.T
-            return get
+
+            def many(ts):
+                s = b.q[ts][:, rows]
+                return np.matmul(s, np.swapaxes(s, 1, 2))
+            return _Getter(get, many)
         s = b.q[rows]
         q = s @ s.T
-        return lambda j: q
+        return _Getter(lambda j: q, const=True)
 
     def _group_qd(self, block, b, groups: list, nb: int) -> list:
         """Step -> Qd of the block's Qc restricted to local states ``g``, on the states ``sup`` it reaches.
@@ -870,7 +992,7 @@ class _Analysis:
             out = []
             for (_s, _g, sup), mask2 in zip(groups, masks, strict=True):
                 _, qd = van_loan(F0[np.ix_(sup, sup)], Q0[np.ix_(sup, sup)] * mask2, dt)
-                out.append(lambda j, q=qd: q)
+                out.append(_Getter(lambda j, q=qd: q, const=True))
             return out
         ks, stride = self._steps()
         chunks: list[list] = [[] for _ in groups]
@@ -882,7 +1004,7 @@ class _Analysis:
                 Qg = np.ascontiguousarray(Qm[:, sup[:, None], sup[None, :]] * mask2)
                 chunks[q].append(van_loan_batch(F, Qg, dt)[1])
         stacks = [np.concatenate(ch) for ch in chunks]
-        return [lambda j, st=st: st[j] for st in stacks]
+        return [_Getter(lambda j, st=st: st[j], lambda ts, st=st: st[ts]) for st in stacks]
 
     # --- resets ------------------------------------------------------------
     def _build_resets(self) -> None:
@@ -1091,13 +1213,13 @@ class _Analysis:
 
         Every other row of T is diagonal at every step (the truth's and the filter's Markov,
         bias and random-walk states; T's structure is the union over the steps of the block
-        operations' nonzeros, all of one sign, so nothing cancels in finding it). ``T_S``
-        (n_steps, g, c) and ``phi`` (n_steps, n), 1 on the dense rows.
+        operations' nonzeros, all of one sign, so nothing cancels in finding it); the matrices of a
+        range of steps by :meth:`transition`.
         """
         if getattr(self, "_cops", None) is None:
             self._compile_ops()
         const, var = self._cops
-        n, n_steps = self.n, self.prep.n_steps
+        n = self.n
         eye = np.eye(n)[None]
         struct = [(o, i, None if M is None else (M != 0).astype(float), md) for o, i, M, md in const]
         struct += [(o, i, np.any(M != 0, axis=0).astype(float), md) for o, i, M, md in var]
@@ -1108,35 +1230,67 @@ class _Analysis:
         self.sd, self.cd = sd, cd
         self.cd_in_sd = np.searchsorted(cd, sd)
         self._noise_supports(Z)
-        self.T_S = np.zeros((n_steps, len(sd), len(cd)))
-        self.phi = np.ones((n_steps, n))
-        # Assembled from the operations (W[out] = / += M X[in], so T[out, in] = / += M), all steps
-        # at once: the dense rows into T_S over the columns cd, the diagonal rows' entry into phi.
+        # Assembled from the operations (W[out] = / += M X[in], so T[out, in] = / += M): the dense
+        # rows into T_S over the columns cd, the diagonal rows' entry into phi. The time-invariant
+        # operations once, into a template; the others for a range of steps at a time
+        # (:meth:`transition`), so that the stack over every step (~100 MB for the 48-state
+        # filter over two hours) is never held.
         prow = np.full(n, -1, int)
         prow[sd] = np.arange(len(sd))
         pcol = np.full(n, -1, int)
         pcol[cd] = np.arange(len(cd))
-        TS, ph = self.T_S, self.phi
-        for o, i, M, md in const + var:
-            oi, ii = _as_index(o), _as_index(i)
-            rs = prow[oi] >= 0  # this operation's dense rows
-            r_s, r_d = prow[oi[rs]], oi[~rs]
+        self._tops = {}
+        for key, ops in (("const", const), ("var", var)):
+            lst = []
+            for o, i, M, md in ops:
+                oi, ii = _as_index(o), _as_index(i)
+                rs = prow[oi] >= 0  # this operation's dense rows
+                diag = []  # a diagonal row's only entry: its own column
+                if md in ("set", "add"):
+                    for q in np.flatnonzero(~rs):
+                        c = np.flatnonzero(ii == oi[q])
+                        if len(c):
+                            diag.append((int(oi[q]), int(q), int(c[0])))
+                lst.append((oi, ii, rs, prow[oi[rs]], oi[~rs], pcol, M, md, diag))
+            self._tops[key] = lst
+        TS0 = np.zeros((1, len(sd), len(cd)))
+        ph0 = np.ones((1, n))
+        self._apply_ops(TS0, ph0, self._tops["const"], None)
+        self._T0 = TS0, ph0
+        self._compiled = True
+
+    @staticmethod
+    def _apply_ops(TS: np.ndarray, ph: np.ndarray, ops: list, steps: slice | None) -> None:
+        """The operations ``ops`` written into T_S and phi (steps on the leading axis), in order;
+        ``steps``: the steps of a stack's rows (None: time-invariant matrices)."""
+        for _oi, ii, rs, r_s, r_d, pcol, M, md, diag in ops:
+            if steps is not None and M is not None:
+                M = M[steps]
             if md in ("set", "set_diag", "copy"):
                 TS[:, r_s, :] = 0.0
                 ph[:, r_d] = 0.0
             if md in ("set", "add"):
                 if rs.any():
                     TS[:, r_s[:, None], pcol[ii][None, :]] += M[..., rs, :]
-                for q in np.flatnonzero(~rs):  # a diagonal row's only entry: its own column
-                    c = np.flatnonzero(ii == oi[q])
-                    if len(c):
-                        ph[:, oi[q]] += M[..., q, c[0]]
+                for row, q, c in diag:
+                    ph[:, row] += M[..., q, c]
             else:
-                v = np.ones(len(oi)) if md == "copy" else M
+                v = np.ones(len(rs)) if md == "copy" else M
                 if rs.any():
                     TS[:, r_s, pcol[ii[rs]]] += v[..., rs]
                 ph[:, r_d] += v[..., ~rs]
-        ph[:, sd] = 1.0
+
+    def transition(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """T_j of the steps a <= j < b in the split form: (T_S (b - a, g, c), phi (b - a, n)), phi 1 on
+        the dense rows."""
+        if not getattr(self, "_compiled", False):
+            self._compile_transition()
+        TS0, ph0 = self._T0
+        TS = np.repeat(TS0, b - a, axis=0)
+        ph = np.repeat(ph0, b - a, axis=0)
+        self._apply_ops(TS, ph, self._tops["var"], slice(a, b))
+        ph[:, self.sd] = 1.0
+        return TS, ph
 
     def _noise_supports(self, Z: np.ndarray) -> None:
         """Per noisy source, the joint states its noise reaches through T (``Z[r, c]``: r reads c).
@@ -1151,7 +1305,9 @@ class _Analysis:
             sdR = self.sd[np.isin(self.sd, R)]
             cdR = self.cd[np.isin(self.cd, R)]
             ents = [(np.searchsorted(R, nz.ext), nz) for nz in mine]
-            self.nsup.append((R, np.searchsorted(R, sdR), np.searchsorted(R, cdR),
+            # local rows (written only) as a slice where contiguous, columns where they are all of R:
+            # views, not gathers, in split_apply, with the products' operands laid out as before
+            self.nsup.append((R, _compact(np.searchsorted(R, sdR)), _whole(np.searchsorted(R, cdR), len(R)),
                               np.searchsorted(self.sd, sdR), np.searchsorted(self.cd, cdR), ents))
         # The filter's own P goes by T on e: T[e, e] = Phi_f (e reads no truth or delayed state
         # but through D, which P does not see; nothing feeds e from outside e), with its Qd_f.
@@ -1162,13 +1318,40 @@ class _Analysis:
             if fdiag:
                 qd = np.diagonal(fq, axis1=-2, axis2=-1)
                 qconst = None if fvar else np.diag(qd)
-                get = (lambda j, qd=qd: np.diag(qd[j])) if fvar else (lambda j, q=qconst: q)
+                get = (_Getter(lambda j, qd=qd: np.diag(qd[j]), lambda ts, qd=qd: _diag_stack(qd[ts])) if fvar
+                       else _Getter(lambda j, q=qconst: q, const=True))
             else:
-                get = (lambda j, fq=fq: fq[j]) if fvar else (lambda j, q=fq: q)
+                get = (_Getter(lambda j, fq=fq: fq[j], lambda ts, fq=fq: fq[ts]) if fvar
+                       else _Getter(lambda j, q=fq: q, const=True))
             ents.append((loc, _Noise(-1, n_x + loc, np.arange(len(loc)), np.ones((len(loc), len(loc))), get)))
         sdE, cdE = self.sd[np.isin(self.sd, e)], self.cd[np.isin(self.cd, e)]
-        self.fsup = (e, sdE - n_x, cdE - n_x, np.searchsorted(self.sd, sdE), np.searchsorted(self.cd, cdE),
+        self.fsup = (e, _compact(sdE - n_x), _whole(cdE - n_x, self.n_f), np.searchsorted(self.sd, sdE),
+                     np.searchsorted(self.cd, cdE),
                      ents)
+        # Per support: its inputs as blocks (a slice where the input's states are contiguous, a
+        # view), the constant ones on scattered states summed once. The inputs of one support sit
+        # on disjoint entries (different truth blocks, or different sources), so adding their sum
+        # is adding each: every entry of Q receives one term.
+        self._nplan = []
+        for sup in self.nsup + [self.fsup]:
+            R, ents = sup[0], sup[5]
+            scattered = np.zeros((len(R), len(R)))
+            seen = np.zeros((len(R), len(R)), bool)
+            blocks, var = [], []
+            for loc, nz in ents:
+                ix = np.ix_(loc, loc)
+                if seen[ix].any():
+                    raise RuntimeError("covariance analysis: two noise inputs of one source overlap")
+                seen[ix] = True
+                sl = _compact(loc)
+                key = (sl, sl) if isinstance(sl, slice) else ix
+                if not nz.get.const:
+                    var.append((key, nz))
+                elif isinstance(sl, slice):
+                    blocks.append((key, nz.sign2 * nz.get(0)[nz.ix_src]))
+                else:
+                    scattered[ix] = nz.sign2 * nz.get(0)[nz.ix_src]
+            self._nplan.append((scattered if scattered.any() else None, blocks, var))
 
     def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None) -> None:
         """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
@@ -1200,38 +1383,61 @@ class _Analysis:
         Gamma^T`` per source, from zero. Vectorized over the intervals, as
         :func:`enrs.engine.kalman._composite` composes the filter's blocks.
         """
-        if getattr(self, "T_S", None) is None:
-            self._compile_transition()
         K = len(starts)
-        TS = self.T_S[starts].copy()
-        ph = self.phi[starts].copy()
+        a = int(starts[0])
+        T_S, phi = self.transition(a, int(starts[-1] + lengths[-1]))  # the intervals are consecutive
+        TS = T_S[starts - a]
+        ph = phi[starts - a]
         Qs = [np.zeros((K, len(sup[0]), len(sup[0]))) for sup in self.nsup + [self.fsup]]
         self._add_noise_local(Qs, np.arange(K), starts)
         cs = self.cd_in_sd
         cdiag = np.setdiff1d(np.arange(len(self.cd)), cs)
+        cdc = self.cd[cdiag]
         for r in range(1, int(lengths.max(initial=1))):
             m = np.flatnonzero(lengths > r)
+            every = len(m) == K  # every interval still going: work on the stacks in place, no gathers
             t = starts[m] + r
+            Tt, pt = T_S[t - a], phi[t - a]
+            # T_t E: the columns of T_t on the composite's dense rows times them, plus its other
+            # columns times the composite's diagonal there
             E = np.zeros((len(m), len(self.cd), len(self.cd)))
-            E[:, cs, :] = TS[m]
-            E[:, cdiag, cdiag] = ph[m][:, self.cd[cdiag]]
-            TS[m] = np.matmul(self.T_S[t], E)
-            ph[m] *= self.phi[t]
-            Tt, pt = self.T_S[t], self.phi[t]
+            E[:, cs, :] = TS if every else TS[m]
+            E[:, cdiag, cdiag] = (ph if every else ph[m])[:, cdc]
+            Tn = np.matmul(Tt, E)
+            if every:
+                TS = Tn
+                ph *= pt
+            else:
+                TS[m] = Tn
+                ph[m] *= pt
             for Q, (R, sdl, cdl, rs, cs_, _e) in zip(Qs, self.nsup + [self.fsup], strict=True):
-                Qm = Q[m]
-                self.split_apply(Qm, Tt[:, rs[:, None], cs_[None, :]], pt[:, R], sdl, cdl)
-                Q[m] = Qm
+                Tq, pq = Tt[:, rs[:, None], cs_[None, :]], pt[:, R]
+                if every:
+                    self.split_apply(Q, Tq, pq, sdl, cdl)
+                else:
+                    Qm = Q[m]
+                    self.split_apply(Qm, Tq, pq, sdl, cdl)
+                    Q[m] = Qm
             self._add_noise_local(Qs, m, t)
         return TS, ph, Qs
 
     def _add_noise_local(self, Qs: list, m: np.ndarray, ts: np.ndarray) -> None:
-        """Qs[s][m[k]] += Gamma Qd(ts[k]) Gamma^T on each noisy source's support."""
-        for Q, (_R, _sdl, _cdl, _rs, _cs, ents) in zip(Qs, self.nsup + [self.fsup], strict=True):
-            for loc, nz in ents:
-                qs = np.stack([nz.get(int(t)) for t in ts])
-                add = nz.sign2 * qs[:, nz.src[:, None], nz.src[None, :]]
-                Q[m[:, None, None], loc[None, :, None], loc[None, None, :]] += add
+        """Qs[s][m[k]] += Gamma Qd(ts[k]) Gamma^T on each noisy source's support.
+
+        Each input on its block (the constant ones precomputed, the time-varying ones for all
+        steps ``ts`` at once, :class:`_Getter`); ``m`` is every interval or a sorted subset.
+        """
+        for Q, (scattered, blocks, var) in zip(Qs, self._nplan, strict=True):
+            every = len(m) == Q.shape[0]
+            T = Q if every else Q[m]
+            if scattered is not None:
+                T += scattered
+            for (r, c), v in blocks:
+                T[:, r, c] += v
+            for (r, c), nz in var:
+                T[:, r, c] += nz.sign2 * nz.get.stack(ts)[:, nz.src[:, None], nz.src[None, :]]
+            if not every:
+                Q[m] = T
 
     def propagate(self, C: np.ndarray, j: int, mean: np.ndarray | None) -> tuple:
         """C <- T C T^T + Gamma Qd Gamma^T (and the mean <- T mean) over step j."""
@@ -1309,6 +1515,18 @@ class _Analysis:
             P[:, rm.filt_idx] = 0.0
             P[np.ix_(rm.filt_idx, rm.filt_idx)] = rm.filt_P0
         return C2, mean, P
+
+
+def _row_nonzeros(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nonzeros of ``A`` (E, n) row by row: columns, values, and row i's range cut[i]:cut[i + 1]."""
+    r, c = np.nonzero(A)  # row by row, columns ascending: flatnonzero of each row
+    cut = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=A.shape[0]))]).astype(np.intp)
+    return c, A[r, c], cut
+
+
+def _whole(idx: np.ndarray, n: int):
+    """``slice(None)`` where ``idx`` is 0..n-1 (X[..., idx, :] is then X itself), else ``idx``."""
+    return slice(None) if len(idx) == n and np.array_equal(idx, np.arange(n)) else idx
 
 
 def _as_index(sel) -> np.ndarray:
@@ -1401,24 +1619,58 @@ class _Jacobian:
 
     def many(self, meas, ks: Sequence[int], chs: Sequence[int], sig_now: np.ndarray,
              sig_prev: np.ndarray | None, chunk: int = 512):
-        """:meth:`__call__` for many (sample, channel) pairs via ``synthesize_many``: (E,), (E, n), (E, n)."""
+        """:meth:`__call__` for many (sample, channel) pairs via ``synthesize_many``: (E,), (E, n), (E, n).
+
+        Where the measurement names the truth states it reads (``synthesize_columns(ch)``), only
+        those are perturbed: the difference in any other state is exactly zero (the function does
+        not see it), and the perturbed rows are the same numbers, each its own product.
+        """
         n = self.n
-        self(meas, int(ks[0]), int(chs[0]), sig_now, sig_prev)  # sets the perturbations X, Xp
-        h = JACOBIAN_STEP * np.where(sig_now > 0, sig_now, 1.0)
         ks, chs = np.asarray(ks, np.intp), np.asarray(chs, np.intp)
-        X = self.X[None]
-        Xp = None if not self.delayed else self.Xp[None]
-        z = np.empty((len(ks), self.X.shape[0]))
-        for a in range(0, len(ks), chunk):
-            b = min(a + chunk, len(ks))
-            zero = np.zeros(b - a, np.intp)
-            z[a:b] = meas.synthesize_many(ks[a:b], chs[a:b], X, zero, Xp, None if Xp is None else zero)
-        Ht = (z[:, :n] - z[:, n:2 * n]) / (2.0 * h)
-        if not self.delayed:
-            return z[:, 2 * n], Ht, None
-        hp = JACOBIAN_STEP * np.where(sig_prev > 0, sig_prev, 1.0)
-        Hp = (z[:, 2 * n + 1:3 * n + 1] - z[:, 3 * n + 1:]) / (2.0 * hp)
-        return z[:, 2 * n], Ht, Hp
+        h = JACOBIAN_STEP * np.where(sig_now > 0, sig_now, 1.0)
+        hp = None if not self.delayed else JACOBIAN_STEP * np.where(sig_prev > 0, sig_prev, 1.0)
+        cols_of = getattr(meas, "synthesize_columns", None)
+        z0 = np.empty(len(ks))
+        Ht = np.zeros((len(ks), n))
+        Hp = np.zeros((len(ks), n)) if self.delayed else None
+        groups = [(np.arange(len(ks)), np.arange(n), np.arange(n) if self.delayed else None)]
+        if cols_of is not None:
+            groups = []
+            for ch in np.unique(chs).tolist():
+                cn, cp = cols_of(int(ch))
+                cn = np.asarray(cn, np.intp)
+                cp = np.zeros(0, np.intp) if cp is None else np.asarray(cp, np.intp)
+                groups.append((np.flatnonzero(chs == ch), cn, cp if self.delayed else None))
+        for sel, cn, cp in groups:
+            X, Xp = self._perturbations(cn, h, cp, hp)
+            c, q = len(cn), 0 if cp is None else len(cp)
+            for a in range(0, len(sel), chunk):
+                e = sel[a:a + chunk]
+                zero = np.zeros(len(e), np.intp)
+                z = meas.synthesize_many(ks[e], chs[e], X[None], zero, None if Xp is None else Xp[None],
+                                         None if Xp is None else zero)  # fmt: skip
+                z0[e] = z[:, 2 * c]
+                Ht[e[:, None], cn[None, :]] = (z[:, :c] - z[:, c:2 * c]) / (2.0 * h[cn])
+                if Xp is not None:
+                    zp = z[:, 2 * c + 1:]
+                    Hp[e[:, None], cp[None, :]] = (zp[:, :q] - zp[:, q:]) / (2.0 * hp[cp])
+        return z0, Ht, Hp
+
+    def _perturbations(self, cn: np.ndarray, h: np.ndarray, cp: np.ndarray | None, hp: np.ndarray | None):
+        """The rows of :meth:`__call__` restricted to the states ``cn`` (now) and ``cp`` (previous epoch):
+        +h, -h on each state of ``cn``, the nominal, then +hp, -hp on each state of ``cp``."""
+        c = len(cn)
+        q = 0 if cp is None else len(cp)
+        rows = 2 * c + 1 + 2 * q
+        X = np.zeros((rows, self.n))
+        X[np.arange(c), cn] = h[cn]
+        X[c + np.arange(c), cn] = -h[cn]
+        if cp is None:
+            return X, None
+        Xp = np.zeros((rows, self.n))
+        Xp[2 * c + 1 + np.arange(q), cp] = hp[cp]
+        Xp[2 * c + 1 + q + np.arange(q), cp] = -hp[cp]
+        return X, Xp
 
 
 def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Source] | None = None,
@@ -1454,9 +1706,8 @@ def run_covariance_analysis(problem: Problem | Prepared, sources: Sequence[Sourc
         return _run(problem, sources, progress, reduce, batched)
 
 
-def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, bt: _Batch,
-                  R_f: list) -> tuple:
-    """All m scalar updates of one step at once: C (in place), the mean and the filter's P.
+def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, j: int) -> tuple:
+    """All m scalar updates of step ``j`` at once: C (in place), the mean and the filter's P.
 
     The filter's own Joseph updates stay sequential (they give the gains k_i). With
     ``K_i = [0; k_i; 0]``, update i maps ``y <- y + K_i (b_i + a_i^T y + v_i)``; in sequence
@@ -1468,23 +1719,29 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     over the stack per update.
     """
     e_sl = an.e_sl
-    m = len(ups)
+    bt = an.batches[j]
+    m = len(bt.b)
     kk = np.empty((an.n_f, m))
     before = np.diagonal(P).copy()
-    for i, up in enumerate(ups):  # eqs. 2.14-2.16, as enrs.engine.kalman (the rank-2 Joseph form)
-        u_f = P[:, up.hz] @ up.h
-        s_f = float(u_f[up.hz] @ up.h) + R_f[up.slot]
-        k = u_f / s_f
-        P -= np.multiply.outer(k, u_f)
-        P += np.multiply.outer(k * s_f - u_f, k)
-        kk[:, i] = k
+    kernel = _filter_kernel()
+    if kernel is not None:  # one compiled call for the m updates, the formulas of the loop below
+        kernel(P, bt.hz, bt.h, bt.offs, bt.R_f, kk)
+    else:
+        for i in range(m):  # eqs. 2.14-2.16, as enrs.engine.kalman (the rank-2 Joseph form)
+            hz, h = bt.hz[bt.offs[i]:bt.offs[i + 1]], bt.h[bt.offs[i]:bt.offs[i + 1]]
+            u_f = P[:, hz] @ h
+            s_f = float(u_f[hz] @ h) + bt.R_f[i]
+            k = u_f / s_f
+            P -= np.multiply.outer(k, u_f)
+            P += np.multiply.outer(k * s_f - u_f, k)
+            kk[:, i] = k
     if m > 1 and np.any(np.diagonal(P) < _COLLAPSE * before):
         # A variance collapsing by orders of magnitude (the receiver clock's 9e14 ft^2 P0 at the
         # first epochs, eq. 4.3): one rank-2m sum of terms that large would lose digits the
         # sequential rank-2 updates keep, each cancelling against what the previous one left.
-        return P, _sequential_update(an, C, mean, ups, kk, bt)
+        return P, _sequential_update(an, C, mean, an.step_updates(j), kk, bt)
     if m > 1:
-        F = kk @ _sequence_gain(np.tril(bt.A[bt.a_e].T @ kk[bt.e_idx], -1))  # L[i, l] = a_i^T K_l
+        F = kk @ _sequence_gain(bt.A[bt.a_e].T @ kk[bt.e_idx])  # L[i, l] = a_i^T K_l, l < i
     else:
         F = kk
     U = np.matmul(C[:, :, bt.nz], bt.A)  # (S, n, m)
@@ -1512,8 +1769,70 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, ups: list, 
     return P, mean
 
 
+#: Whether the filter's sequential updates of a step run as one compiled call (:func:`_filter_kernel`);
+#: ``ENRS_COMPILED=0`` keeps the numpy loop, as the engine's update does.
+USE_COMPILED = os.environ.get("ENRS_COMPILED", "1") != "0"
+_KERNEL: dict = {}
+
+
+def _filter_kernel():
+    """The numba form of the filter's updates in :func:`_epoch_update`, compiled once; None without numba
+    or with ``ENRS_COMPILED=0`` (``cache=True``, IEEE arithmetic, as the engine's update kernel)."""
+    if not USE_COMPILED:
+        return None
+    if "kernel" not in _KERNEL:
+        try:
+            import numba
+        except ImportError:  # numba is a dependency, but the numpy path stays complete without it
+            _KERNEL["kernel"] = None
+        else:
+            try:
+                _KERNEL["kernel"] = numba.njit(cache=True, fastmath=False, nogil=True)(_filter_updates)
+            except RuntimeError:  # no writable cache location
+                _KERNEL["kernel"] = numba.njit(cache=False, fastmath=False, nogil=True)(_filter_updates)
+    return _KERNEL["kernel"]
+
+
+def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
+    """The m scalar Joseph updates of one step on the filter's P (in place), gains into ``kk`` (n_f, m).
+
+    Update i has H on the columns ``hz[offs[i]:offs[i + 1]]`` (values ``h`` there), noise R[i]
+    (eqs. 2.14-2.16 in the rank-2 form of enrs.engine.kalman): u = P h, s = h^T u + R, k = u / s,
+    P <- (P - k u^T) + (k s - u) k^T. The numpy loop of :func:`_epoch_update` operation by
+    operation, so that the numbers are the loop's: its two products by BLAS (np.dot is gemv and
+    ddot here as there, on P[:, cols] in the F order numpy's fancy index gives it), the rest
+    elementwise in the same order (no FMA contraction without fastmath). A summation in another
+    order would not do: the receiver clock's collapse at the first epochs amplifies round-off in
+    P to ~1e-7 relative (128-NRS).
+    """
+    n = P.shape[0]
+    for i in range(offs.shape[0] - 1):
+        a, b = offs[i], offs[i + 1]
+        cols = hz[a:b]
+        hv = np.ascontiguousarray(h[a:b])
+        Pt = np.empty((b - a, n))  # P[:, cols] laid out as numpy's fancy index lays it (F order)
+        for q in range(b - a):
+            for r in range(n):
+                Pt[q, r] = P[r, cols[q]]
+        u = np.dot(Pt.T, hv)
+        ug = np.empty(b - a)
+        for q in range(b - a):
+            ug[q] = u[cols[q]]
+        s = np.dot(ug, hv) + R[i]
+        k = u / s
+        t = k * s - u
+        for r in range(n):
+            for c in range(n):
+                P[r, c] -= k[r] * u[c]
+        for r in range(n):
+            for c in range(n):
+                P[r, c] += t[r] * k[c]
+        kk[:, i] = k
+
+
 def _sequence_gain(L: np.ndarray) -> np.ndarray:
-    """G = (I - L)^-1 for a strictly lower triangular L, by forward substitution (G = I + L G)."""
+    """G = (I - L)^-1 for L the strictly lower triangle of ``L`` (the rest is not read), by forward
+    substitution (G = I + L G)."""
     m = L.shape[0]
     G = np.eye(m)
     for i in range(1, m):
@@ -1552,7 +1871,8 @@ def _end_of_step(an: _Analysis, prep: Prepared, j: int, C, mean, P, record) -> t
     epochs = prep.schedule.get(j)
     if epochs:
         P = 0.5 * (P + P.T)
-        C = 0.5 * (C + np.swapaxes(C, 1, 2))
+        C = np.add(C, np.swapaxes(C, 1, 2), out=C)  # in place (numpy buffers the overlapping operand)
+        C *= 0.5
         for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
             if ep.slot in an.d_off:
                 ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
@@ -1568,7 +1888,7 @@ def _end_of_step(an: _Analysis, prep: Prepared, j: int, C, mean, P, record) -> t
     return C, mean, P
 
 
-def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progress) -> tuple:
+def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, record, progress) -> tuple:
     """The run from needed step to needed step: composite transitions between them.
 
     Only the steps with an event (reset, update, epoch, copy) or an output are looked at; the
@@ -1579,27 +1899,29 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
     split form, so that the filter's plan (costly for the 72-state INS) is not built here.
     """
     n_steps = prep.n_steps
-    keys = set(an.resets) | set(an.updates) | set(prep.schedule) | set(prep.copies) | set(prep.out_index)
+    keys = set(an.resets) | set(an.batches) | set(prep.schedule) | set(prep.copies) | set(prep.out_index)
     ends = np.array(sorted({j for j in keys if 1 <= j <= n_steps} | {n_steps}), np.intp)
     if n_steps == 0:
         return 0, C, mean, P
     starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
     lengths = ends - starts
-    if getattr(an, "T_S", None) is None:
+    if not getattr(an, "_compiled", False):
         an._compile_transition()
     chunk = max(1, int(_CHUNK_ELEMENTS // max(sum(len(sup[0]) ** 2 for sup in an.nsup), an.n)))
     n_upd = 0
     tick = 0
+    _e, sdl, cdl, rs, cs, _ents = an.fsup
+    ix = [np.ix_(sup[0], sup[0]) for sup in an.nsup]
     for i0 in range(0, len(ends), chunk):
         i1 = min(i0 + chunk, len(ends))
         TSc, phc, Qc = an.composite(starts[i0:i1], lengths[i0:i1])
+        TSf, phf = TSc[:, rs[:, None], cs[None, :]], phc[:, an.e_sl]  # the filter's part: T[e, e]
         for i in range(i0, i1):
             j = int(ends[i])
             an.split_apply(C, TSc[i - i0], phc[i - i0])
-            for src, (Qs, sup) in enumerate(zip(Qc[:-1], an.nsup, strict=True)):
-                C[src][sup[0][:, None], sup[0][None, :]] += Qs[i - i0]
-            _e, sdl, cdl, rs, cs, _ents = an.fsup
-            an.split_apply(P, TSc[i - i0][rs[:, None], cs[None, :]], phc[i - i0][an.e_sl], sdl, cdl)
+            for src, Qs in enumerate(Qc[:-1]):
+                C[src][ix[src]] += Qs[i - i0]
+            an.split_apply(P, TSf[i - i0], phf[i - i0], sdl, cdl)
             P += Qc[-1][i - i0]
             if mean is not None:
                 ms = TSc[i - i0] @ mean[an.cd]
@@ -1607,10 +1929,9 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, R_f, record, progr
                 mean[an.sd] = ms
             for rm in an.resets.get(j, ()):
                 C, mean, P = an.reset(C, mean, P, rm)
-            ups = an.updates.get(j, ())
-            if ups:
-                P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
-                n_upd += len(ups)
+            if j in an.batches:
+                P, mean = _epoch_update(an, C, mean, P, j)
+                n_upd += len(an.batches[j].b)
             C, mean, P = _end_of_step(an, prep, j, C, mean, P, record)
             tick += int(lengths[i])
             if progress is not None and (tick >= 25 or j == n_steps):
@@ -1671,17 +1992,13 @@ def _run(problem, sources, progress, reduce, batched=True) -> CovarianceResult:
     record(0, C, mean, P)
     tick = 0
     if batched:
-        n_upd, C, mean, P = _run_intervals(an, prep, C, mean, P, R_f, record, progress)
+        n_upd, C, mean, P = _run_intervals(an, prep, C, mean, P, record, progress)
     for j in range(1, prep.n_steps + 1) if not batched else ():
         C, mean = an.propagate(C, j - 1, mean)
         P = an.propagate_filter(P, j - 1)
         for rm in an.resets.get(j, ()):
             C, mean, P = an.reset(C, mean, P, rm)
-        ups = an.updates.get(j, ()) if batched else ()
-        if ups:
-            P, mean = _epoch_update(an, C, mean, P, ups, an.batches[j], R_f)
-            n_upd += len(ups)
-        for up in (() if batched else an.updates.get(j, ())):
+        for up in an.step_updates(j):
             m = up.slot
             # filter gain and Joseph update (eqs. 2.14-2.16, as enrs.engine.kalman), rank 2
             u_f = P[:, up.hz] @ up.h

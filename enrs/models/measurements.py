@@ -335,6 +335,12 @@ class _Layout:
             if missing:
                 raise KeyError(f"{who}: truth state set {states.label} lacks {missing}")
 
+    def columns(self, ch: int) -> list[int]:
+        """The columns h of channel ``ch`` reads, in the maps' order: INS user states, the site/SV
+        position error, the scalar error terms (the same at every sample)."""
+        return list(dict.fromkeys([int(c) for c in self.ins] + [int(c) for c in self.pos[ch] if c >= 0]
+                                  + [c for c, _ in self.terms[ch]]))  # fmt: skip
+
 
 class _Spec:
     """Names of the aiding states a measurement uses (``{i}`` = 1-based channel)."""
@@ -566,8 +572,7 @@ class _Measurement:
         R0 = np.sqrt(_dot3(d, d))
         rdot0 = _dot3(d, w) / R0
         pos = [int(c) for c in lay.pos[ch]]
-        cols = list(dict.fromkeys([int(c) for c in lay.ins] + [c for c in pos if c >= 0]
-                                  + [c for c, _ in lay.terms[ch]]))  # fmt: skip
+        cols = lay.columns(ch)
         where = {c: i for i, c in enumerate(cols)}
         n = len(cols)
         A = np.zeros((K, 3, n))
@@ -702,11 +707,13 @@ class _Measurement:
         return z, H
 
     def _evaluate_many(self, ks: np.ndarray, ch: int, X: np.ndarray, lay: _Layout,
-                       rate: bool | None = None) -> np.ndarray:
+                       rate: bool | None = None, jacobian: bool = False):
         """h at (``ks[e]``, ``ch``) for the states ``X[0][X[1][e]]`` ((S, runs, n), (E,)): (E, runs).
 
         Pair e and run b get the numbers of ``_evaluate(ks[e], ch, X[e][b:b+1], ...)`` up to the
-        BLAS kernel of the per-pair product: each (e, b) is its own vector-matrix product.
+        BLAS kernel of the per-pair product: each (e, b) is its own vector-matrix product. With
+        ``jacobian``, returns (h, H) with H (E, runs, n) over every column of ``lay`` (zero off the
+        channel's columns), as ``_evaluate(..., jacobian=True)``.
         """
         rate = self.rate if rate is None else rate
         cache = self._lin_cache.get((ch, id(lay)), {})
@@ -716,18 +723,26 @@ class _Measurement:
             cache = self._lin_cache[(ch, id(lay))]
         rows = [cache[int(k)] for k in ks]
         t0 = rows[0][0]
+        names = ("L", "d", "w", "R0", "rdot0") + (("J", "c") if jacobian else ())
         if all(t is t0 for t, _ in rows):
             idx = np.array([i for _, i in rows], dtype=np.intp)
-            L, d, w, R0, rdot0 = t0.L[idx], t0.d[idx], t0.w[idx], t0.R0[idx], t0.rdot0[idx]
+            maps = [getattr(t0, a)[idx] for a in names]
         else:
-            L, d, w, R0, rdot0 = (np.stack([getattr(t, a)[i] for t, i in rows])
-                                  for a in ("L", "d", "w", "R0", "rdot0"))  # fmt: skip
+            maps = [np.stack([getattr(t, a)[i] for t, i in rows]) for a in names]
+        L, d, w, R0, rdot0 = maps[:5]
         X, index = X
         xs = np.take(np.take(X, t0.cols, axis=2), index, axis=0)
         lin = np.matmul(xs[:, :, None, :], L[:, None, :, :])[:, :, 0, :]
-        z, _ = self._nonlinear(lin, d[:, None, :], w[:, None, :], R0[:, None], rdot0[:, None], rate, False,
-                               None, None)  # fmt: skip
-        return z
+        if not jacobian:
+            z, _ = self._nonlinear(lin, d[:, None, :], w[:, None, :], R0[:, None], rdot0[:, None], rate,
+                                   False, None, None)  # fmt: skip
+            return z
+        J, c = maps[5:]
+        z, Hs = self._nonlinear(lin, d[:, None, :], w[:, None, :], R0[:, None], rdot0[:, None], rate, True,
+                                J[:, None], c[:, None])  # fmt: skip
+        H = np.zeros(Hs.shape[:2] + (lay.n,))
+        H[:, :, t0.cols] = Hs
+        return z, H
 
     @staticmethod
     def _term_sum(lay: _Layout, ch: int, x: np.ndarray, R0: float) -> np.ndarray:
@@ -785,6 +800,47 @@ class _Measurement:
 
     def _synthesize_channel(self, ks, ch, X, X_prev):
         return self._evaluate_many(ks, ch, X, self._truth)
+
+    def synthesize_columns(self, ch: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """The truth states :meth:`synthesize` reads on channel ``ch``: (now, at the previous epoch).
+
+        Optional part of the Measurement contract (the covariance analysis differentiates the truth
+        function on these columns only; its derivative in any other state is exactly zero). The
+        same at every sample; the second is None for a measurement without ``needs_previous``.
+        """
+        cols = np.array(self._truth.columns(self._check_channel(ch)), dtype=np.intp)
+        return cols, (np.zeros(0, dtype=np.intp) if self.needs_previous else None)
+
+    def predict_many(self, ks, channels, X, index, X_prev=None, index_prev=None):
+        """:meth:`predict` for many (sample, channel) pairs at once: (z_hat (E, runs), H (E, runs, n_f)).
+
+        Optional part of the Measurement contract (the covariance analysis linearizes all the
+        updates of a measurement at the nominal in one call). Pair e is sample ``ks[e]``, channel
+        ``channels[e]`` at the filter states ``X[index[e]]`` ((S, runs, n_f); ``X_prev[index_prev[e]]``
+        at the previous epoch). The formulas of :meth:`predict`, every pair and run its own
+        products (the per-pair numbers of :meth:`predict`, up to the BLAS kernel of a product).
+        """
+        ks = np.asarray(ks, dtype=np.intp)
+        channels = np.asarray(channels, dtype=np.intp)
+        index = np.asarray(index, dtype=np.intp)
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 3 or X.shape[2] != self._filt.n:
+            raise ValueError(f"{self.name}: state stack has shape {X.shape}, "
+                             f"expected (S, runs, {self._filt.n})")
+        if ks.size and (ks.min() < 0 or ks.max() >= self.geometry.n_samples):
+            raise IndexError(f"trajectory samples outside 0..{self.geometry.n_samples - 1}")
+        z = np.empty((ks.size, X.shape[1]))
+        H = np.empty((ks.size, X.shape[1], X.shape[2]))
+        for ch in np.unique(channels).tolist():
+            e = np.flatnonzero(channels == ch)
+            xp = None if X_prev is None else (np.asarray(X_prev, dtype=np.float64),
+                                              np.asarray(index_prev, dtype=np.intp)[e])  # fmt: skip
+            z[e], H[e] = self._predict_channel(ks[e], self._check_channel(ch), (X, index[e]), xp)
+        return z, H
+
+    def _predict_channel(self, ks, ch, X, X_prev):
+        """z_hat (E, runs) and H (E, runs, n_f) of channel ``ch`` at the samples ``ks`` (:meth:`predict`)."""
+        return self._evaluate_many(ks, ch, X, self._filt, jacobian=True)
 
     def function(self, k: int, ch: int, x, which: str = "filter") -> np.ndarray:
         """The nonlinear function h_k(x) over the ``"filter"`` or ``"truth"`` states (for tests)."""
@@ -908,6 +964,13 @@ class RRSRangeRate(_Measurement):
         n_now = np.take(X[0][..., col], X[1], axis=0)  # (E, runs)
         n_prev = np.take(X_prev[0][..., col], X_prev[1], axis=0)
         return z + self._noise_term(ks, ch, n_now, n_prev)
+
+    def synthesize_columns(self, ch: int) -> tuple[np.ndarray, np.ndarray | None]:
+        cols, _ = super().synthesize_columns(ch)
+        if not self.noise_in_state:
+            return cols, None
+        noise = np.array([self._noise_col[ch]], dtype=np.intp)  # -(n_k - n_{k-1}) / T
+        return np.union1d(cols, noise), noise
 
     def synthesize(self, k: int, ch: int, x_truth, x_truth_prev=None) -> np.ndarray:
         z = super().synthesize(k, ch, x_truth)
@@ -1048,8 +1111,7 @@ class DGPSDeltaRange(_Measurement):
             names = filter_states.names
             self._delayed = []
             for ch in range(self.n_channels):
-                src = list(dict.fromkeys([int(c) for c in lay.ins] + [int(c) for c in lay.pos[ch] if c >= 0]
-                                         + [c for c, _ in lay.terms[ch]]))
+                src = lay.columns(ch)
                 missing = [names[c] for c in src if "prev_" + names[c] not in filter_states]
                 if missing:
                     raise KeyError(f"{self.name}: delayed-state model needs the filter states "
@@ -1128,6 +1190,40 @@ class DGPSDeltaRange(_Measurement):
         if self.time_tag == "end":
             return super().predict_sparse(k, ch, x_filt, x_filt_prev)
         return super().predict_sparse(self._filter_sample(self.geometry.check_k(k)), ch, x_filt, x_filt_prev)
+
+    def _predict_channel(self, ks, ch, X, X_prev):
+        """:meth:`predict` over many samples of channel ``ch``: each filter model as :meth:`predict` does."""
+        if self.filter_model == "instantaneous":
+            if self.time_tag == "start":
+                ks = np.array([self.previous_sample(int(k)) for k in ks], dtype=np.intp)
+            return super()._predict_channel(ks, ch, X, X_prev)
+        # [g_k(x_k) - g_{k-1}(x_{k-1})] / T, the previous epoch's states read from the delayed copies
+        t = np.asarray(self.geometry.traj.t, float)
+        kp = np.array([self.previous_sample(int(k)) for k in ks], dtype=np.intp)
+        T = t[ks] - t[kp]
+        src, dst = self._delayed[ch]
+        Xs, index = X
+        Xv = np.zeros_like(Xs)
+        Xv[..., src] = np.take(Xs, dst, axis=-1)
+        pr, lay = self._pr_f, self._pr_f._filt
+        z1, H1 = pr._evaluate_many(ks, ch, (Xs, index), lay, jacobian=True)
+        z0, H0 = pr._evaluate_many(kp, ch, (Xv, index), lay, jacobian=True)
+        z = (z1 - z0) / T[:, None]
+        if self.filter_model == "stored_estimate":  # the gain's H: eq. 4.20's, instantaneous at t_k
+            return z, super()._predict_channel(ks, ch, X, X_prev)[1]
+        H = H1 / T[:, None, None]
+        H[..., dst] -= np.take(H0, src, axis=-1) / T[:, None, None]
+        return z, H
+
+    def synthesize_columns(self, ch: int) -> tuple[np.ndarray, np.ndarray | None]:
+        if self.delta_range_model == "instantaneous":
+            return super().synthesize_columns(ch)
+        ch = self._check_channel(ch)
+        g = np.array(self._pr._truth.columns(ch), dtype=np.intp)  # the pseudorange function g at both epochs
+        if self.delta_range_model == "difference":
+            return g, g
+        # mixed: the INS range-rate at t_k (this measurement's truth layout) and g's error terms at both
+        return np.union1d(np.array(self._truth.columns(ch), dtype=np.intp), g), g
 
     def channels(self, k: int) -> list[int]:
         """Visible channels; with a two-epoch truth model, only those on one SV over the interval."""
