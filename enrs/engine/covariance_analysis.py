@@ -1781,15 +1781,9 @@ def _filter_kernel():
     if not USE_COMPILED:
         return None
     if "kernel" not in _KERNEL:
-        try:
-            import numba
-        except ImportError:  # numba is a dependency, but the numpy path stays complete without it
-            _KERNEL["kernel"] = None
-        else:
-            try:
-                _KERNEL["kernel"] = numba.njit(cache=True, fastmath=False, nogil=True)(_filter_updates)
-            except RuntimeError:  # no writable cache location
-                _KERNEL["kernel"] = numba.njit(cache=False, fastmath=False, nogil=True)(_filter_updates)
+        from enrs.engine.kalman import _jit  # the engine's one numba build (cache, IEEE; None without numba)
+
+        _KERNEL["kernel"] = _jit(_filter_updates)
     return _KERNEL["kernel"]
 
 
