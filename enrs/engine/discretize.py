@@ -171,15 +171,7 @@ def cached_array(name: str, key: str | None, compute):
         except (OSError, ValueError):
             pass  # unreadable: recompute
     out = compute()
-    try:
-        base.mkdir(parents=True, exist_ok=True)
-        for n, a in out.items():
-            tmp = base / f".{name}.{n}.{os.getpid()}.tmp.npy"
-            np.save(tmp, np.asarray(a))
-            os.replace(tmp, files[n])
-        done.touch()
-    except OSError:
-        pass  # a read-only or full disk only costs the cache
+    _store(base, name, files, out)
     return out
 
 
@@ -209,16 +201,21 @@ def cached_prefix(name: str, key: str | None, need: int, compute, have=None):
         except (OSError, ValueError):
             pass  # unreadable: recompute
     out = compute(have)
+    _store(base, name, files, out)
+    return out
+
+
+def _store(base: Path, name: str, files: dict, out: dict) -> None:
+    """Write ``out``'s arrays to ``files`` (each atomically), then mark ``name`` done."""
     try:
         base.mkdir(parents=True, exist_ok=True)
         for n, a in out.items():
             tmp = base / f".{name}.{n}.{os.getpid()}.tmp.npy"
             np.save(tmp, np.asarray(a))
             os.replace(tmp, files[n])
-        done.touch()
+        (base / f"{name}.done").touch()
     except OSError:
         pass  # a read-only or full disk only costs the cache
-    return out
 
 
 def van_loan_batch(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
