@@ -68,25 +68,7 @@ _EXPORTS: dict[str, str] = {
 #: Modules that are attributes of the package (``report.beyond``, ...).
 _SUBMODULES = ("beyond", "budget", "display")
 
-__all__ = [
-    "beyond", "budget", "display", "thesis_covariance", "exact_table", "budget_values", "budget_fractions",
-    "budget_colours", "budget_figure", "budget_figure_item", "dominant_table", "dominant_display",
-    "source_label", "binding_entry", "claim_explanation", "claims_table", "exact_flips_text",
-    "findings_counts", "FAR_FACTOR", "FAR_MARK", "far_count", "far_from_exact", "OUTSIDE_MARK",
-    "QUANTITY_NAMES", "QUANTITY_UNITS", "ratio_figure", "model_blocks_figure", "reduction_figure",
-    "profiles_figure", "ground_track_figure", "load_factor_figure", "sky_figure", "clock_bias_figure",
-    "clock_sigma_figure", "claim_evidence", "evidence_link", "final_verdicts", "findings_html",
-    "verdict_text", "appendix_figure_set", "appendix_items", "profile_figure_item", "consistency_display",
-    "sweep_r_figure", "SWEEP_UNITS", "sweep_runs_figure", "new_filters", "results_table", "summary_table",
-    "results_caption", "outside_count", "runs_text", "span_text", "ranking_table", "ins_tuning_display",
-    "aiding_tuning_display", "r_tuning_display", "CHECKS", "VERDICTS", "QUANTITIES", "QUANTITY_LABELS",
-    "PANEL_STYLE", "THESIS_FILTERS", "RESULT_TABLES", "APPENDIX_FIGURES", "QUANTITY_GROUPS",
-    "load_thesis_table", "comparison_table", "plot_panel", "thesis_configs", "thesis_program", "our_table",
-    "table_filters", "wide_comparison", "format_sig", "style_comparison", "figure_plan", "panel_series",
-    "appendix_figures", "profile_figure", "consistency_table", "load_claims", "accuracy_factor",
-    "max_relative_difference", "best_margin", "with_ciris", "with_study_verdict", "evaluate_claim",
-    "claim_verdicts", "describe_claim", "ins_tuning_table", "aiding_tuning_table", "r_tuning_table",
-]
+__all__ = [*_SUBMODULES, *_EXPORTS]  # every public name, from the two tables above
 
 
 def __getattr__(name: str):
