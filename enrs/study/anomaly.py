@@ -373,8 +373,6 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     DataFrame
         Index (hypothesis, filter), one column per output quantity.
     """
-    from enrs.study.results import load_or_run_covariance
-
     if mode not in ("covariance", "monte_carlo"):
         raise ValueError(f"mode must be 'covariance' or 'monte_carlo', got {mode!r}")
     if hypotheses is None:
@@ -388,25 +386,20 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
                              "analysis does not represent): use mode='monte_carlo'")
     cfgs = {(h, name): hypothesis_config(name, h, duration_s, runs, fixed=fixed)
             for h in keys for name in filters}
-    rows = {}
     todo = list({c.key(): c for c in cfgs.values()}.values())  # a switch a filter ignores: one file
-    if mode == "covariance" and workers > 1:
-        # one analysis per distinct configuration, in worker processes (each is exact: no seeds)
+    if mode == "covariance":
+        # one analysis per distinct configuration, side by side (each is exact: no seeds; with one
+        # worker, fork_imap runs them here in order)
         from enrs.engine.parallel import fork_imap
 
         done = {todo[i].key(): row for i, row in fork_imap(_covariance_row, [(c, directory) for c in todo],
                                                             workers)}
-        return _frame({k: done[c.key()] for k, c in cfgs.items()})
-    if mode == "monte_carlo":  # side by side, one Monte Carlo to a worker (results.load_or_run_many)
+    else:  # side by side, one Monte Carlo to a worker (results.load_or_run_many)
         from enrs.study.results import load_or_run_many
 
         done = {c.key(): quantity_row(ds) for c, (ds, _) in
                 zip(todo, load_or_run_many(todo, workers=workers, directory=directory), strict=True)}
-        return _frame({k: done[c.key()] for k, c in cfgs.items()})
-    for k, cfg in cfgs.items():
-        res, _ = load_or_run_covariance(cfg, directory=directory)
-        rows[k] = quantity_row(res)
-    return _frame(rows)
+    return _frame({k: done[c.key()] for k, c in cfgs.items()})
 
 
 def _covariance_row(cfg: Config, directory) -> pd.Series:
