@@ -17,7 +17,7 @@ import numpy as np
 
 from enrs.engine.discretize import discretize, discretize_along, sqrt_along, step_indices
 from enrs.engine.kalman import PropagationPlan
-from enrs.engine.problem import Problem, _check_psd, psd_sqrt
+from enrs.engine.problem import Problem, _check_psd, is_diagonal, psd_sqrt
 from enrs.engine.threads import blas_threads
 
 
@@ -86,9 +86,7 @@ def _discretize_model(model, traj, ks: np.ndarray, dt: float, sqrt_q: bool, dtyp
                 q = sqrt_along(Qd_all, first, len(ks), workers)
         if not (sqrt_q and not block.time_invariant):
             q = psd_sqrt(qd) if sqrt_q else qd
-        # diagonal iff every nonzero is on the diagonal (counted: a mask gather would copy the stack)
-        diag = all(np.count_nonzero(a) == np.count_nonzero(np.diagonal(a, axis1=-2, axis2=-1))
-                   for a in (phi, q))
+        diag = is_diagonal(phi) and is_diagonal(q)
         out.append(_BlockDisc(sl, np.asarray(phi, dtype=dtype), np.asarray(q, dtype=dtype),
                               not block.time_invariant, diag))
     return out

@@ -266,6 +266,12 @@ def _check_psd(M: np.ndarray, what: str) -> None:
         raise ValueError(f"{what} is not positive semi-definite (min eigenvalue {w.min():.3g})")
 
 
+def is_diagonal(M: np.ndarray) -> bool:
+    """Whether every nonzero of ``M`` (a matrix or a stack) is on its diagonal: nonzeros counted,
+    so no stack-sized mask or difference is built."""
+    return np.count_nonzero(M) == np.count_nonzero(np.diagonal(M, axis1=-2, axis2=-1))
+
+
 def psd_sqrt(M: np.ndarray) -> np.ndarray:
     """A square root S (S S^T = M) of a symmetric PSD matrix or a stack of them.
 
@@ -279,7 +285,7 @@ def psd_sqrt(M: np.ndarray) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     n = M.shape[-1]
     diag = np.einsum("...ii->...i", M)
-    if np.count_nonzero(M) == np.count_nonzero(diag):  # no off-diagonal term (counted: no copy)
+    if is_diagonal(M):
         return np.sqrt(np.clip(diag, 0.0, None))[..., None] * np.eye(n)
     d = np.sqrt(np.clip(diag, 0.0, None))
     inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
