@@ -169,6 +169,18 @@ def test_smoothed_store_round_trips_and_its_forward_part_is_the_plain_monte_carl
     assert stats.table_row(cli) == pytest.approx(row, rel=1e-12)
 
 
+def test_smoothed_program_side_by_side_gives_the_bits_of_one_worker(small, tmp_path):
+    """The two configurations computed in two forked workers: the numbers of the serial run."""
+    d, ds = small
+    two = beyond.run_program(["22-DGPS-P", "22-DGPS-P-T93"], runs=3, duration_s=300.0, workers=2,
+                             directory=tmp_path)
+    for name in ("22-DGPS-P", "22-DGPS-P-T93"):
+        cfg = beyond.resized([name], 3, 300.0)[name]
+        assert beyond.smoothed_result_path(cfg, tmp_path).is_file()  # written by its worker
+        for v in ("smoothed_q_error", "smoothed_q_sigma", "q_error", "nees"):
+            assert np.array_equal(two[name][v].values, ds[name][v].values, equal_nan=True), (name, v)
+
+
 def test_truth_comparison_and_smoothing_tables(small):
     _, ds = small
     t = beyond.truth_comparison({"22-DGPS-P": ds["22-DGPS-P"]}, {"22-DGPS-P": ds["22-DGPS-P-T93"]})

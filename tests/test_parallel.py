@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 import pytest
 
-from enrs.engine.parallel import fork_imap
+from enrs.engine.parallel import check_workers, fork_imap, side_by_side
 from enrs.study import config, results
 
 pytestmark = pytest.mark.xdist_group("parallel")
@@ -71,6 +71,46 @@ def test_a_failure_is_raised_after_the_running_jobs_and_keeps_their_files(tmp_pa
 def test_bad_workers_is_one_clear_error():
     with pytest.raises(ValueError, match="workers must be a positive integer, got 0"):
         list(fork_imap(abs, [(1,)], 0))
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_side_by_side_gives_each_item_one_worker_or_all_of_them(workers):
+    def run(item, w):
+        return item * 10, w, os.getpid()
+
+    got = side_by_side(run, [3, 1, 2, 5], workers, cost=float)
+    assert [r[0] for r in got] == [30, 10, 20, 50]  # in the order of the items, whatever ran first
+    if workers == 1:
+        assert {(w, pid) for _, w, pid in got} == {(1, os.getpid())}
+    else:  # forked, one worker process each
+        assert all(w == 1 and pid != os.getpid() for _, w, pid in got)
+    (alone,) = side_by_side(run, [7], workers)  # a single item gets every worker, here
+    assert alone == (70, workers, os.getpid())
+    assert side_by_side(run, [], workers) == []
+
+
+def test_side_by_side_starts_the_costliest_first(tmp_path):
+    def run(item, w):
+        (tmp_path / f"{item}").write_text(str(time.monotonic()))
+        time.sleep(0.2)
+        return item
+
+    cost = {"a": 1, "b": 4, "c": 3, "d": 2}.get
+    assert side_by_side(run, ["a", "b", "c", "d"], 2, cost=cost) == list("abcd")
+    started = sorted("abcd", key=lambda k: float((tmp_path / k).read_text()))
+    assert set(started[:2]) == {"b", "c"} and started[3] == "a", started
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None])
+def test_bad_workers_is_one_line_naming_the_value(bad):
+    with pytest.raises(ValueError, match=f"workers must be a positive integer, got {bad!r}"):
+        check_workers(bad)
+    with pytest.raises(ValueError, match="workers must be a positive integer"):
+        side_by_side(lambda i, w: i, [1, 2], bad)
+
+
+def test_integral_workers_of_any_type_are_accepted():
+    assert check_workers(np.int64(2)) == 2 and check_workers(3.0) == 3
 
 
 def test_load_or_run_many_equals_load_or_run_alone_bitwise(tmp_path):

@@ -19,13 +19,14 @@ Two promises the callers build on:
 from __future__ import annotations
 
 import multiprocessing as mp
+import numbers
 import pickle
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
-__all__ = ["fork_imap"]
+__all__ = ["fork_imap", "side_by_side", "check_workers"]
 
 #: What the forked workers inherit: the function and its jobs (set for one pool at a time).
 _SHARED: dict[str, Any] = {}
@@ -46,6 +47,53 @@ def _picklable(category: type) -> type:
     except (pickle.PicklingError, AttributeError, TypeError):
         return UserWarning
     return category
+
+
+def check_workers(workers) -> int:
+    """``workers`` as an int, or a one-line ValueError naming it (a bool, a fraction, < 1)."""
+    if isinstance(workers, bool) or not isinstance(workers, numbers.Real) or int(workers) != workers \
+            or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    return int(workers)
+
+
+def side_by_side(run: Callable[[Any, int], Any], items: Sequence, workers: int,
+                 cost: Callable[[Any], float] | None = None) -> list:
+    """``run(item, w)`` for every item: several items side by side, one to a worker process.
+
+    A study's unit of work (a thesis Monte Carlo of 10 runs, a covariance analysis) costs
+    mostly per step, so one unit split over two workers buys little wall time for twice the
+    CPU; units side by side keep every worker busy instead. With one item or one worker the
+    items run here, one after the other, each given all the workers (``w = workers``);
+    otherwise each runs in a forked worker with ``w = 1`` (:func:`fork_imap`), the costliest
+    first so that the last to start is a short one.
+
+    Parameters
+    ----------
+    run : callable
+        ``run(item, w)``: the work of one item with ``w`` worker processes of its own. Its result
+        must pickle. Whatever it computes must not depend on ``w`` (the callers' promise).
+    items : sequence
+    workers : int
+    cost : callable, optional
+        ``cost(item)``, a number ordering the items (largest first); default their order.
+
+    Returns
+    -------
+    list
+        ``run``'s results, in the order of ``items``.
+    """
+    workers = check_workers(workers)
+    items = list(items)
+    if workers == 1 or len(items) <= 1:
+        return [run(item, workers) for item in items]
+    order = list(range(len(items)))
+    if cost is not None:
+        order.sort(key=lambda i: -cost(items[i]))  # stable: equal costs keep their order
+    out: list = [None] * len(items)
+    for j, res in fork_imap(lambda i: run(items[i], 1), [(i,) for i in order], workers):
+        out[order[j]] = res
+    return out
 
 
 def fork_imap(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int,
@@ -76,8 +124,7 @@ def fork_imap(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int,
     Exception
         The first failed job's exception, once the jobs already running have ended.
     """
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = check_workers(workers)
     jobs = list(jobs)
     if workers == 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):

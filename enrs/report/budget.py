@@ -48,15 +48,6 @@ MEASUREMENT_LABELS = {
 }
 
 
-def _compute_covariance(args) -> str:
-    """Worker of :func:`thesis_covariance`: compute and store one configuration (returns its name)."""
-    from enrs.study.results import load_or_run_covariance
-
-    cfg, directory = args
-    load_or_run_covariance(cfg, budget=True, directory=directory)
-    return cfg.name
-
-
 def thesis_covariance(names=None, runs: int | None = None, duration_s: float | None = None,
                       directory=None, workers: int = 1) -> dict:
     """Covariance analysis with error budget of the thesis' filters, run once and stored.
@@ -81,18 +72,17 @@ def thesis_covariance(names=None, runs: int | None = None, duration_s: float | N
     dict
         filter name -> :class:`enrs.engine.CovarianceResult` (with ``q_var_budget``).
     """
-    from enrs.engine.parallel import fork_imap
+    from enrs.engine.parallel import check_workers, side_by_side
     from enrs.report.program import thesis_configs
     from enrs.study.results import covariance_path, load_or_run_covariance
 
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = check_workers(workers)
     cfgs = thesis_configs(names, runs, duration_s)
     todo = [cfg for cfg in cfgs.values() if not covariance_path(cfg, True, directory).is_file()]
-    if workers > 1 and len(todo) > 1:
-        # Table 5.8's order puts the slowest (128-NRS) first, so the pool ends evenly
-        for _ in fork_imap(_compute_covariance, [((cfg, directory),) for cfg in todo], workers):
-            pass  # each worker stores its analysis; they are loaded below
+    # Table 5.8's order puts the slowest (128-NRS) first, so the pool ends evenly; each worker
+    # stores its analysis, and they are all loaded below
+    side_by_side(lambda cfg, _w: load_or_run_covariance(cfg, budget=True, directory=directory)[1], todo,
+                 workers)
     out = {}
     for name, cfg in cfgs.items():
         out[name], _ = load_or_run_covariance(cfg, budget=True, directory=directory)

@@ -388,12 +388,11 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
             for h in keys for name in filters}
     todo = list({c.key(): c for c in cfgs.values()}.values())  # a switch a filter ignores: one file
     if mode == "covariance":
-        # one analysis per distinct configuration, side by side (each is exact: no seeds; with one
-        # worker, fork_imap runs them here in order)
-        from enrs.engine.parallel import fork_imap
+        # one analysis per distinct configuration, side by side (each is exact: no seeds)
+        from enrs.engine.parallel import side_by_side
 
-        done = {todo[i].key(): row for i, row in fork_imap(_covariance_row, [(c, directory) for c in todo],
-                                                            workers)}
+        rows = side_by_side(lambda c, _w: _covariance_row(c, directory), todo, workers)
+        done = {c.key(): row for c, row in zip(todo, rows, strict=True)}
     else:  # side by side, one Monte Carlo to a worker (results.load_or_run_many)
         from enrs.study.results import load_or_run_many
 

@@ -291,15 +291,24 @@ def smoothed_run(cfg: Config, workers: int = 1, progress: bool = False, cache: b
 
 def run_program(names: Sequence[str], runs: int | None = None, duration_s: float | None = None,
                 workers: int = 1, smooth: bool = True, directory=None) -> dict:
-    """Run or load the configurations ``names`` (forward and, with ``smooth``, smoothed), by name."""
-    from enrs.study.results import load_or_run_many
+    """Run or load the configurations ``names`` (forward and, with ``smooth``, smoothed), by name.
+
+    The configurations to compute run side by side, one to a worker process
+    (:func:`enrs.engine.parallel.side_by_side`, the most run-seconds first), each writing its
+    file as it finishes; then every result is loaded from the store. The numbers do not depend
+    on ``workers``.
+    """
+    from enrs.engine.parallel import side_by_side
+    from enrs.study.results import load_or_run_many, run_seconds
 
     cfgs = resized(names, runs, duration_s)
-    if not smooth:  # the forward runs side by side, one to a worker
+    if not smooth:
         done = load_or_run_many(list(cfgs.values()), workers=workers, directory=directory)
         return {name: ds for name, (ds, _) in zip(cfgs, done, strict=True)}
-    return {name: load_or_run_smoothed(cfg, workers=workers, directory=directory)[0]
-            for name, cfg in cfgs.items()}
+    todo = [cfg for cfg in cfgs.values() if not smoothed_result_path(cfg, directory).is_file()]
+    side_by_side(lambda cfg, w: load_or_run_smoothed(cfg, workers=w, directory=directory)[1], todo, workers,
+                 cost=run_seconds)
+    return {name: load_or_run_smoothed(cfg, directory=directory)[0] for name, cfg in cfgs.items()}
 
 
 # ---------------------------------------------------------------------------

@@ -56,9 +56,9 @@ from enrs.study.config import Config
 from enrs.study.version import MODEL_VERSION
 
 __all__ = ["RESULTS_DIR", "STALE_AGE_S", "ResultsWarning", "ResultNotSavedError", "to_dataset",
-           "write_atomic", "result_path", "load_or_run", "load_or_run_many", "load_result", "verify_result",
-           "clean_stale_temporaries", "temporary_prefix", "memory_estimate", "available_memory",
-           "check_memory"]
+           "write_atomic", "result_path", "load_or_run", "load_or_run_many", "run_seconds", "load_result",
+           "verify_result", "clean_stale_temporaries", "temporary_prefix", "memory_estimate",
+           "available_memory", "check_memory"]
 
 #: Where generated result files go (ignored by git, see data/results/.gitignore).
 RESULTS_DIR = Path(__file__).resolve().parents[2] / "data" / "results"
@@ -434,7 +434,7 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
     A thesis Monte Carlo of 10 runs is one block of runs (:mod:`enrs.engine.montecarlo`): its
     cost is mostly per step, so splitting it over two workers buys little wall time for twice
     the CPU. Here the configurations to compute are spread over ``workers`` forked processes
-    instead, one Monte Carlo to a process (:func:`enrs.engine.parallel.fork_imap`), the ones
+    instead, one Monte Carlo to a process (:func:`enrs.engine.parallel.side_by_side`), the ones
     with the most run-seconds first; a single one left to compute gets all the workers. Each
     result file is written by the process that computed it, atomically, as it finishes, so a
     failure in one configuration keeps the others' files. The numbers are those of
@@ -457,11 +457,10 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
     list of (xarray.Dataset, bool)
         ``(dataset, cached)`` of each configuration, in the order of ``cfgs``.
     """
-    from enrs.engine.parallel import fork_imap
+    from enrs.engine.parallel import check_workers, side_by_side
 
     cfgs = list(cfgs)
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = check_workers(workers)
     out: list = [None] * len(cfgs)
     todo = []
     for i, cfg in enumerate(cfgs):
@@ -469,19 +468,20 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
             out[i] = load_or_run(cfg, directory=directory)  # verifies; recomputes a bad file here
         else:
             todo.append(i)
-    if len(todo) <= 1 or workers == 1:
-        for i in todo:
-            out[i] = load_or_run(cfgs[i], workers=workers, progress=progress, directory=directory,
-                                 force=force)
-        return out
-    todo.sort(key=lambda i: -cfgs[i].runs * (cfgs[i].duration or 7200.0))  # longest first (stable)
 
-    def run(i):
-        return load_or_run(cfgs[i], workers=1, directory=directory, force=force)
+    def run(i, w):  # progress bars only in this process (w == workers: not forked)
+        return load_or_run(cfgs[i], workers=w, progress=progress and w == workers, directory=directory,
+                           force=force)
 
-    for j, res in fork_imap(run, [(i,) for i in todo], workers):
-        out[todo[j]] = res
+    done = side_by_side(run, todo, workers, cost=lambda i: run_seconds(cfgs[i]))
+    for i, res in zip(todo, done, strict=True):
+        out[i] = res
     return out
+
+
+def run_seconds(cfg: Config) -> float:
+    """Runs times simulated seconds of ``cfg``: the order of :func:`load_or_run_many` (longest first)."""
+    return cfg.runs * (cfg.duration or 7200.0)
 
 
 # --- covariance analysis ------------------------------------------------------------
