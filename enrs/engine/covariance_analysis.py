@@ -1859,14 +1859,24 @@ def _stack_update(an: _Analysis, C: np.ndarray, mean, up, k: np.ndarray, source:
     return mean
 
 
-def _end_of_step(an: _Analysis, prep: Prepared, j: int, C, mean, P, record) -> tuple:
+def _end_of_step(an: _Analysis, prep: Prepared, j: int, C, mean, P, record, stack: bool = True) -> tuple:
     """After step ``j``'s updates (both loops): at a measurement epoch symmetrize and restart the
-    delayed truth states from zero, apply the delayed-state copies, record an output step."""
+    delayed truth states from zero, apply the delayed-state copies, record an output step.
+
+    ``stack=False`` (the interval loop) symmetrizes the filter's P only, not the joint stack C:
+    there :meth:`_Analysis.split_apply` rebuilds C's dense rows symmetric at every interval and
+    its other entries keep their (round-off) asymmetry without growth. The pass over the whole
+    (source, n, n) stack at each of the ~1,600 epochs cost a fifth of a budget run (128-NRS,
+    2 h: 16.6-17.3 against 13.5-13.7 CPU-s, side by side at load 7.7) and changed sigma_true by
+    at most 1e-13 of itself and a budget entry by 1.2e-14 of the total variance (128-NRS,
+    48-ENRS, 22-DGPS-1, 89-ENRS over 2 h).
+    """
     epochs = prep.schedule.get(j)
     if epochs:
         P = 0.5 * (P + P.T)
-        C = np.add(C, np.swapaxes(C, 1, 2), out=C)  # in place (numpy buffers the overlapping operand)
-        C *= 0.5
+        if stack:
+            C = np.add(C, np.swapaxes(C, 1, 2), out=C)  # in place (numpy buffers the overlapping operand)
+            C *= 0.5
         for ep in epochs:  # x_t(prev) <- x_t: the delayed states restart from zero
             if ep.slot in an.d_off:
                 ds = slice(an.d_off[ep.slot], an.d_off[ep.slot] + len(an.d_sup[ep.slot]))
@@ -1926,7 +1936,7 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, record, progress) 
             if j in an.batches:
                 P, mean = _epoch_update(an, C, mean, P, j)
                 n_upd += len(an.batches[j].b)
-            C, mean, P = _end_of_step(an, prep, j, C, mean, P, record)
+            C, mean, P = _end_of_step(an, prep, j, C, mean, P, record, stack=False)
             tick += int(lengths[i])
             if progress is not None and (tick >= 25 or j == n_steps):
                 progress(tick)
