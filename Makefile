@@ -5,8 +5,9 @@
 #   make clean  - remove the executed notebooks and the book build (keeps .venv)
 # Incremental: a notebook is re-executed only when it, enrs/, data/, configs/ or its own entry of
 # book/params.yaml changed; Jupyter Book then rebuilds only the pages that changed. The sweep
-# summary page shows the sweeps of sweeps/*.yaml: `make book` runs them first (as `make sweep`
-# does: finished points are kept, so an interrupted or repeated run resumes).
+# summary and the "Beyond the thesis" chapter show sweeps of sweeps/*.yaml: `make book` runs
+# those first (as `make sweep` does: finished points are kept, so an interrupted or repeated run
+# resumes).
 
 SHELL := bash
 # One BLAS thread per process (notebook kernels, sweep points, tests): the book runs two notebooks
@@ -64,17 +65,21 @@ $(EXEC_DIR)/%.ipynb: notebooks/%.ipynb $(PARAMS_DIR)/%.yaml $(MODEL_INPUTS) $(ST
 	  -f $(PARAMS_DIR)/$*.yaml $< $(BOOK)/_build/tmp/$*.ipynb
 	mv $(BOOK)/_build/tmp/$*.ipynb $@
 
-# The sweeps feed the sweep summary page: run (resume) them before it is executed. Each point's
-# folder is keyed by the experiment notebook and the model version (enrs.study.sweep), so a code
-# change re-runs the points it affects and nothing else.
+# The sweeps a page reads are run (resumed) before it is executed: r_tuning and runs_convergence
+# feed the sweep summary, range_r_tuning the "Beyond the thesis" chapter (07). One stamp per sweep
+# file, so each page waits only for its own. Each point's folder is keyed by the experiment
+# notebook and the model version (enrs.study.sweep), so a code change re-runs the points it
+# affects and nothing else. sweeps/sensitivities.yaml is not among them: no page reads it (05b
+# computes the same covariance analyses in process, through the same store); `make sweep` runs it.
 SWEEPS := $(wildcard sweeps/*.yaml)
-SWEEP_STAMP := $(BOOK)/_build/sweeps.stamp
-$(SWEEP_STAMP): $(SWEEPS) notebooks/experiment.ipynb $(MODEL_INPUTS) $(STAMP)
+SWEEP_STAMPS := $(BOOK)/_build/sweeps
+$(SWEEP_STAMPS)/%.stamp: sweeps/%.yaml notebooks/experiment.ipynb $(MODEL_INPUTS) $(STAMP)
 	@mkdir -p $(@D)
-	for f in $(SWEEPS); do $(BIN)/enrs sweep "$$f"; done
+	$(BIN)/enrs sweep $<
 	touch $@
 
-$(EXEC_DIR)/sweep_summary.ipynb: $(SWEEP_STAMP)
+$(EXEC_DIR)/sweep_summary.ipynb: $(SWEEP_STAMPS)/r_tuning.stamp $(SWEEP_STAMPS)/runs_convergence.stamp
+$(EXEC_DIR)/07_beyond.ipynb: $(SWEEP_STAMPS)/range_r_tuning.stamp
 
 # Readers of stored results wait for the notebook that computes them, so that under `make -j2`
 # they load its files instead of computing the same Monte Carlo and covariance runs a second time
