@@ -337,3 +337,21 @@ def test_report_cells_of_the_readings_section():
     assert list(d.index) == ["A"] and d.iloc[0, 0] == "**+50.0**"
     r = RR.readings_display()
     assert len(r) == len(READINGS) and all("`" in str(v) for v in r["baseline"])
+
+
+def test_case_tables_side_by_side_equal_one_worker_and_share_one_analysis(tmp_path):
+    """Two readings over two thesis configurations (300 s): the same numbers for 1 and 2 workers,
+    stored or not; a statistics reading reuses the baseline's stored analysis."""
+    cases = [S.BASELINE, "rrs_atmosphere=fraction", "average_window=no_prior"]
+    names = ["22-DGPS-P", "46-CIRIS-P"]
+    one = S.case_tables(cases, names, duration_s=300.0, directory=tmp_path / "one")
+    two = S.case_tables(cases, names, duration_s=300.0, directory=tmp_path / "two", workers=2)
+    free = S.case_tables(cases, names, duration_s=300.0, store=False, workers=2)
+    for case in cases:
+        for got in (two[case], free[case]):
+            assert got.index.tolist() == names and got.equals(one[case]), case
+    assert one["rrs_atmosphere=fraction"]["affected"].tolist() == [False, True]
+    # 22-DGPS-P and 46-CIRIS-P, plus 46-CIRIS-P with the fractional atmosphere: three analyses,
+    # the statistics reading and the unaffected filter adding none
+    assert len(list((tmp_path / "two").glob("*-covariance-*.nc"))) == 3
+    assert not one[S.BASELINE].equals(one["average_window=no_prior"])

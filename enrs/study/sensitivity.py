@@ -195,7 +195,8 @@ def covariance_row(cfg: Config, directory=None, store: bool = True) -> dict[str,
 
 
 def case_tables(case_list: Sequence[str] = (BASELINE,), names: Sequence[str] | None = None,
-                duration_s: float | None = None, directory=None, store: bool = True) -> dict:
+                duration_s: float | None = None, directory=None, store: bool = True,
+                workers: int = 1) -> dict:
     """One Chapter V table per case, by covariance analysis.
 
     Parameters
@@ -210,6 +211,9 @@ def case_tables(case_list: Sequence[str] = (BASELINE,), names: Sequence[str] | N
         Results store (default ``data/results``).
     store : bool
         Reuse and keep the analyses in the store (else compute them afresh, nothing written).
+    workers : int
+        Worker processes: the distinct analyses not yet stored run side by side, one to a
+        worker (:func:`enrs.engine.parallel.side_by_side`); the numbers do not depend on it.
 
     Returns
     -------
@@ -219,19 +223,32 @@ def case_tables(case_list: Sequence[str] = (BASELINE,), names: Sequence[str] | N
     """
     import pandas as pd
 
+    from enrs.engine.parallel import side_by_side
+
     names = tuple(names or THESIS_FILTERS)
-    out = {}
+    entries = []  # (case, filter, configuration, affected)
     for case in case_list:
-        rows = {}
         for n in names:
             base = load_config(n)
             if duration_s is not None:
                 base = base.with_overrides(duration=float(duration_s))
-            cfg, affected = case_config(base, case)
-            row = covariance_row(cfg, directory, store)
-            row["affected"] = bool(affected)
-            rows[n] = row
-        t = pd.DataFrame.from_dict(rows, orient="index")
+            entries.append((case, n, *case_config(base, case)))
+    if store:  # the analyses missing from the store, each once, side by side; then all loaded here
+        from enrs.study.results import covariance_path, load_or_run_covariance
+
+        todo = {cfg.key(): cfg for _, _, cfg, _ in entries
+                if not covariance_path(cfg, False, directory).is_file()}
+        side_by_side(lambda cfg, _w: load_or_run_covariance(cfg, directory=directory)[1], list(todo.values()),
+                     workers)
+        rows = [covariance_row(cfg, directory, True) for _, _, cfg, _ in entries]
+    else:
+        rows = side_by_side(lambda cfg, _w: covariance_row(cfg, directory, False), [e[2] for e in entries],
+                            workers)
+    out = {}
+    for case in case_list:
+        mine = {n: {**row, "affected": bool(affected)}
+                for (c, n, _, affected), row in zip(entries, rows, strict=True) if c == case}
+        t = pd.DataFrame.from_dict(mine, orient="index")
         t.index.name = "filter"
         out[case] = t[list(QUANTITY_KEYS) + ["affected"]]
     return out
