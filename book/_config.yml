@@ -56,6 +56,8 @@ sphinx:
     enrs_cells: _ext
     # Re-reads the root page on every build: it pastes the findings glued by 06_conclusions.
     enrs_pasted: _ext
+    # Resolves {numref} without unpickling the target page once per reference (a third of a build).
+    enrs_numref: _ext
   extra_extensions:
     # Bundles MathJax 3 into _static/mathjax and points mathjax_path at it (no CDN).
     - sphinx-mathjax-offline
