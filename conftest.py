@@ -35,18 +35,18 @@ EXECUTED = "executed"
 #: Per-notebook limit when the book tests execute notebooks (each must run in < 60 s).
 NOTEBOOK_TIMEOUT_S = int(os.environ.get("ENRS_NOTEBOOK_TIMEOUT_S", "600"))
 BOOK_BUILD_TIMEOUT_S = 1800
-#: CPU seconds each notebook took at its small defaults (papermill, one at a time from cold caches
-#: in the writers-first order, on the shared 2-core machine, 2026-12-22, load 1.4-5), to start the
-#: long ones first; 05b after its INS-agreement span was halved. A notebook missing here counts
-#: 10 s; the order changes no output.
+#: CPU seconds each notebook took at its small defaults (user + system time of papermill and its
+#: kernel, from wait4; two at a time in the writers-first order, from a fresh clone's empty results,
+#: data/cache and numba caches, on the shared 2-core machine, 2026-12-22, load 5-9), to start the
+#: long ones first; 05b and 07 at 180 s (05b loads the analyses 08_anomaly stores at that span). A
+#: notebook missing here counts 10 s; the order changes no output.
 EXPECTED_S = {
-    "05b_sensitivities": 42, "07_beyond": 54, "08_anomaly": 51, "05_results": 45, "sweep_summary": 38,
-    "appendix_j_46ciris": 23, "appendix_c_ins_comparison": 21, "05c_error_budget": 21,
-    "appendix_i_22dgps": 18, "appendix_g_89enrs": 17, "appendix_d_128nrs": 17, "appendix_e_97nrs": 17,
-    "03b_ins_model": 16,
-    "05a_precision": 15, "03a_scenario": 14, "appendix_f_69nrs": 14, "appendix_h_48enrsp": 13,
-    "appendix_k_48enrs": 13, "experiment": 12, "03_nrs": 12, "03c_aiding_models": 11, "06_conclusions": 11,
-    "02_ekf": 9, "01_introduction": 7, "04_enrs": 7, "appendix_b_dynamics": 4, "appendix_a_states": 4,
+    "05_results": 29, "08_anomaly": 21, "sweep_summary": 20, "07_beyond": 18, "05b_sensitivities": 14,
+    "appendix_j_46ciris": 11, "appendix_c_ins_comparison": 10, "05c_error_budget": 9, "03b_ins_model": 9,
+    "appendix_i_22dgps": 8, "03a_scenario": 8, "appendix_d_128nrs": 8, "appendix_e_97nrs": 8,
+    "appendix_g_89enrs": 7, "05a_precision": 7, "appendix_k_48enrs": 7, "appendix_h_48enrsp": 7,
+    "appendix_f_69nrs": 7, "06_conclusions": 6, "03c_aiding_models": 4, "experiment": 4, "02_ekf": 4,
+    "01_introduction": 3, "04_enrs": 3, "03_nrs": 3, "appendix_b_dynamics": 2, "appendix_a_states": 2,
 }
 #: Notebooks that fill the results store, with the calls that mark a reader of what they store:
 #: the thesis program and its covariance analyses (05_results; 05c_error_budget reads only the
