@@ -88,7 +88,7 @@ PROGRAM_READERS := $(filter $(EXEC_DIR)/appendix_%.ipynb,$(EXECUTED)) \
                    $(EXEC_DIR)/05c_error_budget.ipynb $(EXEC_DIR)/06_conclusions.ipynb
 $(filter-out $(EXEC_DIR)/appendix_a_states.ipynb $(EXEC_DIR)/appendix_b_dynamics.ipynb \
    $(EXEC_DIR)/appendix_c_ins_comparison.ipynb,$(PROGRAM_READERS)): | $(EXEC_DIR)/05_results.ipynb
-$(EXEC_DIR)/06_conclusions.ipynb: | $(EXEC_DIR)/08_anomaly.ipynb
+$(EXEC_DIR)/06_conclusions.ipynb $(EXEC_DIR)/05b_sensitivities.ipynb: | $(EXEC_DIR)/08_anomaly.ipynb
 
 notebooks: $(EXECUTED)
 

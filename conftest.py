@@ -52,7 +52,9 @@ EXPECTED_S = {
 #: the thesis program and its covariance analyses (05_results; 05c_error_budget reads only the
 #: latter) and the velocity-aiding study (08_anomaly). A reader starts only after its writers,
 #: so it loads their results and never computes them a second time.
-WRITERS = {"05_results": ("thesis_program", "thesis_covariance"), "08_anomaly": ("run_study",)}
+WRITERS = {"05_results": ("thesis_program", "thesis_covariance"),
+           # 05b's case_tables reads the baseline analyses 08 stores for its six filters
+           "08_anomaly": ("run_study", "case_tables")}
 #: The slowest model tests (``pytest --durations``, 2-core machine, 2026-12-22, load 3-5), queued
 #: first: under ``--dist loadgroup`` the book group starts first anyway (the largest work unit)
 #: and these start beside it instead of leaving one worker alone at the end (the 2-hour

@@ -35,6 +35,7 @@ appendix_k_48enrs: *thesis_program
   duration_s: null
 05b_sensitivities:
   duration_s: null
+  workers: 2
   ins_traj_dt: 0.1
   ins_dt_step: 2.0
   ins_duration_s: null
