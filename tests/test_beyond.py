@@ -209,6 +209,19 @@ def test_retune_reports_the_smallest_covering_factor(small):
     assert out["factor"] == expected and out["best"] == worst.idxmax()
 
 
+def test_retune_takes_the_smoothed_runs_forward_part_for_factor_one(small, tmp_path):
+    d, ds = small
+    kw = dict(factors=(1.0, 1000.0), runs=3, duration_s=300.0, reference=ds["22-DGPS-P"])
+    out = beyond.retune_added_noise("22-DGPS-P", directory=d, **kw)
+    fresh = tmp_path / "store"
+    given = beyond.retune_added_noise("22-DGPS-P", directory=fresh, reference93=ds["22-DGPS-P-T93"], **kw)
+    pd.testing.assert_frame_equal(given["ratios"], out["ratios"])
+    # factor 1 was not run again: only the factor-1000 Monte Carlo is in the fresh store
+    assert len(list(fresh.glob("22-DGPS-P-T93-*.nc"))) == 1
+    with pytest.raises(ValueError, match="reference93 is not the result of 22-DGPS-P-T93"):
+        beyond.retune_added_noise("22-DGPS-P", directory=fresh, reference93=ds["22-DGPS-P"], **kw)
+
+
 def test_claims_across_the_sweep_read_each_point_against_the_baseline():
     keys = beyond.POSITION + beyond.VELOCITY + beyond.ATTITUDE
     base = pd.Series(1.0, index=list(keys))

@@ -392,7 +392,7 @@ def with_added_noise_factor(cfg: Config, factor: float) -> Config:
 
 def retune_added_noise(name: str, factors: Sequence[float] = RETUNE_FACTORS, runs: int | None = None,
                        duration_s: float | None = None, workers: int = 1, directory=None,
-                       reference=None) -> dict:
+                       reference=None, reference93=None) -> dict:
     """Scale a 20-state filter's added noise (Table 5.9) against the 93-state truth.
 
     Rule (the thesis gives none): the filter must cover the 93-state truth wherever it covered
@@ -410,6 +410,10 @@ def retune_added_noise(name: str, factors: Sequence[float] = RETUNE_FACTORS, run
         Monte Carlo size (None: the file's) and where the results are cached.
     reference : Dataset, optional
         The filter's result against the 41-state truth (default: run or load it).
+    reference93 : Dataset, optional
+        Its result against the 93-state truth with the thesis' tuning (factor 1), e.g. the
+        forward part of :func:`run_program`'s smoothed run, which then is not run again; it must
+        be of that configuration (its ``config_key``), else ValueError.
 
     Returns
     -------
@@ -425,11 +429,17 @@ def retune_added_noise(name: str, factors: Sequence[float] = RETUNE_FACTORS, run
         raise ValueError(f"no 93-state truth configuration for {name!r} (known: {', '.join(T93_FILTERS)})")
     base41 = resized([name], runs, duration_s)[name]
     base93 = resized([T93_FILTERS[name]], runs, duration_s)[T93_FILTERS[name]]
-    cfgs = [with_added_noise_factor(base93, float(f)) for f in factors]
-    cfgs = ([base41] if reference is None else []) + cfgs
+    scaled = [with_added_noise_factor(base93, float(f)) for f in factors]
+    if reference93 is not None and reference93.attrs.get("config_key") != base93.key():
+        raise ValueError(f"reference93 is not the result of {base93.name} at this size "
+                         f"(config_key {reference93.attrs.get('config_key')!r})")
+    given = {i: reference93 for i, f in enumerate(factors) if reference93 is not None and float(f) == 1.0}
+    cfgs = ([base41] if reference is None else []) + [c for i, c in enumerate(scaled) if i not in given]
     done = [ds for ds, _ in load_or_run_many(cfgs, workers=workers, directory=directory)]  # side by side
     if reference is None:
         reference = done.pop(0)
+    computed = iter(done)
+    done = [given[i] if i in given else next(computed) for i in range(len(factors))]
     r41 = consistency_ratio(reference)
     required = [q for q in _KEYS if r41[q] >= COVERS]
     ratios, sigmas = {}, {}
