@@ -133,3 +133,41 @@ def test_scenario_sv_state_helpers():
 def test_bad_rule_parameters():
     with pytest.raises(ValueError, match="-1"):
         gc.select(profiles.build_profile("straight").subsample(60.0), mask_deg=-1)
+
+
+def test_concurrent_builds_of_one_scenario_take_turns_on_the_cache(tmp_path, monkeypatch):
+    """Two processes asking for the same scenario on an empty cache: one builds, the other reads it."""
+    import multiprocessing as mp
+    import pickle
+    import time
+
+    from enrs.scenario import build
+
+    monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    real = build._build
+
+    def counted(name, dt):
+        with open(tmp_path / "builds.log", "a") as fh:
+            fh.write(f"{name} {dt}\n")
+        time.sleep(0.5)  # long enough for the other process to ask for the same build meanwhile
+        return real(name, dt)
+
+    monkeypatch.setattr(build, "_build", counted)
+
+    def child(out):
+        build._build_scenario_cached.cache_clear()
+        sc = build.build_scenario("straight", 5.0)
+        with open(out, "wb") as fh:
+            pickle.dump(sc.traj.r_ecef, fh)
+
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=child, args=(tmp_path / f"r{i}.pickle",)) for i in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+        assert p.exitcode == 0
+    assert (tmp_path / "builds.log").read_text().splitlines() == ["straight 5.0"]  # built once
+    a, b = (pickle.loads((tmp_path / f"r{i}.pickle").read_bytes()) for i in range(2))
+    assert np.array_equal(a, b)
+    assert len(list((tmp_path / "scenarios").glob("straight-dt5.0-*.pickle"))) == 1

@@ -9,11 +9,15 @@ A build takes a few seconds (the profile's integration, the SV selection at ever
 it is cached in the process and on disk: ``data/cache/scenarios/<key>.pickle``, the key a
 digest of everything the build reads (the profile name and step, this package's source, the
 profile, constellation and transponder files, the NumPy version). Set ``ENRS_CACHE_DIR`` to
-put the cache elsewhere, or to ``off`` to build every time.
+put the cache elsewhere, or to ``off`` to build every time. Processes that want the same build
+at once (two notebooks starting together on a fresh clone) take turns on an advisory lock
+(``.<profile>-dt<step>.lock`` beside the files): the first builds and writes it, the others then
+read it instead of building it too.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -113,31 +117,53 @@ def _key(profile_name: str, dt: float) -> str:
     return h.hexdigest()[:32]
 
 
+@contextlib.contextmanager
+def _turn(lock: Path):
+    """Hold an exclusive advisory lock on the file ``lock`` (fcntl) while the block runs.
+
+    Without fcntl, or where the lock file cannot be made (read-only cache), the block runs
+    unlocked: the lock only saves a second build of the same scenario, never needed for
+    correctness (the file is written atomically either way).
+    """
+    try:
+        import fcntl
+
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(lock, "a")  # held open for the block, closed below
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+    finally:
+        fh.close()  # releases the lock
+
+
 @functools.lru_cache(maxsize=8)
 def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
     directory = cache_dir()
     # one file per (profile, dt): the notebooks and tests use several steps of one profile at once
     tag = f"dt{dt!r}"
-    path = None if directory is None else directory / f"{profile_name}-{tag}-{_key(profile_name, dt)}.pickle"
-    if path is not None and path.exists():
-        try:
-            with open(path, "rb") as fh:
-                sc = pickle.load(fh)
-            sc.transponder_visible.setflags(write=False)
-            return sc
-        except (OSError, pickle.UnpicklingError, EOFError, AttributeError):
-            pass  # unreadable or from other code: build again
-    traj = build_profile(profile_name, dt)
-    sel = select(traj, load_constellation())
-    tp = load_transponders()
-    sc = Scenario(profile_name, traj, sel, tp, tp.visible(traj.r_ecef))
-    if path is not None:
+    if directory is None:
+        return _build(profile_name, dt)
+    path = directory / f"{profile_name}-{tag}-{_key(profile_name, dt)}.pickle"
+    with _turn(directory / f".{profile_name}-{tag}.lock"):
+        if path.exists():
+            try:
+                with open(path, "rb") as fh:
+                    sc = pickle.load(fh)
+                sc.transponder_visible.setflags(write=False)
+                return sc
+            except (OSError, pickle.UnpicklingError, EOFError, AttributeError):
+                pass  # unreadable or from other code: build again
+        sc = _build(profile_name, dt)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
             with open(tmp, "wb") as fh:
                 pickle.dump(sc, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the whole new one
+            os.replace(tmp, path)  # atomic: a reader without the lock sees the old file or the new one
             for old in path.parent.glob(f"{profile_name}-*.pickle"):  # builds of older code
                 old_tag = old.name[len(profile_name) + 1:].split("-", 1)[0]
                 if old != path and (old_tag == tag or not old_tag.startswith("dt")):  # no tag: old name
@@ -145,3 +171,11 @@ def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
         except OSError:
             pass  # a read-only or full disk only costs the cache
     return sc
+
+
+def _build(profile_name: str, dt: float) -> Scenario:
+    """The scenario built from its inputs (a few seconds: the profile, the SV selection)."""
+    traj = build_profile(profile_name, dt)
+    sel = select(traj, load_constellation())
+    tp = load_transponders()
+    return Scenario(profile_name, traj, sel, tp, tp.visible(traj.r_ecef))
