@@ -47,6 +47,11 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
     "--no-first-run",
+    # Every host but the test's server fails to resolve, at once and inside Chromium: no request
+    # reaches another host (or waits for DNS); _inspect records them. A page.route would block them
+    # too, but it turns Chromium's HTTP cache off (MathJax's 1.2 MB and the theme fetched and
+    # compiled anew for every page) and stops every request until Python lets it go on.
+    "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
 ]
 #: The reader's window: the book's column is what the theme leaves of it (about 700 px).
 VIEWPORT = {"width": 1300, "height": 900}
@@ -92,10 +97,14 @@ class _QuietHandler(http.server.SimpleHTTPRequestHandler):
     def log_message(self, format, *args):  # noqa: A002 - the stdlib's signature
         pass
 
+    def log_request(self, code="-", size="-"):
+        self.server.paths.append(self.path)  # what reached the server (checked on the broken page)
+
 
 def _serve(directory: Path):
     handler = functools.partial(_QuietHandler, directory=str(directory))
     httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    httpd.paths = []
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     return httpd, f"http://127.0.0.1:{httpd.server_address[1]}"
 
@@ -273,26 +282,31 @@ def browser():
             b.close()
 
 
-def _inspect(context, url: str, host: str) -> PageReport:
-    """Open one page, record what it loads and logs, and run INSPECT_JS on it."""
+def _inspect(page, url: str, host: str) -> PageReport:
+    """Open ``url`` in ``page``, record what it loads and logs, and run INSPECT_JS on it.
+
+    The listeners are the page's for this one visit, so one page can visit many URLs.
+    """
     report = PageReport()
-    page = context.new_page()
-
-    def route(r):
-        if urlparse(r.request.url).netloc == host or r.request.url.startswith("data:"):
-            r.continue_()
-        else:
-            report.blocked.append(r.request.url)
-            r.abort()
-
-    page.route("**/*", route)
-    page.on("console", lambda m: report.console_errors.append(m.text) if m.type == "error" else None)
-    page.on("pageerror", lambda e: report.console_errors.append(str(e)))
-    page.on("response",
-            lambda r: report.bad_responses.append(f"{r.status} {r.url}") if r.status >= 400 else None)
-    page.goto(url, wait_until="load", timeout=PAGE_TIMEOUT_MS)
-    info = page.evaluate(INSPECT_JS)
-    page.close()
+    ours = ("", host)  # data: and blob: URLs have no host; CHROMIUM_ARGS block every other host
+    # Chromium's own request for /favicon.ico (the book declares no icon): answered 404 after a
+    # page's load, it is logged on the tab's next page, and it is not a page's request.
+    icon = f"http://{host}/favicon.ico"
+    listeners = {
+        "request": lambda r: report.blocked.append(r.url) if urlparse(r.url).netloc not in ours else None,
+        "console": lambda m: report.console_errors.append(m.text)
+        if m.type == "error" and m.location.get("url") != icon else None,
+        "pageerror": lambda e: report.console_errors.append(str(e)),
+        "response": lambda r: report.bad_responses.append(f"{r.status} {r.url}") if r.status >= 400 else None,
+    }
+    for event, listener in listeners.items():
+        page.on(event, listener)
+    try:
+        page.goto(url, wait_until="load", timeout=PAGE_TIMEOUT_MS)
+        info = page.evaluate(INSPECT_JS)
+    finally:
+        for event, listener in listeners.items():
+            page.remove_listener(event, listener)
     report.math_elements = info["math"]
     report.untypeset_math = info["untypeset"]
     report.math_errors = info["merror"]
@@ -308,7 +322,9 @@ def _inspect_all(pages: list[str], server: str, host: str, browsers: int = BROWS
     """:func:`_inspect` every page, ``browsers`` Chromium instances at a time (one per thread).
 
     Playwright's sync API belongs to the thread that started it, so each thread runs its own
-    Chromium; the threads take the next page from one queue as they become free.
+    Chromium; the threads take the next page from one queue as they become free. Each thread
+    opens all its pages in one tab: a new tab per page cost a renderer process and a new window
+    (whose browser UI, in headless Chromium too, is drawn by renderers of its own) every time.
     """
     from playwright.sync_api import sync_playwright
 
@@ -322,12 +338,13 @@ def _inspect_all(pages: list[str], server: str, host: str, browsers: int = BROWS
             b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
             try:
                 context = b.new_context(viewport=VIEWPORT)
+                page = context.new_page()
                 while True:
                     try:
                         rel = todo.get_nowait()
                     except queue.Empty:
                         break
-                    reports[rel] = _inspect(context, f"{server}/{rel}", host)
+                    reports[rel] = _inspect(page, f"{server}/{rel}", host)
                 context.close()
             finally:
                 b.close()
@@ -571,16 +588,20 @@ def broken_report(built_book, browser, tmp_path_factory) -> PageReport:
     start = page.index("<article")
     start = page.index(">", start) + 1
     end = page.index("</article>", start)
-    (root / "intro.html").write_text(page[:start] + BROKEN_ARTICLE + page[end:])
     httpd, url = _serve(root)
+    # the server itself under another host name: were it not blocked, it would answer, network or not
+    probe = f"http://localhost:{httpd.server_address[1]}/_static/basic.css?off-host-probe"
+    (root / "intro.html").write_text(
+        page[:start] + BROKEN_ARTICLE + f'<link rel="stylesheet" href="{probe}">' + page[end:])
     try:
         context = browser.new_context(viewport=VIEWPORT)
-        report = _inspect(context, f"{url}/intro.html", urlparse(url).netloc)
+        report = _inspect(context.new_page(), f"{url}/intro.html", urlparse(url).netloc)
         context.close()
     finally:
         httpd.shutdown()
         httpd.server_close()
     report.links_unresolved = unresolved_links(report.links, root)
+    report.served = list(httpd.paths)
     return report
 
 
@@ -602,3 +623,5 @@ def test_the_checks_catch_a_broken_page(broken_report):
     assert "sigma_true" not in joined["reading"], joined["reading"]  # an API name is code
     assert "heading repeated (h1 and h2): broken" in joined["reading"], joined["reading"]
     assert too_tall({"notes/broken.html": r}), r.height
+    assert [u for u in r.blocked if u.endswith("?off-host-probe")], r.blocked
+    assert "/intro.html" in r.served and not [p for p in r.served if "off-host-probe" in p], r.served
