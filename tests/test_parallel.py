@@ -101,12 +101,17 @@ def test_side_by_side_starts_the_costliest_first(tmp_path):
     assert set(started[:2]) == {"b", "c"} and started[3] == "a", started
 
 
-@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None])
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None, float("nan"), float("inf")])
 def test_bad_workers_is_one_line_naming_the_value(bad):
     with pytest.raises(ValueError, match=f"workers must be a positive integer, got {bad!r}"):
         check_workers(bad)
     with pytest.raises(ValueError, match="workers must be a positive integer"):
         side_by_side(lambda i, w: i, [1, 2], bad)
+    from enrs import engine
+
+    for run in (engine.run_monte_carlo, engine.run_smoothed_monte_carlo):  # checked before any work
+        with pytest.raises(ValueError, match="workers must be a positive integer"):
+            run(None, runs=2, workers=bad)
 
 
 def test_integral_workers_of_any_type_are_accepted():

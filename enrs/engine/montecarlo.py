@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from enrs.engine.kalman import warm_compiled
-from enrs.engine.parallel import fork_imap
+from enrs.engine.parallel import check_workers, fork_imap
 from enrs.engine.prepare import Prepared, prepare
 from enrs.engine.problem import Problem
 from enrs.engine.simulate import simulate_block
@@ -270,8 +270,7 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = check_workers(workers)
     with blas_threads(1):
         return _run_monte_carlo(problem, runs, seed, workers, progress, run_ids)
 

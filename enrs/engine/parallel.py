@@ -18,6 +18,7 @@ Two promises the callers build on:
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import numbers
 import pickle
@@ -50,9 +51,9 @@ def _picklable(category: type) -> type:
 
 
 def check_workers(workers) -> int:
-    """``workers`` as an int, or a one-line ValueError naming it (a bool, a fraction, < 1)."""
-    if isinstance(workers, bool) or not isinstance(workers, numbers.Real) or int(workers) != workers \
-            or workers < 1:
+    """``workers`` as an int, or a one-line ValueError naming it (a bool, a fraction, NaN, < 1)."""
+    if isinstance(workers, bool) or not isinstance(workers, numbers.Real) or not math.isfinite(workers) \
+            or workers < 1 or int(workers) != workers:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     return int(workers)
 

@@ -78,6 +78,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health, fork_map
+from enrs.engine.parallel import check_workers
 from enrs.engine.prepare import Prepared, prepare
 from enrs.engine.problem import Problem
 from enrs.engine.simulate import simulate_block
@@ -383,8 +384,7 @@ def run_smoothed_monte_carlo(problem: Problem | Prepared, runs: int, seed: int =
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = check_workers(workers)
     if block_runs is not None and (int(block_runs) != block_runs or block_runs < 1):
         raise ValueError(f"block_runs must be a positive integer or None, got {block_runs!r}")
     with blas_threads(1):
