@@ -248,6 +248,32 @@ def test_smoother_on_a_thesis_configuration_is_never_worse_and_leaves_the_filter
     assert np.all(mc.smoothed_q_sigma[:, i, :3] < 0.8 * mc.q_sigma_filter[:, i, :3])
 
 
+@pytest.mark.parametrize("name", ["48-ENRS-P", "22-DGPS-1"])  # sparse pseudoranges; delta-ranges
+def test_the_store_reads_the_internal_p_as_a_state_ordered_copy_would(name):
+    """The hook on the update's fast path, gathering from the internal P, stores the gains a
+    state-ordered copy of P gives (the trace path's ``P_prior``), to the bit."""
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    prep = prepare(build_problem(load_config(name).with_overrides(duration=240.0)))
+    fast = ForwardStore(prep, 2)
+    engine.simulate_block(prep, 1991, [0, 1], hook=fast)
+    ref = ForwardStore(prep, 2)
+
+    def copy_of_p(info):  # the update's prior P as a new array in the state order
+        slot = prep.problem.measurements[info["slot"]]
+        H = info["H"]
+        r = (np.asarray(info["z"], H.dtype) - np.asarray(info["z_hat"], H.dtype)).astype(H.dtype)
+        ref.scalar_update(info["step"], H, r, slot.R_filter, info["P_prior"])
+
+    engine.simulate_block(prep, 1991, [0, 1], trace=copy_of_p)
+    assert len(fast.k) == len(ref.k) > 100
+    assert fast.steps == ref.steps
+    for field in ("nz", "h", "r", "s", "k"):
+        for a, b in zip(getattr(fast, field), getattr(ref, field), strict=True):
+            assert np.array_equal(a, b), field
+
+
 def test_blocks_and_workers_do_not_change_the_numbers():
     prep = prepare(linear_problem(span=400.0, events=((205.0, 1),), reset_block=True))
     a = run_smoothed_monte_carlo(prep, runs=5, seed=4)

@@ -120,13 +120,12 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
         Forward-pass observer (the smoother's store, :class:`enrs.engine.smoother.ForwardStore`),
         read-only. ``hook.step(j, x_hat, P)`` at j = 0 and at every stored step j, after its
         propagation, resets and updates (P(t_j+) in the state order, (B, n, n));
-        ``hook.scalar_update(j, H, r, R, P)`` for each scalar update with its H row (B, n_f),
-        residual r (B,), the filter's R and the update's prior P (state order). It takes the
-        trace path of the update (full H and P copies), which costs time, not numbers.
+        ``hook.scalar_update(j, H, r, R, P, iperm)`` before each scalar update with its H row
+        (B, n_f, state order), residual r (B,), the filter's R and the update's prior P in the
+        propagation's internal order with ``iperm`` (state i is internal row ``iperm[i]``): the
+        hook gathers the few columns it needs instead of a full reordered copy of P per update.
     """
     p = prep.problem
-    if hook is not None:
-        trace = _hook_trace(hook, p, trace)
     plan = prep.plan
     runs = [int(r) for r in runs]
     B = len(runs)
@@ -210,7 +209,7 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                 for u in ups:
                     for ch in u.channels:
                         _update(prep, u, ch, zs[(j, u.ep.slot, ch)], x_hat, P, work, upd, prev_filt,
-                                sparse, j, trace, prop)
+                                sparse, j, trace, prop, hook)
                 if prep.fdtype == np.float32:
                     symmetrize(P, work)  # single precision: symmetric after every epoch, as per step
                 else:
@@ -270,25 +269,12 @@ def _measurements(prep, plan, snap, j0, j1, many, sd, vnoise) -> dict:
     return out
 
 
-def _hook_trace(hook, problem, trace):
-    """The trace callback that feeds a forward-pass ``hook`` its scalar updates (then ``trace``)."""
-
-    def feed(info):
-        slot = problem.measurements[info["slot"]]
-        H = info["H"]
-        r = (np.asarray(info["z"], dtype=H.dtype) - np.asarray(info["z_hat"], dtype=H.dtype)).astype(H.dtype)
-        hook.scalar_update(info["step"], H, r, slot.R_filter, info["P_prior"])
-        if trace is not None:
-            trace(info)
-
-    return feed
-
-
-def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, prop) -> None:
+def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, prop, hook=None) -> None:
     """One scalar update of measurement ``u.ep.slot``, channel ``ch`` (see :class:`ScalarUpdater`).
 
     ``P`` is in the order of ``prop`` (:class:`~enrs.engine.kalman.PropagationPlan`), ``x_hat``
-    in the state order.
+    in the state order. ``hook`` (see :func:`simulate_block`) sees the update's H, residual and
+    prior P first.
     """
     m = u.ep.slot
     slot = prep.problem.measurements[m]
@@ -301,7 +287,12 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
             if pos is None or pos[0] is not cols:
                 pos = prop.positions[id(cols)] = (cols, np.take(prop.iperm, np.asarray(cols, dtype=np.intp)))
             r = z - z_hat if fdt is np.float64 else (np.asarray(z, fdt) - np.asarray(z_hat, fdt)).astype(fdt)
-            upd.update_fast(x_hat, P, pos[1], np.asarray(Hc, dtype=fdt), r, slot.R_filter, work, prop.iperm)
+            Hc = np.asarray(Hc, dtype=fdt)
+            if hook is not None:
+                H = np.zeros(x_hat.shape, dtype=fdt)
+                H[:, cols] = Hc
+                hook.scalar_update(j, H, r, slot.R_filter, P, prop.iperm)
+            upd.update_fast(x_hat, P, pos[1], Hc, r, slot.R_filter, work, prop.iperm)
             return
         groups = [(slice(None), np.asarray(cols, dtype=np.intp), np.asarray(Hc, dtype=fdt))]
     else:
@@ -316,10 +307,13 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
         else:
             groups = [(slice(None), nz, np.take(H, nz, axis=1))]
     r = (np.asarray(z, dtype=fdt) - np.asarray(z_hat, dtype=fdt)).astype(fdt)
-    if trace is not None:
+    if trace is not None or hook is not None:
         Hfull = np.zeros(x_hat.shape, dtype=fdt)
         for sl, c, h in groups:
             Hfull[sl, c] = h
+    if hook is not None:
+        hook.scalar_update(j, Hfull, r, slot.R_filter, P, prop.iperm)
+    if trace is not None:
         info = {"step": j, "slot": m, "name": slot.meas.name, "channel": ch, "z": np.array(z, float),
                 "z_hat": np.asarray(z_hat, float).copy(), "H": Hfull, "x_prior": x_hat.copy(),
                 "P_prior": prop.to_states(P)}

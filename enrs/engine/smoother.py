@@ -147,17 +147,23 @@ class ForwardStore:
         if i is not None:
             self.P_out[:, i] = P  # cast to float64
 
-    def scalar_update(self, j: int, H: np.ndarray, r: np.ndarray, R: float, P: np.ndarray) -> None:
-        """Before a scalar update at step ``j``: its row, residual, variance and gain (float64)."""
+    def scalar_update(self, j: int, H: np.ndarray, r: np.ndarray, R: float, P: np.ndarray,
+                      iperm: np.ndarray | None = None) -> None:
+        """Before a scalar update at step ``j``: its row, residual, variance and gain (float64).
+
+        ``P`` is the prior, in the state order, or in an internal order with ``iperm`` (state i
+        at internal row ``iperm[i]``, :class:`~enrs.engine.kalman.PropagationPlan`).
+        """
         H = np.asarray(H, dtype=np.float64)
         nonzero = H != 0
         nz = np.flatnonzero(np.any(nonzero, axis=0))
         if H.shape[0] > 1 and not nonzero[:, nz].all():
             # Runs disagree on H's zero pattern: each run's gain over its own columns, as alone
             # (the forward update does the same, enrs.engine.kalman.joseph_scalar_update).
-            u = np.concatenate([_gain_numerator(P[b:b + 1], H[b:b + 1]) for b in range(H.shape[0])])
+            u = np.concatenate([_gain_numerator(P[b:b + 1], H[b:b + 1], iperm=iperm)
+                                for b in range(H.shape[0])])
         else:
-            u = _gain_numerator(P, H, nz)
+            u = _gain_numerator(P, H, nz, iperm)
         hn = np.take(H, nz, axis=1)
         s = np.matmul(np.take(u, nz, axis=1)[:, None, :], hn[:, :, None])[:, 0, 0] + float(R)
         self.steps.append(int(j))
@@ -174,12 +180,21 @@ class ForwardStore:
                                            for a in lst))
 
 
-def _gain_numerator(P: np.ndarray, H: np.ndarray, nz: np.ndarray | None = None) -> np.ndarray:
-    """u = P h per run over the nonzero columns ``nz`` of h (float64), as a stack of products."""
+def _gain_numerator(P: np.ndarray, H: np.ndarray, nz: np.ndarray | None = None,
+                    iperm: np.ndarray | None = None) -> np.ndarray:
+    """u = P h per run over the nonzero columns ``nz`` of h (float64), as a stack of products.
+
+    With ``iperm``, ``P`` is in an internal order (state i at row ``iperm[i]``): its columns
+    ``iperm[nz]`` and then rows ``iperm`` are gathered, the same numbers as those columns of the
+    state-ordered P, so u is the same to the bit.
+    """
     if nz is None:
         nz = np.flatnonzero(np.any(H != 0, axis=0))
-    Pc = np.take(P, nz, axis=2).astype(np.float64)
-    return np.matmul(Pc, np.take(H, nz, axis=1)[:, :, None])[..., 0]
+    if iperm is None:
+        Pc = np.take(P, nz, axis=2)
+    else:
+        Pc = np.take(np.take(P, np.take(iperm, nz), axis=2), iperm, axis=1)
+    return np.matmul(Pc.astype(np.float64), np.take(H, nz, axis=1)[:, :, None])[..., 0]
 
 
 def store_bytes_per_run(prep: Prepared) -> int:
