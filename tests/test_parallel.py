@@ -90,9 +90,13 @@ def test_side_by_side_gives_each_item_one_worker_or_all_of_them(workers):
 
 
 def test_side_by_side_starts_the_costliest_first(tmp_path):
+    # b and c start together; c runs longest, so d (handed out when b ends) ends before c and
+    # a starts 0.2 s after d: no two jobs are handed out at the same moment (no start-order race)
+    busy = {"a": 0.1, "b": 0.2, "c": 0.6, "d": 0.2}
+
     def run(item, w):
         (tmp_path / f"{item}").write_text(str(time.monotonic()))
-        time.sleep(0.2)
+        time.sleep(busy[item])
         return item
 
     cost = {"a": 1, "b": 4, "c": 3, "d": 2}.get
