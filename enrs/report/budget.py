@@ -72,21 +72,13 @@ def thesis_covariance(names=None, runs: int | None = None, duration_s: float | N
     dict
         filter name -> :class:`enrs.engine.CovarianceResult` (with ``q_var_budget``).
     """
-    from enrs.engine.parallel import check_workers, side_by_side
     from enrs.report.program import thesis_configs
-    from enrs.study.results import covariance_path, load_or_run_covariance
+    from enrs.study.results import load_or_run_covariance_many
 
-    workers = check_workers(workers)
     cfgs = thesis_configs(names, runs, duration_s)
-    todo = [cfg for cfg in cfgs.values() if not covariance_path(cfg, True, directory).is_file()]
-    # Table 5.8's order puts the slowest (128-NRS) first, so the pool ends evenly; each worker
-    # stores its analysis, and they are all loaded below
-    side_by_side(lambda cfg, _w: load_or_run_covariance(cfg, budget=True, directory=directory)[1], todo,
-                 workers)
-    out = {}
-    for name, cfg in cfgs.items():
-        out[name], _ = load_or_run_covariance(cfg, budget=True, directory=directory)
-    return out
+    # Table 5.8's order puts the slowest (128-NRS) first, so the pool ends evenly
+    done = load_or_run_covariance_many(cfgs.values(), budget=True, workers=workers, directory=directory)
+    return {name: res for name, (res, _) in zip(cfgs, done, strict=True)}
 
 
 def exact_table(results: dict) -> pd.DataFrame:

@@ -389,25 +389,16 @@ def run_hypotheses(hypotheses: Sequence[str] | None = None, filters: Sequence[st
     todo = list({c.key(): c for c in cfgs.values()}.values())  # a switch a filter ignores: one file
     if mode == "covariance":
         # one analysis per distinct configuration, side by side (each is exact: no seeds)
-        from enrs.engine.parallel import side_by_side
+        from enrs.study.results import load_or_run_covariance_many
 
-        rows = side_by_side(lambda c, _w: _covariance_row(c, directory), todo, workers)
-        done = {c.key(): row for c, row in zip(todo, rows, strict=True)}
+        results = load_or_run_covariance_many(todo, workers=workers, directory=directory)
+        done = {c.key(): quantity_row(res) for c, (res, _) in zip(todo, results, strict=True)}
     else:  # side by side, one Monte Carlo to a worker (results.load_or_run_many)
         from enrs.study.results import load_or_run_many
 
         done = {c.key(): quantity_row(ds) for c, (ds, _) in
                 zip(todo, load_or_run_many(todo, workers=workers, directory=directory), strict=True)}
     return _frame({k: done[c.key()] for k, c in cfgs.items()})
-
-
-def _covariance_row(cfg: Config, directory) -> pd.Series:
-    from enrs.engine.threads import blas_threads
-    from enrs.study.results import load_or_run_covariance
-
-    with blas_threads(1):
-        res, _ = load_or_run_covariance(cfg, directory=directory)
-    return quantity_row(res)
 
 
 def _frame(rows: dict) -> pd.DataFrame:

@@ -57,6 +57,7 @@ from enrs.study.version import MODEL_VERSION
 
 __all__ = ["RESULTS_DIR", "STALE_AGE_S", "ResultsWarning", "ResultNotSavedError", "to_dataset",
            "write_atomic", "result_path", "load_or_run", "load_or_run_many", "run_seconds", "load_result",
+           "load_or_run_covariance_many",
            "verify_result", "clean_stale_temporaries", "temporary_prefix", "memory_estimate",
            "available_memory", "check_memory"]
 
@@ -493,6 +494,31 @@ def covariance_path(cfg: Config, budget: bool = False, directory: str | os.PathL
     """
     d = Path(directory) if directory is not None else RESULTS_DIR
     return d / f"{cfg.name}-covariance{'-budget' if budget else ''}-{cfg.key()}.nc"
+
+
+def load_or_run_covariance_many(cfgs, budget: bool = False, workers: int = 1, directory=None) -> list:
+    """:func:`load_or_run_covariance` of several configurations, the missing ones side by side.
+
+    The twin of :func:`load_or_run_many` for the covariance analysis: every distinct
+    configuration (by key: two that differ only in statistics readings share one file) not yet
+    stored is computed once, one to a worker process (:func:`enrs.engine.parallel.side_by_side`),
+    and its file written by that worker; then every result is read from the store here, in the
+    order of ``cfgs``. The analysis is exact (no seeds), so the numbers do not depend on
+    ``workers``.
+
+    Returns
+    -------
+    list of (CovarianceResult, bool)
+        ``(result, cached)`` of each configuration, ``cached`` as a second call would report it.
+    """
+    from enrs.engine.parallel import check_workers, side_by_side
+
+    cfgs = list(cfgs)
+    workers = check_workers(workers)
+    todo = list({c.key(): c for c in cfgs if not covariance_path(c, budget, directory).is_file()}.values())
+    side_by_side(lambda c, _w: load_or_run_covariance(c, budget=budget, directory=directory)[1], todo,
+                 workers)  # each worker writes its file
+    return [load_or_run_covariance(c, budget=budget, directory=directory) for c in cfgs]
 
 
 def verify_covariance(path: str | os.PathLike, cfg: Config, budget: bool = False):

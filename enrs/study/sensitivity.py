@@ -234,13 +234,10 @@ def case_tables(case_list: Sequence[str] = (BASELINE,), names: Sequence[str] | N
                 base = base.with_overrides(duration=float(duration_s))
             entries.append((case, n, *case_config(base, case)))
     if store:  # the analyses missing from the store, each once, side by side; then all loaded here
-        from enrs.study.results import covariance_path, load_or_run_covariance
+        from enrs.study.results import load_or_run_covariance_many
 
-        todo = {cfg.key(): cfg for _, _, cfg, _ in entries
-                if not covariance_path(cfg, False, directory).is_file()}
-        side_by_side(lambda cfg, _w: load_or_run_covariance(cfg, directory=directory)[1], list(todo.values()),
-                     workers)
-        rows = [covariance_row(cfg, directory, True) for _, _, cfg, _ in entries]
+        done = load_or_run_covariance_many([e[2] for e in entries], workers=workers, directory=directory)
+        rows = [table_row(res, cfg) for (res, _), (_, _, cfg, _) in zip(done, entries, strict=True)]
     else:
         rows = side_by_side(lambda cfg, _w: covariance_row(cfg, directory, False), [e[2] for e in entries],
                             workers)
