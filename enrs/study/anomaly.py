@@ -150,7 +150,7 @@ def _shared_noise(cfg: Config) -> Config:
     return with_measurement_options(cfg, "delta_range", receiver_noise="state")
 
 
-def _frame(frame: str) -> Callable[[Config], Config]:
+def _velocity_frame(frame: str) -> Callable[[Config], Config]:
     def f(cfg: Config) -> Config:
         cfg = with_measurement_options(cfg, "delta_range", filter_velocity_frame=frame)
         return with_measurement_options(cfg, "range_rate", filter_velocity_frame=frame)
@@ -255,9 +255,10 @@ HYPOTHESES: dict[str, Hypothesis] = {h.key: h for h in (
                "truth only: delta-range = INS rate at t_k - measured [PR_k - PR_(k-1)] / T",
                lambda c: with_measurement_options(c, "delta_range", delta_range_model="mixed")),
     Hypothesis("c_no_wander", "c", "wander angle omitted in the filter's LOS",
-               "filter only: rate measurements' velocity map C_ne instead of C_te", _frame("no_wander")),
+               "filter only: rate measurements' velocity map C_ne instead of C_te",
+               _velocity_frame("no_wander")),
     Hypothesis("c_nwu", "c", "true-frame axes read as NWU in the filter",
-               "filter only: rate measurements' velocity map C_ne [-v_y, v_x, v_z]", _frame("nwu")),
+               "filter only: rate measurements' velocity map C_ne [-v_y, v_x, v_z]", _velocity_frame("nwu")),
     Hypothesis("c_west_delta_range", "c", "east axis read as west in the filter's delta-range",
                "filter only: the delta-range's velocity map with the east component's sign flipped",
                lambda c: with_measurement_options(c, "delta_range", filter_velocity_frame="west")),
