@@ -289,8 +289,7 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
             r = z - z_hat if fdt is np.float64 else (np.asarray(z, fdt) - np.asarray(z_hat, fdt)).astype(fdt)
             Hc = np.asarray(Hc, dtype=fdt)
             if hook is not None:
-                H = np.zeros(x_hat.shape, dtype=fdt)
-                H[:, cols] = Hc
+                H = _full_rows(x_hat.shape, [(slice(None), cols, Hc)], fdt)
                 hook.scalar_update(j, H, r, slot.R_filter, P, prop.iperm)
             upd.update_fast(x_hat, P, pos[1], Hc, r, slot.R_filter, work, prop.iperm)
             return
@@ -308,9 +307,7 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
             groups = [(slice(None), nz, np.take(H, nz, axis=1))]
     r = (np.asarray(z, dtype=fdt) - np.asarray(z_hat, dtype=fdt)).astype(fdt)
     if trace is not None or hook is not None:
-        Hfull = np.zeros(x_hat.shape, dtype=fdt)
-        for sl, c, h in groups:
-            Hfull[sl, c] = h
+        Hfull = _full_rows(x_hat.shape, groups, fdt)
     if hook is not None:
         hook.scalar_update(j, Hfull, r, slot.R_filter, P, prop.iperm)
     if trace is not None:
@@ -325,3 +322,11 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
     if trace is not None:
         info.update(x_post=x_hat.copy(), P_post=prop.to_states(P))
         trace(info)
+
+
+def _full_rows(shape: tuple, groups: list, dtype) -> np.ndarray:
+    """The update's H on every state, (B, n_f): each group's (runs, columns, values), zero elsewhere."""
+    H = np.zeros(shape, dtype=dtype)
+    for sl, c, h in groups:
+        H[sl, c] = h
+    return H
