@@ -56,8 +56,10 @@ CHROMIUM_ARGS = [
 #: The reader's window: the book's column is what the theme leaves of it (about 700 px).
 VIEWPORT = {"width": 1300, "height": 900}
 PAGE_TIMEOUT_MS = 60_000
-#: Chromiums opening pages at once: the pass ends the suite, when the other pytest worker is
-#: usually done, so a second browser halves its time (about 160 s in one, under load).
+#: Chromiums opening pages at once. The pass ends the suite, when the other pytest worker is
+#: usually done; with one tab per thread it took 18-47 s for the 44 pages in two Chromiums (load
+#: 5-13), and one Chromium was not slower in the one comparison made (31.6 s against 46.6 s), so
+#: this is not settled; two stay.
 BROWSERS = 2
 # Pages Sphinx generates besides the book's own (they carry no content of ours), and index.html,
 # a redirect to the root page that is checked on its own.
