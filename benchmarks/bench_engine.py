@@ -138,14 +138,21 @@ def _program_job(name: str, runs: int | None, duration: float | None) -> dict:
 def phase_program(runs: int | None, duration: float | None, workers: int) -> dict:
     """Target 1: the twelve configurations and Appendix C, side by side over ``workers`` processes.
 
-    As the book's thesis program does (:func:`enrs.study.results.load_or_run_many`): one
-    Monte Carlo to a worker (:func:`enrs.engine.parallel.fork_imap`), the longest first.
+    As the book's thesis program does (:func:`enrs.study.results.load_or_run_many`): the
+    compiled kernels and xarray loaded once before forking (:func:`enrs.study.results.warm_workers`),
+    then one Monte Carlo to a worker (:func:`enrs.engine.parallel.fork_imap`), the longest first.
     """
     t_all = time.perf_counter()
     cpu0 = _cpu_seconds()
     _configure_caches()
     from enrs.engine.parallel import fork_imap
     from enrs.report.program import THESIS_FILTERS
+    from enrs.study.results import warm_workers
+
+    t_warm = time.perf_counter()
+    if workers > 1:
+        warm_workers()
+    t_warm = time.perf_counter() - t_warm
 
     names = [n for n in _PROGRAM_ORDER if n.startswith("C-") or n in THESIS_FILTERS]
     assert sorted(n for n in names if not n.startswith("C-")) == sorted(THESIS_FILTERS), "program changed"
@@ -156,6 +163,7 @@ def phase_program(runs: int | None, duration: float | None, workers: int) -> dic
     rows.sort(key=lambda r: order.index(r["config"]))
     return {
         "rows": rows,
+        "warm_s": t_warm,
         "total_s": time.perf_counter() - t_all,
         "cpu_s": _cpu_seconds() - cpu0,
         "load": _load(),
@@ -408,7 +416,8 @@ def main(argv=None) -> int:
             print(
                 f"total: cold {cold['total_s']:.1f} s ({cold['cpu_s']:.0f} CPU-s, {cold['load']}), "
                 f"warm {warm['total_s']:.1f} s ({warm['cpu_s']:.0f} CPU-s, {warm['load']}); "
-                f"interpreter start and imports add {cold['process_wall_s'] - cold['total_s']:.1f} s"
+                f"interpreter start and imports add {cold['process_wall_s'] - cold['total_s']:.1f} s; "
+                f"kernels loaded before the fork: cold {cold['warm_s']:.1f} s, warm {warm['warm_s']:.1f} s"
             )
             ok = cold["total_s"] <= 30 and warm["total_s"] <= 15
             summary.append((1, f"cold {cold['total_s']:.1f} s, warm {warm['total_s']:.1f} s", _status(ok)))

@@ -71,3 +71,42 @@ def test_load_or_run_loads_a_finished_configuration(tmp_path):
     assert results.result_path(other, tmp_path) != results.result_path(cfg, tmp_path)
     s = stats.summarize(ds2)
     assert s["sigma_true"].dims == ("time", "state")
+
+
+_WARM_CHECK = r"""
+import sys
+from enrs import engine
+from enrs.engine import covariance_analysis as ca, kalman
+from enrs.models import measurements
+from enrs.study import config, problem, results
+
+cfgs = [config.load_config(name).with_overrides(runs=2, duration=60.0) for name in sys.argv[1:]]
+preps = [engine.prepare(problem.build_problem(cfg)) for cfg in cfgs]
+results.warm_workers(cfgs)
+results.warm_workers(cfgs, covariance=True)
+kernels = {"update": kalman._KERNEL["kernel"], "nees": kalman._KERNEL["nees"],
+           "evaluate": measurements._EVAL["kernel"], "covariance": ca._KERNEL["kernel"]}
+before = {k: list(d.signatures) for k, d in kernels.items()}
+for cfg, prep in zip(cfgs, preps):
+    engine.run_monte_carlo(prep, runs=2, seed=cfg.seed)
+    ca.run_covariance_analysis(prep)
+after = {k: list(d.signatures) for k, d in kernels.items()}
+print(all(before.values()), before == after, {k: len(v) for k, v in after.items()})
+"""
+
+
+def test_warm_workers_loads_every_kernel_specialization_a_monte_carlo_and_an_analysis_use():
+    """After warm_workers, a forked worker's real work compiles or loads no further specialization.
+
+    In a fresh interpreter (this process may hold the kernels already): each kernel has the
+    specializations the real calls need, with their types and array layouts, before those calls
+    (the measurement kernel's warm call once had a C-ordered L where the real maps are strided,
+    so every worker loaded a second specialization).
+    """
+    import subprocess
+    import sys
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", _WARM_CHECK, "48-ENRS-P", "22-DGPS-1"], capture_output=True,
+                         text=True, env=env, timeout=300, check=True).stdout.strip().splitlines()[-1]
+    assert out.startswith("True True"), out

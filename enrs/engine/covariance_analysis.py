@@ -1787,6 +1787,18 @@ def _filter_kernel():
     return _KERNEL["kernel"]
 
 
+def warm_compiled() -> None:
+    """Compile (or load from numba's cache) the filter-update kernel now, if it is in use.
+
+    Called before forking workers, so that they inherit the machine code. The arguments have the
+    types of :func:`_epoch_update`'s call (its ``hz`` is a strided view: layout 'A').
+    """
+    kernel = _filter_kernel()
+    if kernel is not None:
+        kernel(np.eye(1), np.zeros(4, dtype=np.intp)[::2], np.ones(1), np.array([0, 1], dtype=np.intp),
+               np.ones(1), np.empty((1, 1)))
+
+
 def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
     """The m scalar Joseph updates of one step on the filter's P (in place), gains into ``kk`` (n_f, m).
 

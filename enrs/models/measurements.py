@@ -403,13 +403,20 @@ def _eval_kernel():
     return _EVAL["kernel"]
 
 
-def _warm_eval() -> None:
-    """Compile (or load) the kernel's one specialization now: before the engine forks its workers."""
+def warm_kernel() -> None:
+    """Compile (or load) the evaluation kernel's one specialization now, before forking workers.
+
+    Forked workers inherit the machine code instead of each loading it from numba's cache (or
+    compiling it); called by :meth:`_Measurement.precompute` and before a study forks. The
+    arguments have the types and layouts of the real call (its L, built by concatenating swapped
+    axes, is in no contiguous order: layout 'A').
+    """
     if USE_COMPILED and not _EVAL.get("warm") and _eval_kernel() is not None:
-        i = np.zeros(1, dtype=np.intp)
-        _eval_kernel()(np.zeros((1, 1)), i, np.zeros((1, 1, 7)), np.ones((1, 3)), np.zeros((1, 3)),
-                       np.ones(1), np.zeros(1), np.zeros((1, 6, 1)), np.zeros((1, 1)), 0, True,
-                       np.empty(1), np.empty((1, 1)))
+        i = np.zeros(2, dtype=np.intp)
+        L = np.zeros((1, 2, 14))[:, :, ::2]  # neither C nor F ordered, as the real maps
+        _eval_kernel()(np.zeros((1, 2)), i, L, np.ones((1, 3)), np.zeros((1, 3)),
+                       np.ones(1), np.zeros(1), np.zeros((1, 6, 2)), np.zeros((1, 2)), 0, True,
+                       np.empty(1), np.empty((1, 2)))
         _EVAL["warm"] = True
 
 
@@ -638,7 +645,7 @@ class _Measurement:
         """
         ks = np.asarray(ks, dtype=np.intp)
         channels = np.asarray(channels, dtype=np.intp)
-        _warm_eval()
+        warm_kernel()
         for ch in np.unique(channels).tolist():
             for lay in (self._truth, self._filt):
                 cache = self._lin_cache.get((ch, id(lay)), {})

@@ -71,9 +71,9 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.integrate import OdeSolution, solve_ivp
-from scipy.optimize import brentq
 
+# scipy.integrate and scipy.optimize (0.3 s to import) are imported where a profile is built:
+# a process that loads its scenarios from the cache never needs them.
 from enrs.scenario import earth, frames
 
 __all__ = [
@@ -583,6 +583,8 @@ class _Builder:
         if not piece.T > 0:
             raise ValueError(f"{piece.label}: non-positive duration {piece.T!r} s")
         s = self.state
+        from scipy.integrate import solve_ivp
+
         y = np.array([s.lat, s.lon, s.h, s.alpha, s.psi])
         rhs = _rhs_factory(piece)
         bp = piece.breakpoints()
@@ -686,6 +688,8 @@ class _Builder:
         if miss(0.0) * np.sign(dh) > 0:
             raise ValueError(f"{where}: altitude change {dh:.0f} ft is too small for gamma_deg "
                              f"{seg.gamma_deg!r} with its transitions; use a smaller |gamma_deg|")
+        from scipy.optimize import brentq
+
         hi = 2.0 * abs(dh) / (min(s.V, v1) * abs(np.sin(gc))) + 10.0
         hold = brentq(miss, 0.0, hi, xtol=1e-10, rtol=1e-14)
         self._append(piece(hold))
@@ -759,7 +763,8 @@ class _Builder:
 # Evaluation along the joined path
 # ================================================================================
 class _Path:
-    def __init__(self, pieces: list[_Piece], ode: OdeSolution):
+    def __init__(self, pieces: list[_Piece], ode):
+        """``ode``: scipy's OdeSolution over the pieces (lat, lon, h, alpha, psi)."""
         self.pieces = pieces
         self.t0s = np.array([p.t0 for p in pieces])
         self.ode = ode
@@ -817,6 +822,8 @@ def generate(spec: ProfileSpec, dt: float = 0.1) -> Trajectory:
     if abs(t_end - spec.duration_s) > 1e-6:
         raise ValueError(f"profile {spec.name!r}: segments end at {t_end:.3f} s, not at duration_s "
                          f"{spec.duration_s} s (end the table with until_s: {spec.duration_s:g})")
+    from scipy.integrate import OdeSolution
+
     path = _Path(b.pieces, OdeSolution(np.array(b.ts), b.interpolants))
 
     t = np.arange(int(round(n_steps)) + 1) * dt

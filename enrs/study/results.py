@@ -474,10 +474,39 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
         return load_or_run(cfgs[i], workers=w, progress=progress and w == workers, directory=directory,
                            force=force)
 
+    if workers > 1 and len(todo) > 1:
+        warm_workers([cfgs[i] for i in todo])
+
     done = side_by_side(run, todo, workers, cost=lambda i: run_seconds(cfgs[i]))
     for i, res in zip(todo, done, strict=True):
         out[i] = res
     return out
+
+
+def warm_workers(cfgs=(), covariance: bool = False) -> None:
+    """Load once, before a study forks its workers, what each of them would load for itself.
+
+    The compiled kernels (numba, read from its cache or compiled): the scalar update for each
+    precision of ``cfgs`` (default double), the NEES and the measurement models' evaluation
+    (with ``covariance``, the covariance analysis' filter updates instead of the first two);
+    and xarray with the ``dask.array`` it imports on its first Dataset (a worker's result). A
+    fresh process pays about 1.5 s for these (2-core machine, 2026-12-23), and each worker
+    again when they are not loaded before the fork. The workers' numbers do not change.
+    """
+    import xarray as xr
+
+    from enrs.engine import covariance_analysis
+    from enrs.engine.kalman import warm_compiled
+    from enrs.models.measurements import warm_kernel
+
+    if covariance:
+        covariance_analysis.warm_compiled()
+    else:
+        for dtype in sorted({np.float32 if c.precision == "float32" else np.float64 for c in cfgs}
+                            or {np.float64}, key=str):
+            warm_compiled(dtype)
+    warm_kernel()
+    xr.Dataset({"warm": ("x", np.zeros(1))})  # xarray finds its duck-array modules (dask) here
 
 
 def run_seconds(cfg: Config) -> float:
@@ -516,6 +545,8 @@ def load_or_run_covariance_many(cfgs, budget: bool = False, workers: int = 1, di
     cfgs = list(cfgs)
     workers = check_workers(workers)
     todo = list({c.key(): c for c in cfgs if not covariance_path(c, budget, directory).is_file()}.values())
+    if workers > 1 and len(todo) > 1:
+        warm_workers(todo, covariance=True)
     side_by_side(lambda c, _w: load_or_run_covariance(c, budget=budget, directory=directory)[1], todo,
                  workers)  # each worker writes its file
     return [load_or_run_covariance(c, budget=budget, directory=directory) for c in cfgs]
