@@ -63,3 +63,35 @@ def test_a_missing_interval_is_caught(prep):
     for k in range(i):  # intervals 0 .. i-1: interval i left out
         plan.propagate(Pp, x, k, W, SS)
     assert _rel(plan.to_states(Pp), Ps, Ps) > 1e-6
+
+
+def test_composites_in_chunks_are_the_one_call_bitwise(prep, monkeypatch):
+    """The plan's chunked composites (:func:`_composite_chunked`) equal one vectorized call, bitwise.
+
+    On the filter's time-varying INS block (the only block with many distinct intervals), with a
+    chunk that does not divide the interval count, so the last chunk is a short one.
+    """
+    from enrs.engine import kalman
+
+    b = next(b for b in prep.filt_disc if b.varying and not b.diag)
+    ends = prep.plan.prop.needed
+    starts = np.concatenate([[0], ends[:-1]]).astype(np.intp)
+    lengths = ends - starts
+    assert len(starts) > 2 * 5 and lengths.max() > 1 and len(starts) % 5
+
+    def phi_at(t):
+        return b.phi[t].astype(np.float64, copy=False)
+
+    def q_at(t):
+        return b.q[t].astype(np.float64, copy=False)
+
+    whole = kalman._composite(phi_at, q_at, starts, lengths, False, None)
+    monkeypatch.setattr(kalman, "_COMPOSITE_CHUNK", 5)
+    chunked = kalman._composite_chunked(phi_at, q_at, starts, lengths, None)
+    assert np.array_equal(whole[0], chunked[0]) and np.array_equal(whole[1], chunked[1])
+    # and the plan built in chunks is the plan built in one call
+    plan5 = kalman.PropagationPlan(prep.filt_disc, prep.n_f, ends)
+    monkeypatch.setattr(kalman, "_COMPOSITE_CHUNK", 10**9)
+    plan1 = kalman.PropagationPlan(prep.filt_disc, prep.n_f, ends)
+    for name in ("perm", "phi_S", "phi_D", "q_SS", "q_SD", "q_D", "q_DD", "outer"):
+        assert np.array_equal(getattr(plan5, name), getattr(plan1, name)), name

@@ -304,6 +304,32 @@ def _composite(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, diag: bool
     return Phi, Q
 
 
+#: Intervals per call of :func:`_composite` in :func:`_composite_chunked`: a chunk's (C, nb, nb)
+#: temporaries stay in the cache (128-NRS, 1,682 intervals of its 72-state block: 0.38-0.53 s in one
+#: call, 0.23-0.29 s in chunks of 16; 2-core machine, 2026-12-23).
+_COMPOSITE_CHUNK = 16
+
+
+def _composite_chunked(phi_at, q_at, starts: np.ndarray, lengths: np.ndarray, g: int | None):
+    """:func:`_composite` of a dense block, :data:`_COMPOSITE_CHUNK` intervals at a time.
+
+    Each interval's products are its own (a stacked matmul multiplies each matrix alone), so the
+    chunks give the one call's numbers bitwise.
+    """
+    U = len(starts)
+    if U <= _COMPOSITE_CHUNK:
+        return _composite(phi_at, q_at, starts, lengths, False, g)
+    Phi = Q = None
+    for a in range(0, U, _COMPOSITE_CHUNK):
+        sl = slice(a, a + _COMPOSITE_CHUNK)
+        ph, q = _composite(phi_at, q_at, starts[sl], lengths[sl], False, g)
+        if Phi is None:
+            Phi = np.empty((U,) + ph.shape[1:], dtype=ph.dtype)
+            Q = np.empty((U,) + q.shape[1:], dtype=q.dtype)
+        Phi[sl], Q[sl] = ph, q
+    return Phi, Q
+
+
 class _Composite:
     """One block's composite Phi and Qd over the intervals: entry ``idx[i]`` is interval i's.
 
@@ -342,16 +368,18 @@ class _Composite:
                      > np.count_nonzero(np.diagonal(b.phi, axis1=-2, axis2=-1).reshape(-1, nb), axis=0))
             g = int(dense.sum())
             lead = bool(dense[:g].all())  # the structure the dense-row products need (the INS core first)
-            self.phi, self.q = _composite(phi_at, q_at, st, ln, False, g if lead else None)
-        self.phi = self.phi.astype(b.phi.dtype)
-        self.q = self.q.astype(b.phi.dtype)
+            self.phi, self.q = _composite_chunked(phi_at, q_at, st, ln, g if lead else None)
+        self.phi = self.phi.astype(b.phi.dtype, copy=False)
+        self.q = self.q.astype(b.phi.dtype, copy=False)
         if self.diag:
             self.rows = self.feeds = self.qcoupled = np.zeros(nb, dtype=bool)
         else:
+            # the nonzero pattern over all intervals first (nb x nb), then its off-diagonal part
             off = ~np.eye(nb, dtype=bool)
-            self.rows = (self.phi[:, off].reshape(-1, nb, nb - 1) != 0).any(axis=(0, 2))
-            self.feeds = (self.phi[:, self.rows, :] != 0).any(axis=(0, 1)) & ~self.rows
-            self.qcoupled = (self.q[:, off].reshape(-1, nb, nb - 1) != 0).any(axis=(0, 2))
+            nz_phi = np.any(self.phi != 0, axis=0)
+            self.rows = (nz_phi & off).any(axis=1)
+            self.feeds = nz_phi[self.rows].any(axis=0) & ~self.rows
+            self.qcoupled = (np.any(self.q != 0, axis=0) & off).any(axis=1)
 
     def diagonals(self) -> tuple[np.ndarray, np.ndarray]:
         """The diagonals of Phi and Qd (U, nb)."""
