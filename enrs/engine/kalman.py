@@ -169,7 +169,7 @@ def nees(P: np.ndarray, e: np.ndarray, compiled: bool | None = None) -> tuple[np
     out = np.empty(B)
     asym = np.empty(P.shape[0])
     n = P.shape[1]
-    failed = kern(P, e, out, asym, np.empty(n), np.empty(n), np.empty(n, dtype=np.intp))
+    failed = kern(P, e, out, asym, np.empty(n), np.empty(n), np.empty(n, dtype=np.intp), np.empty(n * n))
     if failed:
         for b in np.flatnonzero(np.isinf(out)).tolist():  # not positive definite: the solve, as alone
             pb = b if P.shape[0] == B else 0
@@ -177,13 +177,19 @@ def nees(P: np.ndarray, e: np.ndarray, compiled: bool | None = None) -> tuple[np
     return out, np.broadcast_to(asym, (B,)).copy()
 
 
-def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
+def _nees_kernel(P, e, out, asym, d, y, keep, W):  # pragma: no cover - compiled
     """:func:`_nees` by Cholesky, run by run (a shared P (1, n, n) factored once); returns #breakdowns.
 
-    Over each run's states with positive variance, C = (P_ij / d_i) / d_j = L L^T (LAPACK's
-    potrf, through numba) and NEES = |L^-1 (e / d)|^2. A run whose C is not positive definite
-    to working precision, not finite, or whose P is not exactly symmetric (the engine records
-    P symmetric) is marked +inf for the caller's solve.
+    Over each run's m states with positive variance, C = (P_ij / d_i) / d_j = L L^T (LAPACK's
+    dpotrf, the one numba's ``np.linalg.cholesky`` calls, on the same numbers: the same factor
+    bit for bit) and NEES = |L^-1 (e / d)|^2. A run whose C is not positive definite to working
+    precision, or whose P is not exactly symmetric (max |P - P^T| > 0 or NaN, as for a P that is
+    not finite; the engine records P symmetric) is marked +inf for the caller's solve.
+
+    ``W`` (>= m*m): C's lower triangle, C-ordered (m, m), factored in place. As a Fortran array
+    it is C^T = C, whose upper triangle dpotrf reads and overwrites with U = L^T, i.e. L in
+    C order (numba's cholesky passes 'U' on a C-ordered copy for the same reason); the upper
+    triangle in C order is never written nor read. The asymmetry test runs in the same pass.
     """
     B = e.shape[0]
     n = P.shape[1]
@@ -191,35 +197,48 @@ def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
     failed = 0
     ok = True
     m = 0
-    L = np.empty((0, 0))
     for b in range(B):
         if b == 0 or not shared:
             Pb = P[0] if shared else P[b]
-            a = 0.0
-            for i in range(n):
-                for j in range(i + 1):  # with the diagonal: a NaN there makes numpy's max NaN too
-                    t = abs(Pb[i, j] - Pb[j, i])
-                    if t > a or t != t:  # a NaN stays (as numpy's max)
-                        a = t
-            asym[0 if shared else b] = a
             m = 0
             for i in range(n):
                 if Pb[i, i] > 0:
                     keep[m] = i
                     d[m] = math.sqrt(Pb[i, i])
                     m += 1
-            C = np.empty((m, m))
-            for i in range(m):
-                Pi = Pb[keep[i]]
-                di = d[i]
-                for j in range(m):
-                    C[i, j] = Pi[keep[j]] / di / d[j]
-            ok = a == 0.0  # potrf reads one triangle: an asymmetric P (never recorded) goes to the solve
-            if ok:
-                try:
-                    L = np.linalg.cholesky(C)  # LAPACK's potrf (a hand-written loop was slower)
-                except Exception:  # not positive definite (or not finite)
-                    ok = False
+            # Exactly symmetric iff every P_ij - P_ji (diagonal included: inf - inf, NaN) is 0.
+            sym = True
+            if m == n:  # every state: no gathers, C's rows built with the test
+                for i in range(n):
+                    Pi = Pb[i]
+                    di = d[i]
+                    r = i * n
+                    for j in range(i + 1):
+                        x = Pi[j]
+                        sym &= x - Pb[j, i] == 0.0
+                        W[r + j] = x / di / d[j]
+            else:
+                for i in range(n):
+                    Pi = Pb[i]
+                    for j in range(i + 1):
+                        sym &= Pi[j] - Pb[j, i] == 0.0
+                if sym:
+                    for i in range(m):
+                        Pi = Pb[keep[i]]
+                        di = d[i]
+                        r = i * m
+                        for j in range(i + 1):
+                            W[r + j] = Pi[keep[j]] / di / d[j]
+            a = 0.0
+            if not sym:  # the value of max |P - P^T| (a NaN stays, as numpy's max)
+                for i in range(n):
+                    for j in range(i + 1):
+                        t = abs(Pb[i, j] - Pb[j, i])
+                        if t > a or t != t:
+                            a = t
+            asym[0 if shared else b] = a
+            # dpotrf reads one triangle: an asymmetric P (never recorded) goes to the solve
+            ok = sym and _POTRF(100, 85, m, W.ctypes, m) == 0  # 'd', 'U'; info > 0: not PD
         if not ok:
             out[b] = np.inf
             failed += 1
@@ -227,18 +246,33 @@ def _nees_kernel(P, e, out, asym, d, y, keep):  # pragma: no cover - compiled
         acc = 0.0
         for i in range(m):  # L v = e / d; NEES = |v|^2
             t = e[b, keep[i]] / d[i]
-            Li = L[i]
+            r = i * m
             for k in range(i):
-                t -= Li[k] * y[k]
-            y[i] = t / Li[i]
+                t -= W[r + k] * y[k]
+            y[i] = t / W[r + i]
             acc += y[i] * y[i]
         out[b] = acc
     return failed
 
 
+#: numba's wrapper of LAPACK's xpotrf (scipy's cython_lapack), typed on first use by :func:`nees_kernel`:
+#: (kind, uplo, n, a, lda) -> info. A named external symbol, so the kernel stays cacheable (a ctypes
+#: function pointer would bake this process's address into the machine code and disable the cache).
+_POTRF = None
+
+
 def nees_kernel():
     """The numba kernel of :func:`nees` (compiled on first use), or None without numba."""
+    global _POTRF
     if "nees" not in _KERNEL:
+        try:
+            import scipy.linalg.cython_lapack  # noqa: F401 - numba_xxpotrf resolves dpotrf there
+            from numba import types
+        except ImportError:
+            _KERNEL["nees"] = None
+            return None
+        _POTRF = types.ExternalFunction("numba_xxpotrf", types.intc(
+            types.char, types.char, types.intp, types.CPointer(types.float64), types.intp))
         _KERNEL["nees"] = _jit(_nees_kernel)
     return _KERNEL["nees"]
 
