@@ -190,6 +190,9 @@ def _nees_kernel(P, e, out, asym, d, y, keep, W):  # pragma: no cover - compiled
     it is C^T = C, whose upper triangle dpotrf reads and overwrites with U = L^T, i.e. L in
     C order (numba's cholesky passes 'U' on a C-ordered copy for the same reason); the upper
     triangle in C order is never written nor read. The asymmetry test runs in the same pass.
+    Measured and left (benchmarks/bench_nees.py): dpotrf on the other triangle ('L', about 1.3x
+    faster on 128 states) rounds differently (NEES up to 8e-11 relative on 128-NRS); x * (1/d_i)
+    * (1/d_j) is not x / d_i / d_j; vectorized divisions (error_model="numpy") gained nothing here.
     """
     B = e.shape[0]
     n = P.shape[1]
