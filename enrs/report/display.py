@@ -10,8 +10,9 @@ book rather than a notebook dump:
   and a label, which the book numbers (the thesis' number when the label is ``table-5-4``, see
   ``book/_ext/enrs_numbers.py``); cells are escaped unless they are :class:`MyST` (then they may
   hold math, ``$\\delta R_b$``, or styled spans, ``[1.2]{.ci}``);
-* :func:`show_figure` -- a matplotlib figure glued into the page (myst-nb ``glue``) and shown by a
-  ``{glue:figure}`` directive with caption, label and alt text;
+* :func:`show_figure` -- a matplotlib figure rendered to PNG (:func:`figure_png`: drawn once when it
+  has a layout engine), glued into the page (myst-nb ``glue``) and shown by a ``{glue:figure}``
+  directive with caption, label and alt text;
 * :func:`show_markdown` -- prose computed in a notebook (rendered as MyST: math and links work).
 
 Nothing here computes a result; the functions only format what the report layer returns.
@@ -38,6 +39,7 @@ __all__ = [
     "myst_table",
     "figure_directive",
     "show_table",
+    "figure_png",
     "show_figure",
     "glue_html",
     "show_markdown",
@@ -291,17 +293,94 @@ def show_table(df: pd.DataFrame, label: str, caption: str, collapsed: str | None
     show_markdown(text)
 
 
+def _draws_its_layout(fig) -> bool:
+    """Whether ``fig`` lays itself out at every draw (a constrained or tight layout engine).
+
+    A one-off ``fig.tight_layout()`` leaves no engine (or matplotlib's placeholder, which does
+    nothing at draw time), so such a figure does not count.
+    """
+    from matplotlib.layout_engine import ConstrainedLayoutEngine, TightLayoutEngine
+
+    return isinstance(fig.get_layout_engine(), (ConstrainedLayoutEngine, TightLayoutEngine))
+
+
+def _inside_canvas(fig, tol_px: float = 1.0) -> bool:
+    """Whether everything drawn in ``fig`` (its tight box after the last draw) lies on the canvas."""
+    get_renderer = getattr(fig.canvas, "get_renderer", None)  # the Agg canvas' renderer of that draw
+    if get_renderer is None:
+        return False
+    box = fig.get_tightbbox(get_renderer())  # inches; no new draw
+    if box is None:
+        return True
+    w, h = fig.get_size_inches()
+    tol = tol_px / fig.dpi
+    return box.x0 >= -tol and box.y0 >= -tol and box.x1 <= w + tol and box.y1 <= h + tol
+
+
+class _Figure:
+    """A rendered figure's mime bundle: the PNG (base64, as IPython's inline backend gives it) and
+    the figure's text form, so that the glued output is the one ``glue(label, fig)`` would give."""
+
+    def __init__(self, png: bytes, text: str):
+        self.png, self.text = png, text
+
+    def _repr_mimebundle_(self, include=None, exclude=None):
+        from base64 import b64encode
+
+        return {"image/png": b64encode(self.png).decode("ascii"), "text/plain": self.text}
+
+
+def figure_png(fig) -> bytes:
+    """``fig`` as the PNG the book shows (what IPython's inline backend would give, drawn once).
+
+    The inline backend saves with ``bbox_inches="tight"``; through ``savefig`` a figure with a layout
+    engine is drawn twice either way (matplotlib draws it once, without output, before the real draw,
+    to lay it out or to find the box around everything drawn). The rule here:
+
+    * a figure that lays itself out at draw time (a constrained or tight layout engine,
+      ``layout="constrained"``) on an Agg canvas (pyplot's, the inline backend's) is drawn once, on
+      its whole canvas (``FigureCanvasAgg.print_png``): its draw runs the layout first, which keeps
+      titles, labels, legends and suptitles inside the canvas. Should anything still stick out (an
+      artist the engine does not know), the tight box after that draw (measured, not drawn) says
+      so and the figure is saved with the tight box as before: never clipped;
+    * any other figure (no engine, a one-off ``fig.tight_layout()``, another canvas) is saved with
+      the tight box, exactly as the inline backend does.
+
+    Both use the inline backend's settings: the figure's dpi (the notebooks' rcParams
+    ``figure.dpi``) and face and edge colours, PNG without size metadata (no retina). A figure drawn
+    once is ``figsize x dpi`` pixels, a few pixels smaller than the tight crop (which trims the
+    engine's padding, 3/72 in, and adds 0.1 in around).
+    """
+    from io import BytesIO
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if _draws_its_layout(fig) and isinstance(fig.canvas, FigureCanvasAgg):
+        buf = BytesIO()
+        fig.canvas.print_png(buf)  # one draw at fig.dpi, the figure's own colours
+        if _inside_canvas(fig):
+            return buf.getvalue()
+    buf = BytesIO()
+    fig.savefig(buf, format="png", dpi=fig.dpi, facecolor=fig.get_facecolor(),
+                edgecolor=fig.get_edgecolor(), bbox_inches="tight")
+    return buf.getvalue()
+
+
 def show_figure(fig, label: str, caption: str, alt: str, close: bool = True) -> None:
     """Display a matplotlib figure as a numbered, captioned figure of the book.
 
-    The figure is glued (myst-nb) under ``label`` without being displayed, then a
-    ``{glue:figure}`` directive places it with ``caption`` (MyST inline text) and ``alt`` (the
+    The figure is rendered to PNG by :func:`figure_png` (once, for a figure with a layout engine;
+    with the tight box otherwise) and glued (myst-nb) under ``label`` without being displayed, then
+    a ``{glue:figure}`` directive places it with ``caption`` (MyST inline text) and ``alt`` (the
     image's text alternative); ``fig-<chapter>-<n>`` gives it the thesis' number.
     """
     from myst_nb import glue
 
     directive = figure_directive(label, caption, alt)  # validate before gluing
-    glue(label, fig, display=False)
+    if fig.axes or fig.lines:
+        glue(label, _Figure(figure_png(fig), repr(fig)), display=False)
+    else:  # IPython gives an empty figure no image either
+        glue(label, fig, display=False)
     if close:
         import matplotlib.pyplot as plt
 
