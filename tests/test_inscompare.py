@@ -163,3 +163,15 @@ def test_head_cuts_the_trajectory(traj):
     assert h.t[-1] >= 100.0 and len(h.t) < len(traj.t) and h.name != traj.name
     np.testing.assert_array_equal(h.C_bt, traj.C_bt[: len(h.t)])
     assert ic.head(traj, None) is traj
+
+
+def test_a_named_profile_is_the_cached_scenarios_trajectory_bitwise(traj):
+    """Appendix C's default trajectory comes from the scenario cache (no profile integration in a
+    fresh process) and is the integrated profile itself, every per-sample array bit for bit."""
+    import dataclasses
+
+    cached = ic._trajectory(None)
+    assert cached.name == traj.name == "fighter"
+    for f in dataclasses.fields(traj):
+        a, b = getattr(traj, f.name), getattr(cached, f.name)
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b, f.name

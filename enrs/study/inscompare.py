@@ -260,14 +260,18 @@ def free_model(n_states: int, alignment: str = "none", variant: str = "baseline"
 
 
 def _trajectory(traj):
+    """A trajectory, or the named profile's (default the fighter's), from the scenario cache.
+
+    The scenario's trajectory is the profile's own (:func:`enrs.scenario.build.build_scenario`
+    samples it with :func:`~enrs.scenario.profiles.build_profile`, same ``dt``), but the scenario
+    is kept on disk: a fresh process loads it instead of integrating the profile (2.7 s).
+    """
     if traj is None:
-        from enrs.scenario.profiles import build_profile
-
-        return build_profile("fighter")
+        traj = "fighter"
     if isinstance(traj, str):
-        from enrs.scenario.profiles import build_profile
+        from enrs.scenario.build import build_scenario
 
-        return build_profile(traj)
+        return build_scenario(traj).traj
     return traj
 
 
