@@ -181,6 +181,37 @@ def test_smoothed_program_side_by_side_gives_the_bits_of_one_worker(small, tmp_p
             assert np.array_equal(two[name][v].values, ds[name][v].values, equal_nan=True), (name, v)
 
 
+def test_smoother_memory_is_measured_on_the_stored_run_and_read_back(small, tmp_path, monkeypatch):
+    """The measured smoothed run is the program's stored result (bitwise), measured once.
+
+    A store without the measurement (the program ran first) is measured and rewritten; the
+    program then loads that file; a second measurement reads the stored numbers without a run.
+    """
+    d, ds = small
+    cfg = beyond.resized(["22-DGPS-P"], 3, 300.0)["22-DGPS-P"]
+    store = tmp_path / "store"
+    store.mkdir()
+    path = beyond.smoothed_result_path(cfg, store)
+    path.write_bytes(beyond.smoothed_result_path(cfg, d).read_bytes())  # the program's file, unmeasured
+    mem = beyond.smoother_memory("22-DGPS-P", runs=3, duration_s=300.0, directory=store)
+    assert not mem["stored"] and mem["peak_bytes"] > mem["store_bytes"] > 0 and mem["seconds"] > 0
+    assert (mem["n_filter"], mem["steps"], mem["runs"]) == (22, 150, 3)
+    measured, cached = beyond.load_or_run_smoothed(cfg, directory=store)
+    assert cached and measured.attrs["memory_peak_traced_bytes"] == mem["peak_bytes"]
+    for v in ("smoothed_q_error", "smoothed_q_sigma", "smoothed_nees", "error", "nees"):
+        assert np.array_equal(measured[v].values, ds["22-DGPS-P"][v].values, equal_nan=True), v
+
+    def no_run(*a, **k):
+        raise AssertionError("the stored measurement was computed again")
+
+    monkeypatch.setattr(engine, "run_smoothed_monte_carlo", no_run)
+    again = beyond.smoother_memory("22-DGPS-P", runs=3, duration_s=300.0, directory=store)
+    assert again["stored"] and {k: v for k, v in again.items() if k != "stored"} == \
+        {k: v for k, v in mem.items() if k != "stored"}
+    assert beyond.smoothed_result_path(beyond.resized(["48-ENRS"], 25, None)["48-ENRS"]) == \
+        beyond.smoothed_result_path(beyond.resized(["48-ENRS"], None, None)["48-ENRS"])  # the book's run
+
+
 def test_truth_comparison_and_smoothing_tables(small):
     _, ds = small
     t = beyond.truth_comparison({"22-DGPS-P": ds["22-DGPS-P"]}, {"22-DGPS-P": ds["22-DGPS-P-T93"]})

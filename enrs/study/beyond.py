@@ -609,34 +609,62 @@ def seventy_state_question(datasets: Mapping, reference: str = "89-ENRS",
     return pd.DataFrame(rows).T
 
 
+#: The measurement's attributes in the smoothed result file (:func:`smoother_memory`).
+_MEMORY_ATTRS = ("memory_peak_traced_bytes", "memory_seconds", "memory_n_filter", "memory_steps")
+
+
 def smoother_memory(name: str = "48-ENRS", runs: int = 25, duration_s: float | None = None,
-                    block_runs: int | None = None) -> dict:
+                    block_runs: int | None = None, directory=None) -> dict:
     """Peak traced memory (tracemalloc) of a smoothed Monte Carlo of configuration ``name``.
 
     The problem is built and prepared first (its discretization is shared with the forward
     Monte Carlo and not the smoother's); then the smoothed Monte Carlo runs in this process under
-    tracemalloc. Returns ``peak_bytes``, ``store_bytes`` (the largest forward store of a block),
+    tracemalloc. That run is the configuration's smoothed result (tracemalloc changes no number):
+    with the default blocks it is written to the results store (:func:`load_or_run_smoothed`'s
+    file) with the measurement in its attributes, so :func:`run_program` loads it instead of
+    computing it again, and a later call reads the measurement back without a run. A stored
+    result without the measurement (computed by the program first) is computed again, measured.
+
+    Returns ``peak_bytes``, ``store_bytes`` (the largest forward store of a block),
     ``bytes_per_run`` (estimate), ``block_runs``, ``full_stack_bytes`` (what P(t_j+) at every
-    step of every run would take), ``runs``, ``n_filter``, ``steps`` and ``seconds``.
+    step of every run would take), ``runs``, ``n_filter``, ``steps``, ``seconds`` (of the measured
+    run) and ``stored`` (True when read back from the store).
     """
     import time
     import tracemalloc
 
     from enrs import engine
     from enrs.study.problem import build_problem
+    from enrs.study.results import load_result, write_atomic
 
     cfg = resized([name], runs, duration_s)[name]
-    prep = engine.prepare(build_problem(cfg))
-    tracemalloc.start()
-    try:
-        t0 = time.perf_counter()
-        mc = engine.run_smoothed_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, block_runs=block_runs)
-        seconds = time.perf_counter() - t0
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    info = mc.info["smoother"]
-    return {"config": name, "runs": cfg.runs, "n_filter": prep.n_f, "steps": prep.n_steps,
-            "peak_bytes": int(peak), "store_bytes": int(info["peak_store_bytes"]),
-            "bytes_per_run": int(info["bytes_per_run"]), "block_runs": int(info["block_runs"]),
-            "full_stack_bytes": int(8 * cfg.runs * (prep.n_steps + 1) * prep.n_f**2), "seconds": seconds}
+    path = smoothed_result_path(cfg, directory)
+    attrs = None
+    if block_runs is None and path.is_file():
+        stored = load_result(path).attrs
+        if all(k in stored for k in _MEMORY_ATTRS):
+            attrs, was_stored = dict(stored), True
+    if attrs is None:
+        prep = engine.prepare(build_problem(cfg))
+        tracemalloc.start()
+        try:
+            t0 = time.perf_counter()
+            mc = engine.run_smoothed_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed, block_runs=block_runs)
+            seconds = time.perf_counter() - t0
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        ds = smoothed_dataset(mc, cfg)
+        ds.attrs.update(dict(zip(_MEMORY_ATTRS, (int(peak), float(seconds), int(prep.n_f), int(prep.n_steps)),
+                                 strict=True)))
+        if block_runs is None:  # other blocks: the same numbers, another memory; not the store's
+            write_atomic(ds, path)
+        attrs, was_stored = dict(ds.attrs), False
+    n_f, steps = int(attrs["memory_n_filter"]), int(attrs["memory_steps"])
+    return {"config": name, "runs": cfg.runs, "n_filter": n_f, "steps": steps,
+            "peak_bytes": int(attrs["memory_peak_traced_bytes"]),
+            "store_bytes": int(attrs["smoother_peak_store_bytes"]),
+            "bytes_per_run": int(attrs["smoother_bytes_per_run"]),
+            "block_runs": int(attrs["smoother_block_runs"]),
+            "full_stack_bytes": int(8 * cfg.runs * (steps + 1) * n_f**2),
+            "seconds": float(attrs["memory_seconds"]), "stored": was_stored}
