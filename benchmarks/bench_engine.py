@@ -139,19 +139,21 @@ def phase_program(runs: int | None, duration: float | None, workers: int) -> dic
     """Target 1: the twelve configurations and Appendix C, side by side over ``workers`` processes.
 
     As the book's thesis program does (:func:`enrs.study.results.load_or_run_many`): the
-    compiled kernels and xarray loaded once before forking (:func:`enrs.study.results.warm_workers`),
-    then one Monte Carlo to a worker (:func:`enrs.engine.parallel.fork_imap`), the longest first.
+    missing scenarios built side by side, the compiled kernels and xarray loaded once before
+    forking (:func:`enrs.study.results.warm_workers`), then one Monte Carlo to a worker
+    (:func:`enrs.engine.parallel.fork_imap`), the longest first.
     """
     t_all = time.perf_counter()
     cpu0 = _cpu_seconds()
     _configure_caches()
     from enrs.engine.parallel import fork_imap
     from enrs.report.program import THESIS_FILTERS
+    from enrs.study import config
     from enrs.study.results import warm_workers
 
     t_warm = time.perf_counter()
-    if workers > 1:
-        warm_workers()
+    if workers > 1:  # Appendix C flies the fighter profile
+        warm_workers([config.load_config(n) for n in THESIS_FILTERS], workers=workers, profiles=["fighter"])
     t_warm = time.perf_counter() - t_warm
 
     names = [n for n in _PROGRAM_ORDER if n.startswith("C-") or n in THESIS_FILTERS]

@@ -110,3 +110,21 @@ def test_warm_workers_loads_every_kernel_specialization_a_monte_carlo_and_an_ana
     out = subprocess.run([sys.executable, "-c", _WARM_CHECK, "48-ENRS-P", "22-DGPS-1"], capture_output=True,
                          text=True, env=env, timeout=300, check=True).stdout.strip().splitlines()[-1]
     assert out.startswith("True True"), out
+
+
+def test_warm_workers_builds_the_missing_scenarios_side_by_side(tmp_path, monkeypatch):
+    """Two missing scenarios are built by two workers into the cache before any job; one is left
+    to the job that needs it (nothing gained by building it ahead); the cache off builds nothing."""
+    from enrs.scenario import build
+
+    monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    straight, racetrack = (config.load_config(n) for n in ("22-DGPS-2", "46-CIRIS-2"))
+    assert (straight.profile, racetrack.profile) == ("straight", "racetrack")
+    results.warm_workers([straight], workers=2)
+    assert not build.on_disk("straight")
+    results.warm_workers([straight, racetrack, straight], workers=2)
+    assert build.on_disk("straight") and build.on_disk("racetrack")
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "scenarios").glob("*.pickle")) == \
+        ["racetrack", "straight"]
+    monkeypatch.setenv("ENRS_CACHE_DIR", "off")
+    assert not build.on_disk("straight")

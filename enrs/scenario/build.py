@@ -31,7 +31,7 @@ from enrs.scenario.constellation import SelectionHistory, SVEvent, load_constell
 from enrs.scenario.profiles import Trajectory, build_profile
 from enrs.scenario.transponders import Transponders, load_transponders
 
-__all__ = ["Scenario", "build_scenario", "cache_dir"]
+__all__ = ["Scenario", "build_scenario", "cache_dir", "on_disk"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,14 +140,28 @@ def _turn(lock: Path):
         fh.close()  # releases the lock
 
 
+def _cache_path(directory: Path, profile_name: str, dt: float) -> Path:
+    # one file per (profile, dt): the notebooks and tests use several steps of one profile at once
+    return directory / f"{profile_name}-dt{dt!r}-{_key(profile_name, dt)}.pickle"
+
+
+def on_disk(profile_name: str, dt: float = 0.1) -> bool:
+    """Whether the on-disk cache holds this code's build of the scenario (False with the cache off).
+
+    Only the file's presence: a process that needs the scenario loads it (or builds it again when
+    the file cannot be read).
+    """
+    directory = cache_dir()
+    return directory is not None and _cache_path(directory, str(profile_name), float(dt)).is_file()
+
+
 @functools.lru_cache(maxsize=8)
 def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
     directory = cache_dir()
-    # one file per (profile, dt): the notebooks and tests use several steps of one profile at once
     tag = f"dt{dt!r}"
     if directory is None:
         return _build(profile_name, dt)
-    path = directory / f"{profile_name}-{tag}-{_key(profile_name, dt)}.pickle"
+    path = _cache_path(directory, profile_name, dt)
     with _turn(directory / f".{profile_name}-{tag}.lock"):
         if path.exists():
             try:

@@ -307,7 +307,7 @@ def run_program(names: Sequence[str], runs: int | None = None, duration_s: float
         return {name: ds for name, (ds, _) in zip(cfgs, done, strict=True)}
     todo = [cfg for cfg in cfgs.values() if not smoothed_result_path(cfg, directory).is_file()]
     if check_workers(workers) > 1 and len(todo) > 1:
-        warm_workers(todo)
+        warm_workers(todo, workers=workers)
     side_by_side(lambda cfg, w: load_or_run_smoothed(cfg, workers=w, directory=directory)[1], todo, workers,
                  cost=run_seconds)
     return {name: load_or_run_smoothed(cfg, directory=directory)[0] for name, cfg in cfgs.items()}

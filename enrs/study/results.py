@@ -475,7 +475,7 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
                            force=force)
 
     if workers > 1 and len(todo) > 1:
-        warm_workers([cfgs[i] for i in todo])
+        warm_workers([cfgs[i] for i in todo], workers=workers)
 
     done = side_by_side(run, todo, workers, cost=lambda i: run_seconds(cfgs[i]))
     for i, res in zip(todo, done, strict=True):
@@ -483,7 +483,7 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
     return out
 
 
-def warm_workers(cfgs=(), covariance: bool = False) -> None:
+def warm_workers(cfgs=(), covariance: bool = False, workers: int = 1, profiles=()) -> None:
     """Load once, before a study forks its workers, what each of them would load for itself.
 
     The compiled kernels (numba, read from its cache or compiled): the scalar update for each
@@ -492,13 +492,26 @@ def warm_workers(cfgs=(), covariance: bool = False) -> None:
     and xarray with the ``dask.array`` it imports on its first Dataset (a worker's result). A
     fresh process pays about 1.5 s for these (2-core machine, 2026-12-23), and each worker
     again when they are not loaded before the fork. The workers' numbers do not change.
+
+    The scenarios of ``cfgs`` (and of ``profiles``) not yet in the on-disk cache are built side
+    by side first, one to a worker, when two or more are missing: otherwise the first jobs of two
+    workers may need the same scenario, and one waits for the other's build (the cache's lock)
+    while the builds of the others come later. With one missing, or the cache off, the jobs
+    build them as before.
     """
     import xarray as xr
 
     from enrs.engine import covariance_analysis
     from enrs.engine.kalman import warm_compiled
+    from enrs.engine.parallel import check_workers, side_by_side
     from enrs.models.measurements import warm_kernel
+    from enrs.scenario import build
 
+    needed = [c.profile for c in cfgs] + list(profiles)
+    missing = sorted(set(needed), key=lambda p: (-needed.count(p), p))  # the most used first
+    missing = [p for p in missing if build.cache_dir() is not None and not build.on_disk(p)]
+    if check_workers(workers) > 1 and len(missing) > 1:
+        side_by_side(lambda p, _w: build.build_scenario(p).name, missing, workers)  # each writes its file
     if covariance:
         covariance_analysis.warm_compiled()
     else:
@@ -546,7 +559,7 @@ def load_or_run_covariance_many(cfgs, budget: bool = False, workers: int = 1, di
     workers = check_workers(workers)
     todo = list({c.key(): c for c in cfgs if not covariance_path(c, budget, directory).is_file()}.values())
     if workers > 1 and len(todo) > 1:
-        warm_workers(todo, covariance=True)
+        warm_workers(todo, covariance=True, workers=workers)
     side_by_side(lambda c, _w: load_or_run_covariance(c, budget=budget, directory=directory)[1], todo,
                  workers)  # each worker writes its file
     return [load_or_run_covariance(c, budget=budget, directory=directory) for c in cfgs]
