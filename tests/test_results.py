@@ -114,9 +114,15 @@ def test_warm_workers_loads_every_kernel_specialization_a_monte_carlo_and_an_ana
 
 def test_warm_workers_builds_the_missing_scenarios_side_by_side(tmp_path, monkeypatch):
     """Two missing scenarios are built by two workers into the cache before any job; one is left
-    to the job that needs it (nothing gained by building it ahead); the cache off builds nothing."""
+    to the job that needs it (nothing gained by building it ahead); the cache off builds nothing.
+
+    The workers write the files even when the forking process holds a scenario in memory (they
+    inherit that copy, which :func:`build_scenario` would return without touching the disk).
+    """
     from enrs.scenario import build
 
+    monkeypatch.setenv("ENRS_CACHE_DIR", "off")
+    build.build_scenario("straight")  # held in this process's memory only: the workers fill the disk anyway
     monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
     straight, racetrack = (config.load_config(n) for n in ("22-DGPS-2", "46-CIRIS-2"))
     assert (straight.profile, racetrack.profile) == ("straight", "racetrack")

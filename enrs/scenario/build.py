@@ -31,7 +31,7 @@ from enrs.scenario.constellation import SelectionHistory, SVEvent, load_constell
 from enrs.scenario.profiles import Trajectory, build_profile
 from enrs.scenario.transponders import Transponders, load_transponders
 
-__all__ = ["Scenario", "build_scenario", "cache_dir", "on_disk"]
+__all__ = ["Scenario", "build_scenario", "cache_dir", "fill_disk_cache", "on_disk"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,12 +155,32 @@ def on_disk(profile_name: str, dt: float = 0.1) -> bool:
     return directory is not None and _cache_path(directory, str(profile_name), float(dt)).is_file()
 
 
+def fill_disk_cache(profile_name: str, dt: float = 0.1) -> bool:
+    """Make sure the on-disk cache holds the scenario, whatever this process holds in memory.
+
+    Loads or builds it under the cache's lock (:func:`build_scenario` would return a copy held in
+    memory without touching the disk). For workers forked to fill the cache ahead of the jobs
+    that read it. False with the cache off.
+    """
+    directory = cache_dir()
+    if directory is None:
+        return False
+    if not on_disk(profile_name, dt):
+        _from_disk(directory, str(profile_name), float(dt))
+    return True
+
+
 @functools.lru_cache(maxsize=8)
 def _build_scenario_cached(profile_name: str, dt: float) -> Scenario:
     directory = cache_dir()
-    tag = f"dt{dt!r}"
     if directory is None:
         return _build(profile_name, dt)
+    return _from_disk(directory, profile_name, dt)
+
+
+def _from_disk(directory: Path, profile_name: str, dt: float) -> Scenario:
+    """The scenario read from the cache, or built and written there (one build at a time per file)."""
+    tag = f"dt{dt!r}"
     path = _cache_path(directory, profile_name, dt)
     with _turn(directory / f".{profile_name}-{tag}.lock"):
         if path.exists():

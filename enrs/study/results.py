@@ -511,7 +511,7 @@ def warm_workers(cfgs=(), covariance: bool = False, workers: int = 1, profiles=(
     missing = sorted(set(needed), key=lambda p: (-needed.count(p), p))  # the most used first
     missing = [p for p in missing if build.cache_dir() is not None and not build.on_disk(p)]
     if check_workers(workers) > 1 and len(missing) > 1:
-        side_by_side(lambda p, _w: build.build_scenario(p).name, missing, workers)  # each writes its file
+        side_by_side(lambda p, _w: build.fill_disk_cache(p), missing, workers)  # each writes its file
     if covariance:
         covariance_analysis.warm_compiled()
     else:
