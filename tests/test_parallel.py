@@ -89,6 +89,21 @@ def test_side_by_side_gives_each_item_one_worker_or_all_of_them(workers):
     assert side_by_side(run, [], workers) == []
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_side_by_side_calls_before_fork_once_and_only_when_it_forks(workers):
+    calls = []
+
+    def run(item, w):
+        return item, len(calls)  # what a forked worker inherited
+
+    got = side_by_side(run, [1, 2, 3], workers, before_fork=lambda: calls.append(os.getpid()))
+    assert calls == ([os.getpid()] if workers > 1 else [])
+    assert [r[0] for r in got] == [1, 2, 3] and {r[1] for r in got} == {len(calls)}
+    calls.clear()
+    side_by_side(run, [1], workers, before_fork=lambda: calls.append(os.getpid()))  # runs here
+    assert calls == []
+
+
 def test_side_by_side_starts_the_costliest_first(tmp_path):
     # b and c start together; c runs longest, so d (handed out when b ends) ends before c and
     # a starts 0.2 s after d: no two jobs are handed out at the same moment (no start-order race)

@@ -59,7 +59,8 @@ def check_workers(workers) -> int:
 
 
 def side_by_side(run: Callable[[Any, int], Any], items: Sequence, workers: int,
-                 cost: Callable[[Any], float] | None = None) -> list:
+                 cost: Callable[[Any], float] | None = None,
+                 before_fork: Callable[[], None] | None = None) -> list:
     """``run(item, w)`` for every item: several items side by side, one to a worker process.
 
     A study's unit of work (a thesis Monte Carlo of 10 runs, a covariance analysis) costs
@@ -78,6 +79,9 @@ def side_by_side(run: Callable[[Any, int], Any], items: Sequence, workers: int,
     workers : int
     cost : callable, optional
         ``cost(item)``, a number ordering the items (largest first); default their order.
+    before_fork : callable, optional
+        Called once, here, just before the workers are forked (never when the items run here):
+        what every worker would otherwise load for itself, loaded once and inherited.
 
     Returns
     -------
@@ -88,6 +92,8 @@ def side_by_side(run: Callable[[Any, int], Any], items: Sequence, workers: int,
     items = list(items)
     if workers == 1 or len(items) <= 1:
         return [run(item, workers) for item in items]
+    if before_fork is not None:
+        before_fork()
     order = list(range(len(items)))
     if cost is not None:
         order.sort(key=lambda i: -cost(items[i]))  # stable: equal costs keep their order

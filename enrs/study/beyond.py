@@ -298,7 +298,7 @@ def run_program(names: Sequence[str], runs: int | None = None, duration_s: float
     file as it finishes; then every result is loaded from the store. The numbers do not depend
     on ``workers``.
     """
-    from enrs.engine.parallel import check_workers, side_by_side
+    from enrs.engine.parallel import side_by_side
     from enrs.study.results import load_or_run_many, run_seconds, warm_workers
 
     cfgs = resized(names, runs, duration_s)
@@ -306,10 +306,8 @@ def run_program(names: Sequence[str], runs: int | None = None, duration_s: float
         done = load_or_run_many(list(cfgs.values()), workers=workers, directory=directory)
         return {name: ds for name, (ds, _) in zip(cfgs, done, strict=True)}
     todo = [cfg for cfg in cfgs.values() if not smoothed_result_path(cfg, directory).is_file()]
-    if check_workers(workers) > 1 and len(todo) > 1:
-        warm_workers(todo, workers=workers)
     side_by_side(lambda cfg, w: load_or_run_smoothed(cfg, workers=w, directory=directory)[1], todo, workers,
-                 cost=run_seconds)
+                 cost=run_seconds, before_fork=lambda: warm_workers(todo, workers=workers))
     return {name: load_or_run_smoothed(cfg, directory=directory)[0] for name, cfg in cfgs.items()}
 
 

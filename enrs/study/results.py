@@ -474,10 +474,8 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
         return load_or_run(cfgs[i], workers=w, progress=progress and w == workers, directory=directory,
                            force=force)
 
-    if workers > 1 and len(todo) > 1:
-        warm_workers([cfgs[i] for i in todo], workers=workers)
-
-    done = side_by_side(run, todo, workers, cost=lambda i: run_seconds(cfgs[i]))
+    done = side_by_side(run, todo, workers, cost=lambda i: run_seconds(cfgs[i]),
+                        before_fork=lambda: warm_workers([cfgs[i] for i in todo], workers=workers))
     for i, res in zip(todo, done, strict=True):
         out[i] = res
     return out
@@ -558,10 +556,9 @@ def load_or_run_covariance_many(cfgs, budget: bool = False, workers: int = 1, di
     cfgs = list(cfgs)
     workers = check_workers(workers)
     todo = list({c.key(): c for c in cfgs if not covariance_path(c, budget, directory).is_file()}.values())
-    if workers > 1 and len(todo) > 1:
-        warm_workers(todo, covariance=True, workers=workers)
+    # each worker writes its file
     side_by_side(lambda c, _w: load_or_run_covariance(c, budget=budget, directory=directory)[1], todo,
-                 workers)  # each worker writes its file
+                 workers, before_fork=lambda: warm_workers(todo, covariance=True, workers=workers))
     return [load_or_run_covariance(c, budget=budget, directory=directory) for c in cfgs]
 
 
