@@ -631,15 +631,18 @@ def smoother_memory(name: str = "48-ENRS", runs: int = 25, duration_s: float | N
     import time
     import tracemalloc
 
+    import xarray as xr
+
     from enrs import engine
     from enrs.study.problem import build_problem
-    from enrs.study.results import load_result, write_atomic
+    from enrs.study.results import write_atomic
 
     cfg = resized([name], runs, duration_s)[name]
     path = smoothed_result_path(cfg, directory)
     attrs = None
     if block_runs is None and path.is_file():
-        stored = load_result(path).attrs
+        with xr.open_dataset(path) as ds:  # the attributes only: no variable is read
+            stored = dict(ds.attrs)
         if all(k in stored for k in _MEMORY_ATTRS):
             attrs, was_stored = dict(stored), True
     if attrs is None:
