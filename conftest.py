@@ -9,11 +9,15 @@ worker and the build happens once.
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import pkgutil
 import shutil
 import subprocess
 import sys
+import tempfile
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,6 +97,9 @@ class BookBuild:
         Combined output of that build.
     notebook_failures : dict
         Notebook stem -> tail of the papermill error, for notebooks that failed to execute.
+    kernels : list of str or None
+        The kernel server's log, a line per kernel (``fork PID`` pre-imported, ``exec PID KEYS``
+        started fresh); None with ``ENRS_TEST_FRESH_KERNELS=1``.
     """
 
     root: Path
@@ -100,6 +107,7 @@ class BookBuild:
     returncode: int
     log: str
     notebook_failures: dict[str, str]
+    kernels: list[str] | None = None
 
 
 def _bin(name: str) -> str:
@@ -136,7 +144,61 @@ def venv_bin():
     return _bin
 
 
-def _execute(notebook: Path, out_dir: Path) -> tuple[str, str | None]:
+#: The notebooks' kernels are forked from one pre-imported process (scripts/kernel_zygote.py):
+#: about 2 CPU-s less per notebook (the imports of ipykernel, pandas, xarray with dask and the
+#: package, and the compiled kernels' loading), the same outputs. ``ENRS_TEST_FRESH_KERNELS=1``
+#: starts every kernel fresh instead, as ``make book`` does.
+FRESH_KERNELS = os.environ.get("ENRS_TEST_FRESH_KERNELS", "0") == "1"
+#: What the kernel server imports and calls before it forks: the notebooks' common imports (not
+#: matplotlib.pyplot: see the script) and every module of the package, then the compiled kernels
+#: (read from numba's cache, or compiled once for all notebooks on a fresh clone).
+ZYGOTE_PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "matplotlib",
+                  "matplotlib.figure", "IPython", "yaml", "enrs", "enrs.*")
+ZYGOTE_CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled")
+
+
+def _load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@contextmanager
+def _kernel_server(work: Path, env: dict):
+    """Serve pre-imported kernels for papermill runs with ``env`` (JUPYTER_PATH set here)."""
+    import enrs
+
+    zygote = _load_script("kernel_zygote")
+    jupyter = work / "jupyter"
+    sock_dir = Path(tempfile.mkdtemp(prefix="enrs-kernels-"))  # a short path: AF_UNIX allows 107 bytes
+    sock = sock_dir / "sock"
+    zygote.write_kernel_spec(jupyter, sock)
+    env["JUPYTER_PATH"] = os.pathsep.join([str(jupyter), *filter(None, [env.get("JUPYTER_PATH")])])
+    modules = [m for m in ZYGOTE_PRELOAD if m != "enrs.*"]
+    modules += [m.name for m in pkgutil.walk_packages(enrs.__path__, "enrs.")]
+    log = work / "kernels.log"
+    cmd = [sys.executable, str(REPO / "scripts" / "kernel_zygote.py"), "serve", str(sock),
+           "--preload", *modules, "--call", *ZYGOTE_CALLS, "--log", str(log)]
+    err = work / "kernels.err"
+    with open(err, "w") as err_file:  # a file, not a pipe: nobody reads it while notebooks run
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=err_file, text=True)
+    try:
+        if proc.stdout.readline().strip() != "ready":
+            proc.wait(timeout=30)
+            raise RuntimeError(f"the kernel server did not start: {err.read_text()[-2000:]}")
+        yield log
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        proc.stdout.close()
+        shutil.rmtree(sock_dir, ignore_errors=True)
+
+
+def _execute(notebook: Path, out_dir: Path, env: dict | None = None) -> tuple[str, str | None]:
     """Run one notebook with its defaults; return (stem, error text or None)."""
     cmd = [
         _bin("papermill"),
@@ -152,13 +214,14 @@ def _execute(notebook: Path, out_dir: Path) -> tuple[str, str | None]:
         str(notebook),
         str(out_dir / notebook.name),
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if proc.returncode != 0:
         return notebook.stem, (proc.stdout + proc.stderr)[-3000:]
     return notebook.stem, None
 
 
-def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple[str, str | None]]:
+def _execute_all(notebooks: list[Path], out_dir: Path, slots: int, env: dict | None = None
+                 ) -> list[tuple[str, str | None]]:
     """Execute ``notebooks`` ``slots`` at a time, longest first (:data:`EXPECTED_S`).
 
     The writers (:data:`WRITERS`) go first; a notebook that reads what a writer stores waits until
@@ -179,7 +242,7 @@ def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple
                 if nb is None:
                     break
                 order.remove(nb)
-                running[pool.submit(_execute, nb, out_dir)] = nb
+                running[pool.submit(_execute, nb, out_dir, env)] = nb
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
                 nb = running.pop(fut)
@@ -199,7 +262,10 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
     shutil.copytree(NOTES_SRC, work / "docs" / "notes")
     out_dir = root / EXECUTED
     out_dir.mkdir()
-    results = _execute_all(sorted(NOTEBOOK_SRC.glob("*.ipynb")), out_dir, slots=2)
+    notebooks = sorted(NOTEBOOK_SRC.glob("*.ipynb"))
+    env = dict(os.environ)
+    with nullcontext() if FRESH_KERNELS else _kernel_server(work, env) as kernel_log:
+        results = _execute_all(notebooks, out_dir, slots=2, env=env)
     failures = {stem: err for stem, err in results if err is not None}
     cmd = [_bin("jupyter-book"), "build", "-W", "-n", "--keep-going", str(root)]
     proc = subprocess.run(
@@ -211,4 +277,5 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
         returncode=proc.returncode,
         log=proc.stdout + proc.stderr,
         notebook_failures=failures,
+        kernels=kernel_log.read_text().splitlines() if kernel_log and kernel_log.exists() else None,
     )

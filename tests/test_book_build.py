@@ -80,6 +80,18 @@ def test_every_notebook_executes_with_its_defaults(built_book):
     assert not built_book.notebook_failures, f"notebooks failed under papermill:\n{msg}"
 
 
+def test_the_notebooks_kernels_were_forked_pre_imported(built_book):
+    """The suite's speed rests on the kernel server (conftest.py): a kernel started fresh instead,
+    because its environment differed from the server's, would pass every other test slowly."""
+    if built_book.kernels is None:
+        pytest.skip("ENRS_TEST_FRESH_KERNELS=1: every kernel was started fresh")
+    forked = [line for line in built_book.kernels if line.startswith("fork ")]
+    fresh = [line for line in built_book.kernels if not line.startswith("fork ")]
+    # every notebook's kernel; the sweep points' kernels that notebooks start under Dask (whose
+    # workers set OMP_NUM_THREADS, PYTHONHASHSEED, ...) may be started fresh
+    assert len(forked) >= len(list((REPO / "notebooks").glob("*.ipynb"))), f"started fresh: {fresh}"
+
+
 def test_strict_build_has_no_warnings(built_book):
     warnings = [line for line in built_book.log.splitlines() if "WARNING" in line or "ERROR" in line]
     assert built_book.returncode == 0, "jupyter-book build -W -n failed:\n" + "\n".join(warnings[:50])

@@ -1,0 +1,294 @@
+"""A Jupyter kernel server that forks pre-imported Python kernels (for executing many notebooks).
+
+A fresh ipykernel spends about 3 CPU-s on imports (ipykernel, IPython, matplotlib, pandas,
+xarray with dask, numba, the package) and on loading compiled kernels before a notebook's first
+cell runs. Executing 27 notebooks, that is about 80 CPU-s of the test suite. This server imports
+those modules once and forks one child per kernel; the child starts ``IPKernelApp`` exactly as
+``python -m ipykernel_launcher`` would, in the launching process's working directory and
+environment, with its standard streams.
+
+Two commands:
+
+``serve SOCKET [--preload MODULE ...] [--call MODULE:FUNCTION ...] [--log FILE]``
+    Import the modules, call the functions (warm-ups), print ``ready`` and serve on the Unix
+    socket until SIGTERM (then every child is killed). Each spawn appends one line to ``--log``:
+    ``fork PID`` or ``exec PID KEY,...`` (below).
+``launch SOCKET -f CONNECTION_FILE``
+    The kernel spec's command, started by jupyter_client (stdlib only, ``python -I -S``: about
+    20 ms). It hands its standard streams, working directory and environment to the server,
+    forwards the signals it receives (the kernel manager's interrupt is SIGINT to this process'
+    group) to the child and exits with the child's status. When the launcher dies (the manager's
+    SIGKILL), the server kills the child.
+
+The child's environment is the launcher's. A module imported by the server may have read a
+variable at import, so when the launcher's environment differs from the server's in anything
+but jupyter_client's own variables (:data:`_IGNORED`), the child does not run pre-imported: it replaces
+itself by ``python -m ipykernel_launcher`` (slower, never different) and logs the keys.
+
+Not preloaded on purpose: ``matplotlib.pyplot`` and ``matplotlib_inline``. pyplot installs its
+IPython hooks at import and the inline backend its figure flushing, both only when a shell
+exists; imported before the kernel's shell they would leave the child without them. The server
+sets ``MPLBACKEND`` as ipykernel does before matplotlib reads it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import struct
+import sys
+
+INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
+#: Modules that hook into the IPython shell at import (see the module docstring).
+_NOT_PRELOADED = ("matplotlib.pyplot", "matplotlib_inline.backend_inline")
+_FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
+
+
+def _send_json(conn: socket.socket, obj) -> None:
+    data = json.dumps(obj).encode()
+    conn.sendall(struct.pack("!I", len(data)) + data)
+
+
+def _recv_exact(conn: socket.socket, n: int) -> bytes:
+    buf = b""
+    while len(buf) < n:
+        chunk = conn.recv(n - len(buf))
+        if not chunk:
+            raise ConnectionError("connection closed")
+        buf += chunk
+    return buf
+
+
+def _recv_json(conn: socket.socket):
+    (n,) = struct.unpack("!I", _recv_exact(conn, 4))
+    return json.loads(_recv_exact(conn, n))
+
+
+# --- launcher -------------------------------------------------------------------------------
+def launch(sock_path: str, kernel_args: list[str]) -> int:
+    """Have the server fork a kernel with this process' streams, cwd and environment; wait for it."""
+    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    conn.connect(sock_path)
+    socket.send_fds(conn, [b"k"], [0, 1, 2])
+    _send_json(conn, {"args": kernel_args, "cwd": os.getcwd(), "env": dict(os.environ)})
+    pid = _recv_json(conn)["pid"]
+    for sig in _FORWARDED:
+        signal.signal(sig, lambda signum, _frame: os.kill(pid, signum))
+    try:
+        return int(_recv_json(conn)["exitcode"])
+    except ConnectionError:  # the server went away: the child went with it
+        return 1
+
+
+# --- server ---------------------------------------------------------------------------------
+#: Variables that say nothing a module reads at import: the shell's bookkeeping, and what
+#: jupyter_client and ipykernel's kernel spec add for the kernel (``JPY_*`` too: of these
+#: ipykernel reads JPY_PARENT_PID at import, which :func:`_child` passes as an option instead).
+_IGNORED = {"_", "SHLVL", "PWD", "OLDPWD", "PYDEVD_DISABLE_FILE_VALIDATION"}
+
+
+def _differing_keys(env: dict, base: dict) -> list[str]:
+    """Keys whose values differ between the launcher's ``env`` and the server's ``base``."""
+    base = dict(base)
+    if env.get("MPLBACKEND", INLINE_BACKEND) == INLINE_BACKEND:  # ipykernel would set it so
+        base.pop("MPLBACKEND", None)
+        env = {k: v for k, v in env.items() if k != "MPLBACKEND"}
+    keys = {k for k in set(env) | set(base) if k not in _IGNORED and not k.startswith("JPY_")}
+    return sorted(k for k in keys if env.get(k) != base.get(k))
+
+
+def _child(fds: list[int], request: dict, base_env: dict, log: str | None) -> None:
+    """In the forked child: become the kernel the launcher would have started. Never returns."""
+    code = 1
+    try:
+        for sig in (signal.SIGTERM, signal.SIGCHLD):
+            signal.signal(sig, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for target, fd in zip((0, 1, 2), fds, strict=True):
+            os.dup2(fd, target)
+            os.close(fd)
+        os.chdir(request["cwd"])
+        env = request["env"]
+        differ = _differing_keys(env, base_env)
+        _log(log, f"exec {os.getpid()} {','.join(differ)}" if differ else f"fork {os.getpid()}")
+        if differ:  # something read at import may differ: a fresh kernel, as without this server
+            os.execve(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *request["args"]], env)
+        os.environ.clear()
+        os.environ.update(env)
+        import ipykernel_launcher  # noqa: F401  (imported by serve: only its path is used here)
+        from ipykernel import kernelapp
+
+        # ipykernel reads JPY_PARENT_PID when its module is imported (the server's import):
+        # the launcher's value is given as the option it sets
+        handle = [f"--IPKernelApp.parent_handle={env['JPY_PARENT_PID']}"] if env.get("JPY_PARENT_PID") else []
+        sys.argv = [sys.modules["ipykernel_launcher"].__file__, *handle, *request["args"]]
+        # the server's script folder; ``python -m ipykernel_launcher`` starts with the working
+        # folder there, as '', which ipykernel_launcher removes
+        del sys.path[0]
+        try:
+            kernelapp.launch_new_instance()
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:  # noqa: BLE001 - report, then leave without running the server's code
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _log(path: str | None, line: str) -> None:
+    if path:
+        with open(path, "a") as f:
+            f.write(line + "\n")
+
+
+def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None) -> None:
+    """Import ``preload``, call ``calls``, then fork a kernel per launcher until SIGTERM."""
+    import importlib
+
+    os.environ.setdefault("MPLBACKEND", INLINE_BACKEND)  # what ipykernel sets before user code
+    base_env = dict(os.environ)
+    for name in ["ipykernel_launcher", "ipykernel.kernelapp", "ipykernel.ipkernel", *preload]:
+        importlib.import_module(name)
+    for spec in calls:
+        module, _, func = spec.partition(":")
+        getattr(importlib.import_module(module), func)()
+    early = [m for m in _NOT_PRELOADED if m in sys.modules]
+    if early:
+        raise SystemExit(f"kernel_zygote: the preload imported {', '.join(early)}, which must be imported "
+                         "after the kernel's shell exists (see the module's docstring)")
+    import gc
+
+    gc.collect()
+    gc.freeze()  # the children's collections then leave the shared pages alone
+
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(sock_path)
+    listener.listen(16)
+    children: dict[int, socket.socket] = {}
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    print("ready", flush=True)
+    try:
+        while not stopping:
+            try:
+                readable, _, _ = select.select([listener, *children.values()], [], [], 0.2)
+            except InterruptedError:
+                continue
+            for s in readable:
+                if s is listener:
+                    _spawn(listener, children, base_env, log)
+                elif not s.recv(1):  # the launcher is gone (killed): so goes its kernel
+                    pid = next(p for p, c in children.items() if c is s)
+                    _kill(pid)
+            _reap(children)
+    finally:
+        for pid in list(children):
+            _kill(pid)
+        listener.close()
+        try:
+            os.unlink(sock_path)
+        except FileNotFoundError:
+            pass
+
+
+def _spawn(listener: socket.socket, children: dict, base_env: dict, log: str | None) -> None:
+    conn, _ = listener.accept()
+    try:
+        _msg, fds, _flags, _addr = socket.recv_fds(conn, 1, 3)
+        request = _recv_json(conn)
+    except (ConnectionError, OSError, ValueError):
+        conn.close()
+        return
+    if len(fds) != 3:  # not a launcher
+        for fd in fds:
+            os.close(fd)
+        conn.close()
+        return
+    pid = os.fork()
+    if pid == 0:
+        conn.close()
+        listener.close()
+        for other in children.values():
+            other.close()
+        _child(fds, request, base_env, log)
+    for fd in fds:
+        os.close(fd)
+    children[pid] = conn
+    _send_json(conn, {"pid": pid})
+
+
+def _kill(pid: int) -> None:
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _reap(children: dict) -> None:
+    while children:
+        try:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        conn = children.pop(pid, None)
+        if conn is not None:
+            try:
+                _send_json(conn, {"exitcode": os.waitstatus_to_exitcode(status)})
+            except OSError:
+                pass
+            conn.close()
+
+
+def write_kernel_spec(directory, sock_path, name: str = "python3") -> None:
+    """Write ``directory/kernels/<name>/kernel.json``, a kernel spec whose kernels this server forks.
+
+    With ``directory`` first on ``JUPYTER_PATH``, the spec ``python3`` (papermill's ``-k
+    python3``, the notebooks' own) is this one: the executed notebooks keep their kernel name.
+    """
+    from ipykernel.kernelspec import get_kernel_dict
+
+    spec_dir = os.path.join(os.fspath(directory), "kernels", name)
+    os.makedirs(spec_dir, exist_ok=True)
+    spec = get_kernel_dict()  # ipykernel's own spec, its command replaced
+    spec["argv"] = [sys.executable, "-I", "-S", os.path.abspath(__file__), "launch", os.fspath(sock_path),
+                    "-f", "{connection_file}"]
+    spec["interrupt_mode"] = "signal"
+    with open(os.path.join(spec_dir, "kernel.json"), "w") as f:
+        json.dump(spec, f, indent=1)
+
+
+def main(argv: list[str]) -> int:
+    """Command line: ``serve SOCKET ...`` or ``launch SOCKET -f CONNECTION_FILE``."""
+    if len(argv) >= 2 and argv[0] == "launch":
+        code = launch(argv[1], argv[2:])
+        return 128 - code if code < 0 else code  # killed by signal N: 128 + N, as a shell says
+    if len(argv) >= 2 and argv[0] == "serve":
+        opts: dict[str, list[str]] = {"--preload": [], "--call": [], "--log": []}
+        key = None
+        for arg in argv[2:]:
+            if arg in opts:
+                key = arg
+            elif key is None:
+                raise SystemExit(f"kernel_zygote: unexpected argument {arg!r}")
+            else:
+                opts[key].append(arg)
+        serve(argv[1], opts["--preload"], opts["--call"], (opts["--log"] or [None])[-1])
+        return 0
+    raise SystemExit("usage: kernel_zygote.py serve SOCKET [--preload M ...] [--call M:F ...] [--log FILE]"
+                     " | launch SOCKET -f CONNECTION_FILE")
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

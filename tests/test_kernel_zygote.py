@@ -1,0 +1,165 @@
+"""The test suite's kernel server (scripts/kernel_zygote.py): a forked kernel is a fresh kernel.
+
+The book tests execute every notebook in kernels forked from one pre-imported process. These
+tests run the same probe notebook in a fresh ipykernel and in a forked one and compare the
+outputs, and check the server's other promises: a launcher whose environment differs gets a fresh
+kernel, the kernel manager's interrupt reaches the forked kernel, and killing the launcher (the
+manager's last resort) kills the kernel.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SCRIPT = REPO / "scripts" / "kernel_zygote.py"
+
+_spec = importlib.util.spec_from_file_location("kernel_zygote", SCRIPT)
+zygote = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(zygote)
+
+#: Each line prints what a kernel takes from its launcher or from ipykernel's start-up.
+PROBE = [
+    "import os, sys, signal\nprint('pyplot before:', 'matplotlib.pyplot' in sys.modules)",
+    "print('cwd:', os.getcwd())\nprint('path0:', sys.path[0])",
+    "print('argv0:', os.path.basename(sys.argv[0]))",
+    "print('probe:', os.environ.get('ZYGOTE_PROBE'))",
+    "print('jpy parent:', os.environ.get('JPY_PARENT_PID') is not None)",
+    "print('sigint:', signal.getsignal(signal.SIGINT) is signal.default_int_handler)",
+    "import matplotlib\nprint('backend:', matplotlib.get_backend())",
+    # a figure left open: shown by the inline backend's flush after the cell
+    "import matplotlib.pyplot as plt\nplt.figure(figsize=(2, 1), dpi=50)\nplt.plot([1, 2]);",
+    "get_ipython().__class__.__name__",
+]
+
+
+def _papermill(nb_in: Path, nb_out: Path, env: dict, cwd: Path) -> subprocess.CompletedProcess:
+    cmd = [str(Path(sys.executable).parent / "papermill"), "--log-level", "ERROR", "--no-progress-bar",
+           "-k", "python3", "--cwd", str(cwd), str(nb_in), str(nb_out)]
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, timeout=120)
+
+
+def _outputs(path: Path) -> list:
+    nb = nbformat.read(path, as_version=4)
+    out = []
+    for cell in nb.cells:
+        for o in cell.get("outputs", []):
+            o = dict(o)
+            o.pop("execution_count", None)
+            out.append(o)
+    return out
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """A kernel server preloading numpy and matplotlib, with its environment and log."""
+    work = tmp_path_factory.mktemp("zygote")
+    sock = Path(os.environ.get("TMPDIR", "/tmp")) / f"enrs-zygote-test-{os.getpid()}.sock"
+    env = dict(os.environ, ZYGOTE_PROBE="served", JUPYTER_PATH=str(work / "jupyter"))
+    zygote.write_kernel_spec(work / "jupyter", sock)
+    log = work / "kernels.log"
+    cmd = [sys.executable, str(SCRIPT), "serve", str(sock), "--preload", "numpy", "matplotlib",
+           "--log", str(log)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(src) for src in PROBE])
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    probe = work / "probe.ipynb"
+    nbformat.write(nb, probe)
+    yield {"env": env, "log": log, "work": work, "probe": probe}
+    proc.terminate()
+    assert proc.wait(timeout=30) == 0
+    proc.stdout.close()
+    assert not sock.exists()
+
+
+def _log_lines(server) -> list[str]:
+    return server["log"].read_text().splitlines() if server["log"].exists() else []
+
+
+def test_a_forked_kernel_gives_a_fresh_kernels_outputs(server):
+    work, env = server["work"], server["env"]
+    fresh_env = {k: v for k, v in env.items() if k != "JUPYTER_PATH"}  # ipykernel's own spec
+    before = len(_log_lines(server))
+    notebooks = REPO / "notebooks"
+    assert _papermill(server["probe"], work / "fresh.ipynb", fresh_env, cwd=notebooks).returncode == 0
+    assert len(_log_lines(server)) == before  # the fresh run did not use the server
+    run = _papermill(server["probe"], work / "forked.ipynb", env, cwd=notebooks)
+    assert run.returncode == 0 and _log_lines(server)[before:][0].startswith("fork ")
+    # ipykernel knows its parent (JPY_PARENT_PID), else it prints this note
+    assert "Ctrl-C will not work" not in run.stdout + run.stderr
+    fresh, forked = _outputs(work / "fresh.ipynb"), _outputs(work / "forked.ipynb")
+    assert forked == fresh
+    text = "".join(o.get("text", "") for o in forked)
+    assert "pyplot before: False" in text and "probe: served" in text and f"cwd: {notebooks}" in text
+    assert "backend: module://matplotlib_inline.backend_inline" in text
+    assert any("image/png" in o.get("data", {}) for o in forked)  # the inline backend's flush ran
+
+
+def test_a_launcher_with_another_environment_gets_a_fresh_kernel(server):
+    env = dict(server["env"], ZYGOTE_PROBE="changed")
+    before = len(_log_lines(server))
+    out = server["work"] / "changed.ipynb"
+    assert _papermill(server["probe"], out, env, cwd=REPO).returncode == 0
+    line = _log_lines(server)[before:][0]
+    assert line.startswith("exec ") and line.split()[2] == "ZYGOTE_PROBE"
+    assert "probe: changed" in "".join(o.get("text", "") for o in _outputs(out))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_interrupt_reaches_the_forked_kernel_and_killing_the_launcher_kills_it(server):
+    from jupyter_client.manager import KernelManager
+
+    os_env = dict(os.environ)
+    os.environ["JUPYTER_PATH"] = server["env"]["JUPYTER_PATH"]  # where the manager finds the spec
+    try:
+        km = KernelManager(kernel_name="python3")
+        before = len(_log_lines(server))
+        km.start_kernel(env=server["env"], cwd=str(REPO))
+    finally:
+        os.environ.clear()
+        os.environ.update(os_env)
+    kc = km.client()
+    kc.start_channels()
+    try:
+        kc.wait_for_ready(timeout=60)
+        child = int(_log_lines(server)[before].split()[1])
+        assert _log_lines(server)[before].startswith("fork ") and _alive(child)
+        msg_id = kc.execute("import time\ntime.sleep(60)")
+        time.sleep(1.0)
+        km.interrupt_kernel()  # SIGINT to the launcher's process group, forwarded to the child
+        reply = kc.get_shell_msg(timeout=20)
+        assert reply["parent_header"]["msg_id"] == msg_id
+        assert reply["content"]["status"] == "error" and reply["content"]["ename"] == "KeyboardInterrupt"
+        os.killpg(km.provisioner.process.pid, signal.SIGKILL)  # the manager's last resort
+        deadline = time.monotonic() + 10
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(child), "the forked kernel outlived its launcher"
+    finally:
+        kc.stop_channels()
+        km.cleanup_resources()
+
+
+def test_the_server_refuses_a_preload_that_hooks_into_the_shell(tmp_path):
+    proc = subprocess.run([sys.executable, str(SCRIPT), "serve", str(tmp_path / "s"), "--preload",
+                           "matplotlib.pyplot"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "the preload imported matplotlib.pyplot" in proc.stderr
+    assert not (tmp_path / "s").exists()
