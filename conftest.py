@@ -17,7 +17,7 @@ import subprocess
 import sys
 import tempfile
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from contextlib import contextmanager, nullcontext
+from contextlib import chdir, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,8 +165,11 @@ def _load_script(name: str):
 
 
 @contextmanager
-def _kernel_server(work: Path, env: dict):
-    """Serve pre-imported kernels for papermill runs with ``env`` (JUPYTER_PATH set here)."""
+def _kernel_server(work: Path):
+    """Serve pre-imported kernels to this process' papermill runs (its JUPYTER_PATH set meanwhile).
+
+    The server gets this process' environment: a kernel launched from here with it forks.
+    """
     import enrs
 
     zygote = _load_script("kernel_zygote")
@@ -174,7 +177,9 @@ def _kernel_server(work: Path, env: dict):
     sock_dir = Path(tempfile.mkdtemp(prefix="enrs-kernels-"))  # a short path: AF_UNIX allows 107 bytes
     sock = sock_dir / "sock"
     zygote.write_kernel_spec(jupyter, sock)
-    env["JUPYTER_PATH"] = os.pathsep.join([str(jupyter), *filter(None, [env.get("JUPYTER_PATH")])])
+    saved = os.environ.get("JUPYTER_PATH")
+    os.environ["JUPYTER_PATH"] = os.pathsep.join([str(jupyter), *filter(None, [saved])])
+    env = dict(os.environ)
     modules = [m for m in ZYGOTE_PRELOAD if m != "enrs.*"]
     modules += [m.name for m in pkgutil.walk_packages(enrs.__path__, "enrs.")]
     log = work / "kernels.log"
@@ -196,32 +201,30 @@ def _kernel_server(work: Path, env: dict):
             proc.kill()
         proc.stdout.close()
         shutil.rmtree(sock_dir, ignore_errors=True)
+        if saved is None:
+            os.environ.pop("JUPYTER_PATH", None)
+        else:
+            os.environ["JUPYTER_PATH"] = saved
 
 
-def _execute(notebook: Path, out_dir: Path, env: dict | None = None) -> tuple[str, str | None]:
-    """Run one notebook with its defaults; return (stem, error text or None)."""
-    cmd = [
-        _bin("papermill"),
-        "--log-level",
-        "WARNING",
-        "--no-progress-bar",
-        "-k",
-        "python3",
-        "--cwd",
-        str(NOTEBOOK_SRC),
-        "--execution-timeout",
-        str(NOTEBOOK_TIMEOUT_S),
-        str(notebook),
-        str(out_dir / notebook.name),
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
-    if proc.returncode != 0:
-        return notebook.stem, (proc.stdout + proc.stderr)[-3000:]
+def _execute(notebook: Path, out_dir: Path) -> tuple[str, str | None]:
+    """Run one notebook with its defaults; return (stem, error text or None).
+
+    papermill runs in this process (one thread per notebook, about 0.5 CPU-s less per notebook
+    than its command), each notebook in a kernel of its own, started in the working directory
+    :func:`built_book` sets for the whole run (papermill's own ``cwd`` changes it per call).
+    """
+    import papermill
+
+    try:
+        papermill.execute_notebook(str(notebook), str(out_dir / notebook.name), kernel_name="python3",
+                                   progress_bar=False, log_output=False, execution_timeout=NOTEBOOK_TIMEOUT_S)
+    except Exception as exc:  # noqa: BLE001 - the notebook's error is the test's message
+        return notebook.stem, str(exc)[-3000:]
     return notebook.stem, None
 
 
-def _execute_all(notebooks: list[Path], out_dir: Path, slots: int, env: dict | None = None
-                 ) -> list[tuple[str, str | None]]:
+def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple[str, str | None]]:
     """Execute ``notebooks`` ``slots`` at a time, longest first (:data:`EXPECTED_S`).
 
     The writers (:data:`WRITERS`) go first; a notebook that reads what a writer stores waits until
@@ -242,7 +245,7 @@ def _execute_all(notebooks: list[Path], out_dir: Path, slots: int, env: dict | N
                 if nb is None:
                     break
                 order.remove(nb)
-                running[pool.submit(_execute, nb, out_dir, env)] = nb
+                running[pool.submit(_execute, nb, out_dir)] = nb
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
                 nb = running.pop(fut)
@@ -263,9 +266,8 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
     out_dir = root / EXECUTED
     out_dir.mkdir()
     notebooks = sorted(NOTEBOOK_SRC.glob("*.ipynb"))
-    env = dict(os.environ)
-    with nullcontext() if FRESH_KERNELS else _kernel_server(work, env) as kernel_log:
-        results = _execute_all(notebooks, out_dir, slots=2, env=env)
+    with nullcontext() if FRESH_KERNELS else _kernel_server(work) as kernel_log, chdir(NOTEBOOK_SRC):
+        results = _execute_all(notebooks, out_dir, slots=2)
     failures = {stem: err for stem, err in results if err is not None}
     cmd = [_bin("jupyter-book"), "build", "-W", "-n", "--keep-going", str(root)]
     proc = subprocess.run(

@@ -117,6 +117,41 @@ def test_channel_continuity_and_tracked_svs_visible(history):
     assert 1 <= len(h.changes) <= 20
 
 
+def _slots_per_sample(traj, mask_deg, eval_interval_s, gdop_margin):
+    """The selection rule applied at every sample (the module docstring's rule, no skipping)."""
+    r_user = traj.r_ecef
+    r_all, _ = CON.state(traj.t)
+    vis = gc.elevation_azimuth(r_user, r_all)[0] > np.radians(mask_deg)
+    every = max(1, int(round(eval_interval_s / traj.dt)))
+    cur = list(gc.best_gdop_set(r_user[0], r_all[0], vis[0])[0])
+    slots, events = np.empty((traj.t.size, 4), dtype=int), []
+    for k in range(traj.t.size):
+        act = not vis[k, cur].all()
+        if not act and k % every == 0 and k > 0:
+            g_best = gc.best_gdop_set(r_user[k], r_all[k], vis[k])[1]
+            act = g_best < (1.0 - gdop_margin) * gc.gdop(r_user[k], r_all[k, cur])
+        if act:
+            best = gc.best_gdop_set(r_user[k], r_all[k], vis[k])[0]
+            new = iter(sorted(s for s in best if s not in cur))
+            for c in range(4):
+                if cur[c] not in best:
+                    cur[c] = next(new)
+                    events.append((k, c, cur[c]))
+        slots[k] = cur
+    return slots, events
+
+
+@pytest.mark.parametrize("rule", [{}, {"eval_interval_s": 7.0, "gdop_margin": 0.0}, {"mask_deg": 20.0}])
+def test_selection_equals_the_rule_applied_at_every_sample(rule):
+    """select skips the samples where the rule cannot act; the outcome is the per-sample rule's."""
+    traj = profiles.build_profile("straight").subsample(1.0)
+    h = gc.select(traj, **rule)
+    slots, events = _slots_per_sample(traj, h.mask_deg, h.eval_interval_s, h.gdop_margin)
+    np.testing.assert_array_equal(h.slots, slots)
+    assert [(e.k, e.channel, CON.index(e.new)) for e in h.changes] == events
+    assert len(events) >= 3
+
+
 def test_scenario_sv_state_helpers():
     sc = build_scenario("racetrack")
     k = 12345

@@ -291,7 +291,7 @@ def select(
     con = constellation or load_constellation()
     t = np.asarray(traj.t)
     r_user = np.asarray(traj.r_ecef)
-    r_all, _ = con.state(t)  # (n, 24, 3)
+    r_all, v_all = con.state(t)  # (n, 24, 3) each
     el, _ = elevation_azimuth(r_user, r_all)
     vis = el > np.radians(mask_deg)
     n = t.size
@@ -304,7 +304,17 @@ def select(
     cur = list(best)
     for c, s in enumerate(cur):
         events.append(SVEvent(float(t[0]), 0, c, None, names[s], "start"))
-    for k in range(n):
+    k = 0
+    while k < n:
+        # the rule acts only where a tracked SV sets or at a GDOP evaluation (k > 0, k % every
+        # == 0): the samples before the next such one keep the current set
+        j_eval = k if k > 0 and k % every == 0 else (k // every + 1) * every
+        tracked = vis[k:min(j_eval, n), cur].all(axis=1)
+        j = k + int(np.argmin(tracked)) if not tracked.all() else min(j_eval, n)
+        slots[k:j] = cur
+        if j >= n:
+            break
+        k = j
         reason = None
         if not vis[k, cur].all():
             reason = "set"
@@ -323,9 +333,9 @@ def select(
                     events.append(SVEvent(float(t[k]), k, c, names[cur[c]], names[s_new], reason))
                     cur[c] = s_new
         slots[k] = cur
+        k += 1
     idx = np.arange(n)[:, None]
     r_sv = r_all[idx, slots]
-    _, v_all = con.state(t)
     v_sv = v_all[idx, slots]
     d = r_sv - r_user[:, None, :]
     los = d / np.linalg.norm(d, axis=-1, keepdims=True)
