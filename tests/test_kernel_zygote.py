@@ -141,8 +141,11 @@ def test_interrupt_reaches_the_forked_kernel_and_killing_the_launcher_kills_it(s
         kc.wait_for_ready(timeout=60)
         child = int(_log_lines(server)[before].split()[1])
         assert _log_lines(server)[before].startswith("fork ") and _alive(child)
-        msg_id = kc.execute("import time\ntime.sleep(60)")
-        time.sleep(1.0)
+        msg_id = kc.execute("import time\nprint('sleeping', flush=True)\ntime.sleep(60)")
+        while True:  # interrupt only once the cell runs (an idle kernel's SIGINT is no test)
+            msg = kc.get_iopub_msg(timeout=20)
+            if msg["msg_type"] == "stream" and "sleeping" in msg["content"]["text"]:
+                break
         km.interrupt_kernel()  # SIGINT to the launcher's process group, forwarded to the child
         reply = kc.get_shell_msg(timeout=20)
         assert reply["parent_header"]["msg_id"] == msg_id
