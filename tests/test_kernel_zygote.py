@@ -49,14 +49,20 @@ def _papermill(nb_in: Path, nb_out: Path, env: dict, cwd: Path) -> subprocess.Co
 
 
 def _outputs(path: Path) -> list:
+    """A notebook's outputs, a cell's consecutive stream messages joined (ipykernel splits a
+    print over messages as its flush timer falls, in any kernel)."""
     nb = nbformat.read(path, as_version=4)
     out = []
     for cell in nb.cells:
         for o in cell.get("outputs", []):
             o = dict(o)
             o.pop("execution_count", None)
-            out.append(o)
-    return out
+            last = out[-1] if out and out[-1].get("cell") == id(cell) else None
+            if last and o["output_type"] == last["output_type"] == "stream" and o["name"] == last["name"]:
+                last["text"] += o["text"]
+            else:
+                out.append(dict(o, cell=id(cell)))
+    return [{k: v for k, v in o.items() if k != "cell"} for o in out]
 
 
 @pytest.fixture(scope="module")
