@@ -11,8 +11,8 @@ Two commands:
 
 ``serve SOCKET [--preload MODULE ...] [--call MODULE:FUNCTION ...] [--log FILE]``
     Import the modules, call the functions (warm-ups), print ``ready`` and serve on the Unix
-    socket until SIGTERM (then every child is killed). Each spawn appends one line to ``--log``:
-    ``fork PID`` or ``exec PID KEY,...`` (below).
+    socket until SIGTERM (then every child is killed). Each spawn appends one line to ``--log``,
+    ``fork PID`` or ``exec PID KEY,...`` (below), and each exit ``exit PID CPU_SECONDS``.
 ``launch SOCKET -f CONNECTION_FILE``
     The kernel spec's command, started by jupyter_client (stdlib only, ``python -I -S``: about
     20 ms). It hands its standard streams, working directory and environment to the server,
@@ -190,7 +190,7 @@ def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None)
                 elif not s.recv(1):  # the launcher is gone (killed): so goes its kernel
                     pid = next(p for p, c in children.items() if c is s)
                     _kill(pid)
-            _reap(children)
+            _reap(children, log)
     finally:
         for pid in list(children):
             _kill(pid)
@@ -234,14 +234,16 @@ def _kill(pid: int) -> None:
         pass
 
 
-def _reap(children: dict) -> None:
+def _reap(children: dict, log: str | None) -> None:
     while children:
         try:
-            pid, status = os.waitpid(-1, os.WNOHANG)
+            pid, status, usage = os.wait4(-1, os.WNOHANG)
         except ChildProcessError:
             return
         if pid == 0:
             return
+        # the kernel's CPU time with that of the processes it waited for (its workers)
+        _log(log, f"exit {pid} {usage.ru_utime + usage.ru_stime:.2f}")
         conn = children.pop(pid, None)
         if conn is not None:
             try:
