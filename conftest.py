@@ -81,21 +81,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: rank.get(item.nodeid.split("[", 1)[0], len(rank)))
 
 
-#: Niceness of a pytest-xdist worker once it runs a test outside the book group. The book build
-#: is the suite's critical path (notebooks, then the serial HTML build, then the browser pass);
-#: the model tests beside it on the two cores then take what the notebooks leave, and fill the
-#: core the serial phases leave idle instead of finishing early. The order changes no result.
-MODEL_TEST_NICENESS = 10
-
-
-def pytest_runtest_setup(item: pytest.Item) -> None:
-    """Under xdist, lower this worker's priority at its first test outside the book group."""
-    if (os.environ.get("PYTEST_XDIST_WORKER") and item.get_closest_marker("book") is None
-            and not getattr(pytest_runtest_setup, "niced", False)):
-        pytest_runtest_setup.niced = True
-        os.nice(MODEL_TEST_NICENESS)
-
-
 @dataclass(frozen=True)
 class BookBuild:
     """Outcome of the session's book build.
