@@ -2,7 +2,10 @@
 
 The book tests (tests/test_book_build.py, tests/test_book_browser.py) share a single build: every
 notebook is executed with its own small defaults by papermill, then Jupyter Book builds the HTML
-strictly (``-W -n --keep-going``) into a temporary directory. Under pytest-xdist all book tests
+strictly (``-W -n --keep-going``) into a temporary directory. The notebooks' kernels are forked
+from one pre-imported kernel server (scripts/kernel_zygote.py; ``ENRS_TEST_FRESH_KERNELS=1``
+starts each fresh, as ``make book`` does); tests/test_kernel_zygote.py checks that a forked
+kernel's outputs are a fresh kernel's. Under pytest-xdist all book tests
 carry ``xdist_group("book")`` and the Makefile runs ``--dist loadgroup``, so they land on one
 worker and the build happens once.
 """
@@ -174,7 +177,8 @@ def _kernel_server(work: Path):
 
     zygote = _load_script("kernel_zygote")
     jupyter = work / "jupyter"
-    sock_dir = Path(tempfile.mkdtemp(prefix="enrs-kernels-"))  # a short path: AF_UNIX allows 107 bytes
+    # a short path: AF_UNIX allows 107 bytes, which a deep TMPDIR can exceed
+    sock_dir = Path(tempfile.mkdtemp(prefix="enrs-kernels-", dir="/tmp" if os.path.isdir("/tmp") else None))
     sock = sock_dir / "sock"
     zygote.write_kernel_spec(jupyter, sock)
     saved = os.environ.get("JUPYTER_PATH")

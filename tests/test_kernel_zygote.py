@@ -69,7 +69,7 @@ def _outputs(path: Path) -> list:
 def server(tmp_path_factory):
     """A kernel server preloading numpy and matplotlib, with its environment and log."""
     work = tmp_path_factory.mktemp("zygote")
-    sock = Path(os.environ.get("TMPDIR", "/tmp")) / f"enrs-zygote-test-{os.getpid()}.sock"
+    sock = Path("/tmp") / f"enrs-zygote-test-{os.getpid()}.sock"  # short: AF_UNIX allows 107 bytes
     env = dict(os.environ, ZYGOTE_PROBE="served", JUPYTER_PATH=str(work / "jupyter"))
     zygote.write_kernel_spec(work / "jupyter", sock)
     log = work / "kernels.log"
