@@ -89,7 +89,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 #: its kernels get somewhat more of the two cores than the model tests beside them, which then
 #: fill the core the serial phases leave idle. Nice 10 starved the model tests (they ran 54 s
 #: past the book: 225 s of pytest against 198 s at nice 0). The order changes no result.
-MODEL_TEST_NICENESS = 4
+MODEL_TEST_NICENESS = 2
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
