@@ -84,22 +84,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: rank.get(item.nodeid.split("[", 1)[0], len(rank)))
 
 
-#: Niceness of a pytest-xdist worker once it runs a test outside the book group. The book build
-#: is the suite's critical path (notebooks, then the serial HTML build, then the browser pass):
-#: its kernels get somewhat more of the two cores than the model tests beside them, which then
-#: fill the core the serial phases leave idle. Nice 10 starved the model tests (they ran 54 s
-#: past the book: 225 s of pytest against 198 s at nice 0). The order changes no result.
-MODEL_TEST_NICENESS = 2
-
-
-def pytest_runtest_setup(item: pytest.Item) -> None:
-    """Under xdist, lower this worker's priority at its first test outside the book group."""
-    if (os.environ.get("PYTEST_XDIST_WORKER") and item.get_closest_marker("book") is None
-            and not getattr(pytest_runtest_setup, "niced", False)):
-        pytest_runtest_setup.niced = True
-        os.nice(MODEL_TEST_NICENESS)
-
-
 @dataclass(frozen=True)
 class BookBuild:
     """Outcome of the session's book build.
