@@ -14,6 +14,10 @@ SHELL := bash
 # at a time, each with worker processes, and the models' matrices are small. The 41- vs 93-state
 # covariance of 05b took 0.39 s on one thread against 1.8 s on OpenBLAS's threads at load 2.5.
 export OPENBLAS_NUM_THREADS ?= 1
+# The same for the other BLAS and OpenMP runtimes: what Dask's workers set for their processes
+# anyway, so that a sweep point's kernel under Dask has the environment of the kernel server below.
+export OMP_NUM_THREADS ?= 1
+export MKL_NUM_THREADS ?= 1
 .SHELLFLAGS := -euo pipefail -c
 .DELETE_ON_ERROR:
 .SUFFIXES:
@@ -93,8 +97,21 @@ $(EXEC_DIR)/06_conclusions.ipynb $(EXEC_DIR)/05b_sensitivities.ipynb: | $(EXEC_D
 notebooks: $(EXECUTED)
 
 # ---- book ------------------------------------------------------------------------------------
-# Always run: Jupyter Book (Sphinx) itself decides which pages changed and rebuilds only those.
-book: $(EXECUTED) | $(STAMP)
+# The notebooks and the sweeps' points run in kernels forked from one pre-imported kernel server
+# (scripts/kernel_zygote.py run: the imports of ipykernel, pandas, xarray, numba's compiled
+# kernels and the package, about 3 CPU-s, are made once, not per kernel; the same outputs). It
+# imports the code as the build starts and lives only as long as the build's sub-make; its log,
+# one line per kernel (fork, or exec where an environment differed), is book/_build/kernels.log.
+# KERNEL_SERVER=0 starts every kernel fresh.
+KERNEL_SERVER ?= 1
+KERNEL_LOG := $(BOOK)/_build/kernels.log
+WITH_KERNELS := $(if $(filter 1,$(KERNEL_SERVER)),$(BIN)/python scripts/kernel_zygote.py run --log $(KERNEL_LOG) --,)
+
+# Always run: make decides in the sub-make which notebooks are out of date, Jupyter Book
+# (Sphinx) which pages changed, and each rebuilds only those.
+book: | $(STAMP)
+	@mkdir -p $(BOOK)/_build && rm -f $(KERNEL_LOG)
+	+$(WITH_KERNELS) $(MAKE) --no-print-directory notebooks
 	$(BIN)/jupyter-book build $(BOOK)
 	@echo "The book: $(BOOK)/_build/html/index.html"
 
@@ -107,7 +124,7 @@ test: $(STAMP)
 
 sweep: $(STAMP)
 	@test -n "$(SWEEPS)" || { echo "error: no sweep files sweeps/*.yaml" >&2; exit 1; }
-	for f in $(SWEEPS); do $(BIN)/enrs sweep "$$f"; done
+	$(WITH_KERNELS) $(BIN)/enrs sweep $(SWEEPS)
 
 # ---- housekeeping ----------------------------------------------------------------------------
 clean:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import pkgutil
 import shutil
 import subprocess
 import sys
@@ -31,7 +30,8 @@ import yaml
 # papermill's kernels): the suite already runs two workers and two notebooks on two cores, and the
 # small matrices of these models run slower on threads that compete (a stacked 19x19 expm in the
 # strapdown test: 0.3 s on one thread, 2-20 s on OpenBLAS's threads of the shared cores).
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # as the Makefile's
+    os.environ.setdefault(_var, "1")
 
 REPO = Path(__file__).resolve().parent
 BOOK_SRC = REPO / "book"
@@ -152,12 +152,6 @@ def venv_bin():
 #: package, and the compiled kernels' loading), the same outputs. ``ENRS_TEST_FRESH_KERNELS=1``
 #: starts every kernel fresh instead, as ``make book`` does.
 FRESH_KERNELS = os.environ.get("ENRS_TEST_FRESH_KERNELS", "0") == "1"
-#: What the kernel server imports and calls before it forks: the notebooks' common imports (not
-#: matplotlib.pyplot: see the script) and every module of the package, then the compiled kernels
-#: (read from numba's cache, or compiled once for all notebooks on a fresh clone).
-ZYGOTE_PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "matplotlib",
-                  "matplotlib.figure", "IPython", "yaml", "enrs", "enrs.*")
-ZYGOTE_CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled")
 
 
 def _load_script(name: str):
@@ -173,8 +167,6 @@ def _kernel_server(work: Path):
 
     The server gets this process' environment: a kernel launched from here with it forks.
     """
-    import enrs
-
     zygote = _load_script("kernel_zygote")
     jupyter = work / "jupyter"
     # a short path: AF_UNIX allows 107 bytes, which a deep TMPDIR can exceed
@@ -184,16 +176,15 @@ def _kernel_server(work: Path):
     saved = os.environ.get("JUPYTER_PATH")
     os.environ["JUPYTER_PATH"] = os.pathsep.join([str(jupyter), *filter(None, [saved])])
     env = dict(os.environ)
-    modules = [m for m in ZYGOTE_PRELOAD if m != "enrs.*"]
-    modules += [m.name for m in pkgutil.walk_packages(enrs.__path__, "enrs.")]
     log = work / "kernels.log"
+    # what it imports and calls before it forks: the script's PRELOAD and CALLS, as make book's
     cmd = [sys.executable, str(REPO / "scripts" / "kernel_zygote.py"), "serve", str(sock),
-           "--preload", *modules, "--call", *ZYGOTE_CALLS, "--log", str(log)]
+           "--preload", *zygote.PRELOAD, "--call", *zygote.CALLS, "--log", str(log)]
     err = work / "kernels.err"
     with open(err, "w") as err_file:  # a file, not a pipe: nobody reads it while notebooks run
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=err_file, text=True)
     try:
-        if proc.stdout.readline().strip() != "ready":
+        if proc.stdout.readline().strip() != "listening" or proc.stdout.readline().strip() != "ready":
             proc.wait(timeout=30)
             raise RuntimeError(f"the kernel server did not start: {err.read_text()[-2000:]}")
         yield log

@@ -7,18 +7,28 @@ those modules once and forks one child per kernel; the child starts ``IPKernelAp
 ``python -m ipykernel_launcher`` would, in the launching process's working directory and
 environment, with its standard streams.
 
-Two commands:
+Three commands:
 
 ``serve SOCKET [--preload MODULE ...] [--call MODULE:FUNCTION ...] [--log FILE]``
-    Import the modules, call the functions (warm-ups), print ``ready`` and serve on the Unix
-    socket until SIGTERM (then every child is killed). Each spawn appends one line to ``--log``,
-    ``fork PID`` or ``exec PID KEY,...`` (below), and each exit ``exit PID CPU_SECONDS``.
+    Listen on the Unix socket (``fd:N``: the listening socket of descriptor N; print
+    ``listening``), import the modules (``PACKAGE.*``: every
+    module of the package), call the functions (warm-ups), print ``ready`` and serve until SIGTERM
+    (then every child is killed); a launcher that connects during the imports waits for them.
+    Each spawn appends one line to ``--log``, ``fork PID`` or ``exec PID KEY,...`` (below), and
+    each exit ``exit PID CPU_SECONDS``.
 ``launch SOCKET -f CONNECTION_FILE``
     The kernel spec's command, started by jupyter_client (stdlib only, ``python -I -S``: about
     20 ms). It hands its standard streams, working directory and environment to the server,
     forwards the signals it receives (the kernel manager's interrupt is SIGINT to this process'
     group) to the child and exits with the child's status. When the launcher dies (the manager's
-    SIGKILL), the server kills the child.
+    SIGKILL), the server kills the child. With no server to reach (it failed, or is gone) it
+    starts the fresh kernel itself and says so in one line.
+``run [--log FILE] [--preload ...] [--call ...] -- COMMAND ...``
+    Serve while ``COMMAND`` runs, with the server's kernel spec first on its ``JUPYTER_PATH``
+    (``python3``: every notebook kernel the command starts is forked), and exit with its status.
+    ``make book`` runs its notebooks and sweeps so. The server starts with the first kernel,
+    imports the code as it is then, and lives only as long as the command. Without ``--preload`` and
+    ``--call``, :data:`PRELOAD` and :data:`CALLS`.
 
 The child's environment is the launcher's. A module imported by the server may have read a
 variable at import, so when the launcher's environment differs from the server's in anything
@@ -42,6 +52,13 @@ import struct
 import sys
 
 INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
+#: What this project's kernel server imports and calls before it forks (``run``'s defaults, and
+#: the test suite's): the notebooks' common imports (not matplotlib.pyplot: see above) and every
+#: module of the package, then the compiled kernels (read from numba's cache, or compiled once
+#: for all the kernels on a fresh clone).
+PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "matplotlib",
+           "matplotlib.figure", "IPython", "yaml", "enrs", "enrs.*")
+CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled")
 #: Modules that hook into the IPython shell at import (see the module docstring).
 _NOT_PRELOADED = ("matplotlib.pyplot", "matplotlib_inline.backend_inline")
 _FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
@@ -71,10 +88,16 @@ def _recv_json(conn: socket.socket):
 def launch(sock_path: str, kernel_args: list[str]) -> int:
     """Have the server fork a kernel with this process' streams, cwd and environment; wait for it."""
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    conn.connect(sock_path)
-    socket.send_fds(conn, [b"k"], [0, 1, 2])
-    _send_json(conn, {"args": kernel_args, "cwd": os.getcwd(), "env": dict(os.environ)})
-    pid = _recv_json(conn)["pid"]
+    try:
+        conn.connect(sock_path)
+        socket.send_fds(conn, [b"k"], [0, 1, 2])
+        _send_json(conn, {"args": kernel_args, "cwd": os.getcwd(), "env": dict(os.environ)})
+        pid = _recv_json(conn)["pid"]
+    except (OSError, ConnectionError, ValueError) as exc:  # no server: the kernel it would have forked
+        print(f"kernel_zygote: no kernel server at {sock_path} ({type(exc).__name__}): starting a fresh "
+              "kernel", file=sys.stderr, flush=True)
+        conn.close()
+        os.execv(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *kernel_args])
     for sig in _FORWARDED:
         signal.signal(sig, lambda signum, _frame: os.kill(pid, signum))
     try:
@@ -87,7 +110,16 @@ def launch(sock_path: str, kernel_args: list[str]) -> int:
 #: Variables that say nothing a module reads at import: the shell's bookkeeping, and what
 #: jupyter_client and ipykernel's kernel spec add for the kernel (``JPY_*`` too: of these
 #: ipykernel reads JPY_PARENT_PID at import, which :func:`_child` passes as an option instead).
-_IGNORED = {"_", "SHLVL", "PWD", "OLDPWD", "PYDEVD_DISABLE_FILE_VALIDATION"}
+_IGNORED = {"_", "SHLVL", "PWD", "OLDPWD", "PYDEVD_DISABLE_FILE_VALIDATION",
+            # make's bookkeeping (a recipe of a sub-make sees other values than the server)
+            "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKE_TERMOUT", "MAKE_TERMERR",
+            # Dask's process-title bookkeeping in its workers (read when a title is set, not at import)
+            "__DASK_PARENT_PID",
+            # read when a process starts, by the interpreter and by glibc, never by a module (Dask's
+            # workers set both): the child keeps the server's hash secret, as random as a fresh
+            # process' (no result of the package depends on it: the results are bitwise the same
+            # for every seed of it), and its malloc trimming, which moves memory, not numbers
+            "PYTHONHASHSEED", "MALLOC_TRIM_THRESHOLD_"}
 
 
 def _differing_keys(env: dict, base: dict) -> list[str]:
@@ -152,33 +184,22 @@ def _log(path: str | None, line: str) -> None:
 
 
 def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None) -> None:
-    """Import ``preload``, call ``calls``, then fork a kernel per launcher until SIGTERM."""
-    import importlib
-
-    os.environ.setdefault("MPLBACKEND", INLINE_BACKEND)  # what ipykernel sets before user code
-    base_env = dict(os.environ)
-    for name in ["ipykernel_launcher", "ipykernel.kernelapp", "ipykernel.ipkernel", *preload]:
-        importlib.import_module(name)
-    for spec in calls:
-        module, _, func = spec.partition(":")
-        getattr(importlib.import_module(module), func)()
-    early = [m for m in _NOT_PRELOADED if m in sys.modules]
-    if early:
-        raise SystemExit(f"kernel_zygote: the preload imported {', '.join(early)}, which must be imported "
-                         "after the kernel's shell exists (see the module's docstring)")
-    import gc
-
-    gc.collect()
-    gc.freeze()  # the children's collections then leave the shared pages alone
-
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    listener.bind(sock_path)
-    listener.listen(16)
+    """Listen, import ``preload``, call ``calls``, then fork a kernel per launcher until SIGTERM."""
+    log = os.path.abspath(log) if log else None  # a child logs from its launcher's folder
+    if sock_path.startswith("fd:"):  # a listening socket handed over by ``run``
+        listener = socket.socket(fileno=int(sock_path[3:]))
+        sock_path = listener.getsockname()
+    else:
+        listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        listener.bind(sock_path)
+        listener.listen(64)  # launchers that connect during the imports wait in the backlog
+    print("listening", flush=True)
     children: dict[int, socket.socket] = {}
-    stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
-    print("ready", flush=True)
     try:
+        base_env = _preload(preload, calls)
+        stopping = []
+        signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+        print("ready", flush=True)
         while not stopping:
             try:
                 readable, _, _ = select.select([listener, *children.values()], [], [], 0.2)
@@ -199,6 +220,33 @@ def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None)
             os.unlink(sock_path)
         except FileNotFoundError:
             pass
+
+
+def _preload(preload: list[str], calls: list[str]) -> dict:
+    """Import the modules (``PACKAGE.*``: all of the package's), call the warm-ups; return the env."""
+    import gc
+    import importlib
+    import pkgutil
+
+    os.environ.setdefault("MPLBACKEND", INLINE_BACKEND)  # what ipykernel sets before user code
+    base_env = dict(os.environ)
+    for name in ["ipykernel_launcher", "ipykernel.kernelapp", "ipykernel.ipkernel", *preload]:
+        if name.endswith(".*"):
+            package = importlib.import_module(name[:-2])
+            for info in pkgutil.walk_packages(package.__path__, f"{package.__name__}."):
+                importlib.import_module(info.name)
+        else:
+            importlib.import_module(name)
+    for spec in calls:
+        module, _, func = spec.partition(":")
+        getattr(importlib.import_module(module), func)()
+    early = [m for m in _NOT_PRELOADED if m in sys.modules]
+    if early:
+        raise SystemExit(f"kernel_zygote: the preload imported {', '.join(early)}, which must be imported "
+                         "after the kernel's shell exists (see the module's docstring)")
+    gc.collect()
+    gc.freeze()  # the children's collections then leave the shared pages alone
+    return base_env
 
 
 def _spawn(listener: socket.socket, children: dict, base_env: dict, log: str | None) -> None:
@@ -271,25 +319,95 @@ def write_kernel_spec(directory, sock_path, name: str = "python3") -> None:
         json.dump(spec, f, indent=1)
 
 
+def run(command: list[str], preload: list[str], calls: list[str], log: str | None) -> int:
+    """Serve kernels while ``command`` runs (its ``JUPYTER_PATH`` led by the server's spec).
+
+    Returns the command's exit status. The socket listens from the start, and the server is
+    started when the first kernel is launched (a build with nothing to execute pays nothing);
+    that kernel waits for the imports. If the server fails, its kernels start fresh (see
+    :func:`launch`) and the failure is reported here.
+    """
+    import shutil
+    import subprocess
+    import tempfile
+
+    # a short path: AF_UNIX allows 107 bytes, which a deep TMPDIR can exceed
+    work = tempfile.mkdtemp(prefix="enrs-kernels-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    sock = os.path.join(work, "sock")
+    write_kernel_spec(work, sock)
+    env = dict(os.environ)
+    env["JUPYTER_PATH"] = os.pathsep.join([work, *filter(None, [env.get("JUPYTER_PATH")])])
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)  # not inherited by the command
+    listener.bind(sock)
+    listener.listen(64)
+    err_path = os.path.join(work, "server.err")
+    server = None
+    # close_fds=False: a sub-make keeps its jobserver's descriptors
+    proc = subprocess.Popen(command, env=env, close_fds=False)
+    try:
+        while proc.poll() is None and server is None:
+            if select.select([listener], [], [], 0.2)[0]:  # a launcher is waiting: start the server
+                cmd = [sys.executable, os.path.abspath(__file__), "serve", f"fd:{listener.fileno()}",
+                       "--preload", *preload, "--call", *calls, *(["--log", log] if log else [])]
+                with open(err_path, "w") as err:
+                    server = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err,
+                                              pass_fds=(listener.fileno(),))
+                listener.close()  # the server's now: when it is gone, launchers find no server
+        status = proc.wait()
+        if server is not None and server.poll() not in (None, 0):
+            with open(err_path) as f:
+                print(f"kernel_zygote: the kernel server failed (its kernels started fresh):\n"
+                      f"{f.read()[-2000:]}", file=sys.stderr, flush=True)
+        return status
+    finally:
+        if proc.poll() is None:  # interrupted: the command goes first
+            proc.terminate()
+            proc.wait()
+        listener.close()
+        if server is not None:
+            server.terminate()
+            try:
+                server.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                server.kill()
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _options(args: list[str], names: tuple[str, ...]) -> dict[str, list[str]]:
+    opts: dict[str, list[str]] = {name: [] for name in names}
+    key = None
+    for arg in args:
+        if arg in opts:
+            key = arg
+        elif key is None:
+            raise SystemExit(f"kernel_zygote: unexpected argument {arg!r}")
+        else:
+            opts[key].append(arg)
+    return opts
+
+
+_USAGE = ("usage: kernel_zygote.py serve SOCKET [--preload M ...] [--call M:F ...] [--log FILE]"
+          " | launch SOCKET -f CONNECTION_FILE"
+          " | run [--log FILE] [--preload M ...] [--call M:F ...] -- COMMAND ...")
+
+
 def main(argv: list[str]) -> int:
-    """Command line: ``serve SOCKET ...`` or ``launch SOCKET -f CONNECTION_FILE``."""
+    """Command line: ``serve SOCKET ...``, ``launch SOCKET -f CONNECTION_FILE`` or ``run ... -- COMMAND``."""
     if len(argv) >= 2 and argv[0] == "launch":
         code = launch(argv[1], argv[2:])
         return 128 - code if code < 0 else code  # killed by signal N: 128 + N, as a shell says
     if len(argv) >= 2 and argv[0] == "serve":
-        opts: dict[str, list[str]] = {"--preload": [], "--call": [], "--log": []}
-        key = None
-        for arg in argv[2:]:
-            if arg in opts:
-                key = arg
-            elif key is None:
-                raise SystemExit(f"kernel_zygote: unexpected argument {arg!r}")
-            else:
-                opts[key].append(arg)
+        opts = _options(argv[2:], ("--preload", "--call", "--log"))
         serve(argv[1], opts["--preload"], opts["--call"], (opts["--log"] or [None])[-1])
         return 0
-    raise SystemExit("usage: kernel_zygote.py serve SOCKET [--preload M ...] [--call M:F ...] [--log FILE]"
-                     " | launch SOCKET -f CONNECTION_FILE")
+    if argv and argv[0] == "run" and "--" in argv and argv.index("--") < len(argv) - 1:
+        cut = argv.index("--")
+        opts = _options(argv[1:cut], ("--preload", "--call", "--log"))
+        preload = opts["--preload"] or list(PRELOAD)
+        calls = opts["--call"] or list(CALLS)
+        code = run(argv[cut + 1:], preload, calls, (opts["--log"] or [None])[-1])
+        return 128 - code if code < 0 else code
+    raise SystemExit(_USAGE)
 
 
 if __name__ == "__main__":

@@ -35,8 +35,9 @@ def notebook_params(params_file: Path, stem: str) -> dict:
     Raises
     ------
     ValueError
-        If the file is not a mapping, names a notebook that does not exist, or gives a
-        notebook something other than a mapping of parameters.
+        If the file is not a mapping, names a notebook that does not exist, gives a notebook
+        something other than a mapping of parameters, or a parameter its ``parameters`` cell
+        does not assign (papermill would only warn, and the notebook would run with its default).
     """
     data = yaml.safe_load(params_file.read_text()) or {}
     if not isinstance(data, dict):
@@ -50,6 +51,12 @@ def notebook_params(params_file: Path, stem: str) -> dict:
     entry = data.get(stem) or {}
     if not isinstance(entry, dict):
         raise ValueError(f"{params_file}: parameters of {stem!r} must be a mapping, got {entry!r}")
+    if entry:
+        from enrs.study.sweep import notebook_parameters
+
+        unknown = sorted(set(entry) - notebook_parameters(NOTEBOOKS / f"{stem}.ipynb"))
+        if unknown:
+            raise ValueError(f"{params_file}: {stem} has no parameter {', '.join(map(repr, unknown))}")
     return entry
 
 

@@ -6,6 +6,7 @@ The build itself is the session fixture ``built_book`` of the top-level conftest
 from __future__ import annotations
 
 import html
+import os
 import re
 import sys
 from html.parser import HTMLParser
@@ -86,10 +87,16 @@ def test_the_notebooks_kernels_were_forked_pre_imported(built_book):
     if built_book.kernels is None:
         pytest.skip("ENRS_TEST_FRESH_KERNELS=1: every kernel was started fresh")
     forked = [line for line in built_book.kernels if line.startswith("fork ")]
-    fresh = [line for line in built_book.kernels if not line.startswith("fork ")]
-    # every notebook's kernel; the sweep points' kernels that notebooks start under Dask (whose
-    # workers set OMP_NUM_THREADS, PYTHONHASHSEED, ...) may be started fresh
-    assert len(forked) >= len(list((REPO / "notebooks").glob("*.ipynb"))), f"started fresh: {fresh}"
+    fresh = [line for line in built_book.kernels if line.startswith("exec ")]
+    assert len(forked) >= len(list((REPO / "notebooks").glob("*.ipynb")))
+    # the sweep points' kernels that notebooks start under Dask too: its workers set these
+    # variables to these values (conftest sets the same); only a caller's other value may differ
+    import dask
+
+    dask_env = {k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()}
+    mine = {k for k, v in dask_env.items() if os.environ.get(k) != v}
+    unexplained = [line for line in fresh if not set(line.split()[2].split(",")) <= mine]
+    assert not unexplained, f"started fresh: {unexplained}"
 
 
 def test_strict_build_has_no_warnings(built_book):

@@ -140,6 +140,27 @@ def test_book_params_reject_an_unknown_notebook(tmp_path):
         nb_params.notebook_params(bad, "01_introduction")
 
 
+def test_book_params_reject_a_parameter_the_notebook_does_not_have(tmp_path):
+    bad = tmp_path / "params.yaml"
+    bad.write_text("05_results:\n  runs: 3\n  rnus: 4\n")
+    with pytest.raises(ValueError, match="05_results has no parameter 'rnus'"):
+        nb_params.notebook_params(bad, "05_results")
+    assert nb_params.notebook_params(BOOK / "params.yaml", "05_results")  # the book's own entries pass
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_papermill_sees_every_parameter(path, caplog):
+    """papermill's line parser skips a line with two '=' (a comment "None = ..." was one): it then
+    warns "Passed unknown parameter" at every build although the value is injected."""
+    import papermill
+
+    from enrs.study.sweep import notebook_parameters
+
+    with caplog.at_level("WARNING", logger="papermill"):
+        seen = set(papermill.inspect_notebook(str(path)))
+    assert seen == notebook_parameters(path), caplog.text
+
+
 def test_book_toc_covers_the_thesis_structure(toc_files):
     toc = yaml.safe_load((BOOK / "_toc.yml").read_text())
     chapters = [c["file"] for c in toc["parts"][0]["chapters"]]

@@ -3,8 +3,9 @@
 The book tests execute every notebook in kernels forked from one pre-imported process. These
 tests run the same probe notebook in a fresh ipykernel and in a forked one and compare the
 outputs, and check the server's other promises: a launcher whose environment differs gets a fresh
-kernel, the kernel manager's interrupt reaches the forked kernel, and killing the launcher (the
-manager's last resort) kills the kernel.
+kernel (but not for make's bookkeeping or what only a process' start reads), the kernel manager's
+interrupt reaches the forked kernel, killing the launcher (the manager's last resort) kills the
+kernel, a launcher with no server starts a fresh kernel, and ``run`` serves a command's kernels.
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ def server(tmp_path_factory):
     cmd = [sys.executable, str(SCRIPT), "serve", str(sock), "--preload", "numpy", "matplotlib",
            "--log", str(log)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "listening"
     assert proc.stdout.readline().strip() == "ready"
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(src) for src in PROBE])
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
@@ -119,6 +121,48 @@ def test_a_launcher_with_another_environment_gets_a_fresh_kernel(server):
     line = _log_lines(server)[before:][0]
     assert line.startswith("exec ") and line.split()[2] == "ZYGOTE_PROBE"
     assert "probe: changed" in "".join(o.get("text", "") for o in _outputs(out))
+
+
+def test_make_and_process_start_variables_do_not_prevent_the_fork(server):
+    """A sub-make's recipe (MAKELEVEL, MAKEFLAGS) and a Dask worker (PYTHONHASHSEED,
+    MALLOC_TRIM_THRESHOLD_) launch kernels with these set otherwise than the server."""
+    env = dict(server["env"], MAKELEVEL="7", MAKEFLAGS=" -j2 --jobserver-auth=3,4", PYTHONHASHSEED="6640",
+               MALLOC_TRIM_THRESHOLD_="65536", __DASK_PARENT_PID="1")
+    before = len(_log_lines(server))
+    assert _papermill(server["probe"], server["work"] / "make.ipynb", env, cwd=REPO).returncode == 0
+    assert _log_lines(server)[before:][0].startswith("fork ")
+
+
+def test_a_launcher_without_a_server_starts_a_fresh_kernel(tmp_path):
+    zygote.write_kernel_spec(tmp_path / "jupyter", tmp_path / "no-server.sock")
+    env = dict(os.environ, ZYGOTE_PROBE="alone", JUPYTER_PATH=str(tmp_path / "jupyter"))
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(c) for c in (PROBE[0], PROBE[3])])
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, tmp_path / "in.ipynb")
+    run = _papermill(tmp_path / "in.ipynb", tmp_path / "out.ipynb", env, cwd=REPO)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "no kernel server at" in run.stderr and "starting a fresh kernel" in run.stderr
+    assert "probe: alone" in "".join(o.get("text", "") for o in _outputs(tmp_path / "out.ipynb"))
+
+
+def test_run_serves_the_commands_kernels_and_returns_its_status(server, tmp_path):
+    log = tmp_path / "run.log"
+    # the command sees the server's spec first on JUPYTER_PATH: its papermill kernel is forked
+    cmd = [sys.executable, str(SCRIPT), "run", "--preload", "numpy", "--log", str(log), "--",
+           str(Path(sys.executable).parent / "papermill"), "--log-level", "ERROR", "--no-progress-bar",
+           "-k", "python3", str(server["probe"]), str(tmp_path / "out.ipynb")]
+    env = dict(os.environ, ZYGOTE_PROBE="run")
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = log.read_text().splitlines()
+    assert lines[0].startswith("fork ") and lines[1].startswith("exit ")
+    assert "probe: run" in "".join(o.get("text", "") for o in _outputs(tmp_path / "out.ipynb"))
+    # a command that launches no kernel starts no server (it would have logged its kernels' lines)
+    quiet = tmp_path / "quiet.log"
+    status = subprocess.run([sys.executable, str(SCRIPT), "run", "--preload", "numpy", "--log", str(quiet),
+                             "--", sys.executable, "-c", "raise SystemExit(3)"], timeout=120)
+    assert status.returncode == 3
+    assert not quiet.exists()
 
 
 def _alive(pid: int) -> bool:
