@@ -500,6 +500,25 @@ def test_psd_sqrt_is_accurate_for_every_state_whatever_its_unit():
     np.testing.assert_allclose(stack[1] @ stack[1].T, 2 * M, rtol=1e-10, atol=0)
 
 
+def test_psd_sqrt_depends_on_the_matrix_alone_not_on_its_eigenbasis():
+    """The draws of a seed must not depend on the eigenbasis LAPACK picks (signs, and any basis
+    of a repeated eigenvalue: CPU-dependent). Permuting the states changes that pick as another
+    machine's kernels do; the root must permute with them. Block-equal noise gives repeated
+    eigenvalues, as identical Markov states do."""
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((4, 4))
+    B = A @ A.T
+    M = np.zeros((10, 10))
+    M[:4, :4] = M[4:8, 4:8] = B * 1e-6  # two identical blocks: every eigenvalue repeated
+    M[8:, 8:] = [[2.0, 1.0], [1.0, 2.0]]
+    S = engine.psd_sqrt(M)
+    np.testing.assert_allclose(S @ S.T, M, rtol=0, atol=1e-14)
+    for _ in range(5):
+        p = rng.permutation(10)
+        Sp = engine.psd_sqrt(M[np.ix_(p, p)])
+        np.testing.assert_allclose(Sp, S[np.ix_(p, p)], rtol=0, atol=1e-13 * np.abs(S).max())
+
+
 def test_real_full_order_filter_is_consistent_with_its_truth():
     """63-state truth (INS41 + DGPS22) and the same filter, DGPS pseudoranges, 15 min of the fighter."""
     from enrs.study import config, problem

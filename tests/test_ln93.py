@@ -384,22 +384,28 @@ def _check_discretize_along(traj, params):
     Phi, Qd = discretize_along(m, traj, 10.0, cache=False, hold="start")
     ks = step_indices(traj, 10.0)
     assert Phi.shape == (len(ks), 93, 93)
+    # atol 1e-11: on an AMD EPYC (AVX2) the reference's 186x186 exponential differs by 1.1-3.9e-12
+    # on one small element, by OpenBLAS kernel; the start-hold Phi differs from the mean one by 1e5
     for j in (0, 17, len(ks) - 1):
         P_ref, _ = van_loan(m.F(traj, int(ks[j])), m.Qc(), 10.0)
-        np.testing.assert_allclose(Phi[j], P_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(Phi[j], P_ref, rtol=1e-9, atol=1e-11)
     # hold="mean": F is the trapezoidal mean over the step's samples
     Phi_m, _ = discretize_along(m, traj, 10.0, cache=False)
     w = np.r_[0.5, np.ones(9), 0.5] / 10.0
     Fm = np.einsum("s,sij->ij", w, m.F_history(traj, ks[17] + np.arange(11)))
-    np.testing.assert_allclose(Phi_m[17], van_loan(Fm, m.Qc(), 10.0)[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(Phi_m[17], van_loan(Fm, m.Qc(), 10.0)[0], rtol=1e-9, atol=1e-11)
     # Qd against direct quadrature of int Phi(s) Qc Phi(s)^T ds (the full 186x186 van Loan
     # exponential loses ~1e-5 relative accuracy on some elements here; the structured one does not)
     s = np.linspace(0.0, 10.0, 201)
     E = expm(m.F(traj, int(ks[17]))[None] * s[:, None, None])
     Q_ref = simpson(E @ m.Qc() @ np.swapaxes(E, 1, 2), x=s, axis=0)
     d = np.diag(Q_ref)
-    scale = np.sqrt(np.outer(d, d)) + 1e-12 * d.max()
-    assert np.abs((Qd[17] - Q_ref) / scale).max() < 1e-6
+    # 1e-6 of each element's scale, beside an absolute floor for the elements that are zero by
+    # structure: there the quadrature's round-off (1.5e-18 on an AMD EPYC, by OpenBLAS kernel)
+    # is the whole difference, and a relative test of it would test the rounding
+    err = np.abs(Qd[17] - Q_ref)
+    scale = np.sqrt(np.outer(d, d))
+    assert np.all(err <= 1e-6 * scale + 1e-14 * d.max()), (err / scale).max()
     # cached and read-only
     a = discretize_along(m, traj, 10.0)
     assert discretize_along(m, traj, 10.0)[0] is a[0] and not a[0].flags.writeable

@@ -1,10 +1,16 @@
 """The engine's numbers against a stored reference: table rows of real configurations (issue 12).
 
-The rows below were computed by the engine before the speed work of issue 12 (commit fe44f6d:
+The rows were first computed by the engine before the speed work of issue 12 (commit fe44f6d:
 per-step propagation, scalar Joseph updates over the full state, measurement maps built per
-call). The faster engine must give them again up to round-off. How far round-off reaches
-depends on the configuration, so each row has the tolerance its own conditioning allows,
-measured with the old engine by multiplying P0 by (1 + 2^-52), a one-ulp change:
+call), and the faster engine gave them again up to round-off. On 2026-12-25 an AMD EPYC
+without AVX-512 drew other Monte Carlo samples from the same seed: the noise's square root
+took the eigenbasis LAPACK returned, which depends on the CPU's BLAS kernels. The root is now
+the symmetric one (:func:`enrs.engine.psd_sqrt`) and the rows below are its numbers (the
+same on OpenBLAS's Katmai, Sandybridge and Haswell kernels to 1e-12 and 5e-10; the old root gave
+three different rows there). :func:`test_rows_do_not_depend_on_the_blas_kernels` checks that
+promise on another kernel than the machine's. How far round-off reaches depends on the
+configuration, so each row has the tolerance its own conditioning allows, measured with the
+old engine by multiplying P0 by (1 + 2^-52), a one-ulp change:
 
 * 46-CIRIS-1 (RRS only): the row moved by 7e-15; the new engine differs by 4e-14. Checked
   to 1e-9.
@@ -20,29 +26,36 @@ range, the 41-state INS's level accelerometer misalignments at zero).
 
 from __future__ import annotations
 
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from enrs import engine
 from enrs.engine import stats
 from enrs.study import config, problem, results
 
+REPO = Path(__file__).resolve().parent.parent
 RUNS, DURATION = 3, 1800.0  # seed 1991, the files' own
 #: The models' readings when the reference was made (issue 14 made other values the baseline).
 OLD_READINGS = {"rrs_atmosphere": "fraction", "ins41_accel_misalignment": "litton_frame"}
 REFERENCE = {
     "46-CIRIS-1": (1e-9, {
-        "latitude_ft": 8.297099422806603, "longitude_ft": 10.112329865415433,
-        "altitude_ft": 3.5563903507584733,
-        "east_vel_fps": 0.055934702898677455, "north_vel_fps": 0.04198825377118733,
-        "up_vel_fps": 0.09635712279050494, "east_tilt_arcsec": 8.758922789439294,
-        "north_tilt_arcsec": 2.8967625286232277, "azimuth_arcsec": 40.07072010353134,
+        "latitude_ft": 8.470741670416292, "longitude_ft": 10.63715854920477,
+        "altitude_ft": 5.837009518880416,
+        "east_vel_fps": 0.05517011794620478, "north_vel_fps": 0.04059280516992577,
+        "up_vel_fps": 0.09514868409622121, "east_tilt_arcsec": 10.634168864715713,
+        "north_tilt_arcsec": 3.6444509284830717, "azimuth_arcsec": 44.34842350526369,
     }),
     "22-DGPS-1": (1e-5, {
-        "latitude_ft": 2.9016064159754875, "longitude_ft": 2.2401133926133445,
-        "altitude_ft": 3.643542228044574,
-        "east_vel_fps": 0.0586219740573288, "north_vel_fps": 0.06292165568937731,
-        "up_vel_fps": 0.07079513101156934, "east_tilt_arcsec": 7.889554713864199,
-        "north_tilt_arcsec": 3.09077177750423, "azimuth_arcsec": 42.382059721439575,
+        "latitude_ft": 2.5998309771217216, "longitude_ft": 2.3366914082182233,
+        "altitude_ft": 2.922965485581039,
+        "east_vel_fps": 0.06021039046386879, "north_vel_fps": 0.06951797832156681,
+        "up_vel_fps": 0.09343393899533467, "east_tilt_arcsec": 9.510544365438612,
+        "north_tilt_arcsec": 3.357145037755898, "azimuth_arcsec": 44.62143212643986,
     }),
 }
 
@@ -71,3 +84,16 @@ def test_table_row_is_the_reference_to_round_off(name):
 def test_the_reference_check_can_fail():
     """Another seed (other noise, the same filter) is far outside both tolerances."""
     assert _max_rel(_row("46-CIRIS-1", seed=1992), REFERENCE["46-CIRIS-1"][1]) > 1e-3
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="OpenBLAS's x86 kernels")
+def test_rows_do_not_depend_on_the_blas_kernels():
+    """The same seed, the same row on another CPU: here OpenBLAS's SSE-only Katmai kernels
+    (``OPENBLAS_CORETYPE=Prescott``, which every x86-64 runs) stand in for another machine."""
+    code = ("import sys; sys.path.insert(0, 'tests'); import test_reference_rows as t; "
+            "rtol, ref = t.REFERENCE['46-CIRIS-1']; print(t._max_rel(t._row('46-CIRIS-1'), ref))")
+    env = dict(os.environ, OPENBLAS_CORETYPE="Prescott", ENRS_CACHE_DIR="off")
+    done = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert float(done.stdout.split()[-1]) <= REFERENCE["46-CIRIS-1"][0]

@@ -281,6 +281,12 @@ def psd_sqrt(M: np.ndarray) -> np.ndarray:
     is accurate only relative to the largest eigenvalue, which would swamp the small
     states with round-off noise. Eigen-decomposition rather than Cholesky because Qd
     of noise-free states is singular.
+
+    The root is the symmetric one of C, S = D V sqrt(W) V^T, not D V sqrt(W): the eigenbasis
+    LAPACK returns (each vector's sign, the basis of a repeated eigenvalue) depends on its
+    kernels, hence on the CPU, while V sqrt(W) V^T is C's alone. So the same seed draws the same
+    noise on every machine, up to round-off (with D V sqrt(W), an AMD EPYC without AVX-512 drew
+    other Monte Carlo samples than the machines before it), and on any ordering of the states.
     """
     M = np.asarray(M, dtype=float)
     n = M.shape[-1]
@@ -298,6 +304,7 @@ def psd_sqrt(M: np.ndarray) -> np.ndarray:
     sym *= 0.5
     w, V = np.linalg.eigh(sym)
     del sym
-    V *= np.sqrt(np.clip(w, 0.0, None))[..., None, :]
-    V *= d[..., :, None]
-    return V
+    S = (V * np.sqrt(np.clip(w, 0.0, None))[..., None, :]) @ np.swapaxes(V, -1, -2)
+    del V
+    S *= d[..., :, None]
+    return S
