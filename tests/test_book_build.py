@@ -92,6 +92,7 @@ def test_the_notebooks_kernels_were_forked_pre_imported(built_book):
     # the sweep points' kernels that notebooks start under Dask too: its workers set these
     # variables to these values (conftest sets the same); only a caller's other value may differ
     import dask
+    import distributed  # noqa: F401  (registers its configuration with dask's)
 
     dask_env = {k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()}
     mine = {k for k, v in dask_env.items() if os.environ.get(k) != v}

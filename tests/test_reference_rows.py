@@ -26,6 +26,7 @@ range, the 41-state INS's level accelerometer misalignments at zero).
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -60,8 +61,8 @@ REFERENCE = {
 }
 
 
-def _row(name: str, seed: int | None = None) -> dict[str, float]:
-    cfg = config.load_config(name).with_overrides(runs=RUNS, duration=DURATION)
+def _row(name: str, seed: int | None = None, duration: float = DURATION) -> dict[str, float]:
+    cfg = config.load_config(name).with_overrides(runs=RUNS, duration=duration)
     for reading, value in OLD_READINGS.items():
         if config.READINGS[reading].applies(cfg):
             cfg = cfg.with_reading(reading, value)
@@ -89,11 +90,14 @@ def test_the_reference_check_can_fail():
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="OpenBLAS's x86 kernels")
 def test_rows_do_not_depend_on_the_blas_kernels():
     """The same seed, the same row on another CPU: here OpenBLAS's SSE-only Katmai kernels
-    (``OPENBLAS_CORETYPE=Prescott``, which every x86-64 runs) stand in for another machine."""
-    code = ("import sys; sys.path.insert(0, 'tests'); import test_reference_rows as t; "
-            "rtol, ref = t.REFERENCE['46-CIRIS-1']; print(t._max_rel(t._row('46-CIRIS-1'), ref))")
+    (``OPENBLAS_CORETYPE=Prescott``, which every x86-64 runs) stand in for another machine.
+    A short span of 46-CIRIS-1 (its conditioning allows 1e-9; the old root's rows differed by
+    tens of percent from one kernel to another)."""
+    code = ("import json, sys; sys.path.insert(0, 'tests'); import test_reference_rows as t; "
+            "print(json.dumps(t._row('46-CIRIS-1', duration=300.0)))")
     env = dict(os.environ, OPENBLAS_CORETYPE="Prescott", ENRS_CACHE_DIR="off")
     done = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert float(done.stdout.split()[-1]) <= REFERENCE["46-CIRIS-1"][0]
+    other = json.loads(done.stdout.splitlines()[-1])
+    assert _max_rel(other, _row("46-CIRIS-1", duration=300.0)) <= REFERENCE["46-CIRIS-1"][0]
