@@ -1,7 +1,7 @@
 # enrs: build the replication book and run the tests from a fresh clone.
 #   make book   - create .venv if missing, install (pinned), execute notebooks, build the HTML book
 #   make test   - create .venv if missing, install (pinned), run the whole test suite
-#   make sweep  - run the papermill sweeps described in sweeps/*.yaml (enrs sweep FILE, each)
+#   make sweep  - run the papermill sweeps described in sweeps/*.yaml (enrs sweep FILE...)
 #   make clean  - remove the executed notebooks and the book build (keeps .venv)
 # Incremental: a notebook is re-executed only when it, enrs/, data/, configs/ or its own entry of
 # book/params.yaml changed; Jupyter Book then rebuilds only the pages that changed. The sweep
