@@ -57,7 +57,7 @@ INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
 #: module of the package, then the compiled kernels (read from numba's cache, or compiled once
 #: for all the kernels on a fresh clone).
 PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "matplotlib",
-           "matplotlib.figure", "IPython", "yaml", "enrs", "enrs.*")
+           "matplotlib.figure", "IPython", "yaml", "netCDF4", "enrs", "enrs.*")
 CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled")
 #: Modules that hook into the IPython shell at import (see the module docstring).
 _NOT_PRELOADED = ("matplotlib.pyplot", "matplotlib_inline.backend_inline")
@@ -122,17 +122,32 @@ _IGNORED = {"_", "SHLVL", "PWD", "OLDPWD", "PYDEVD_DISABLE_FILE_VALIDATION",
             "PYTHONHASHSEED", "MALLOC_TRIM_THRESHOLD_"}
 
 
-def _differing_keys(env: dict, base: dict) -> list[str]:
-    """Keys whose values differ between the launcher's ``env`` and the server's ``base``."""
-    base = dict(base)
+#: Variables read only by a module the server does not import (the child imports it after the
+#: fork, with the launcher's environment): they differ harmlessly while that module is absent.
+#: debugpy (imported when the kernel starts) sets PYDEVD_USE_FRAME_EVAL if unset.
+_READ_BY = {"PYDEVD_USE_FRAME_EVAL": "debugpy"}
+
+
+def _differing_keys(env: dict, base: dict, after: dict | None = None) -> list[str]:
+    """Keys whose values differ between the launcher's ``env`` and the server's ``base``.
+
+    ``after`` is the server's environment after its imports, with the variables every kernel's
+    shell sets (ipykernel's TERM, PAGER, ...): a launcher's value equal to it is what the server's
+    modules set when they were imported (netCDF4's HDF5_PLUGIN_PATH, debugpy's
+    PYDEVD_USE_FRAME_EVAL, each only if unset), or what the child's shell sets anyway. A kernel
+    started from a kernel (a sweep point a notebook runs) inherits those values.
+    """
+    base, after = dict(base), dict(after if after is not None else base)
     if env.get("MPLBACKEND", INLINE_BACKEND) == INLINE_BACKEND:  # ipykernel would set it so
         base.pop("MPLBACKEND", None)
+        after.pop("MPLBACKEND", None)
         env = {k: v for k, v in env.items() if k != "MPLBACKEND"}
-    keys = {k for k in set(env) | set(base) if k not in _IGNORED and not k.startswith("JPY_")}
-    return sorted(k for k in keys if env.get(k) != base.get(k))
+    keys = {k for k in set(env) | set(base) if k not in _IGNORED and not k.startswith("JPY_")
+            and not (k in _READ_BY and _READ_BY[k] not in sys.modules)}
+    return sorted(k for k in keys if env.get(k) != base.get(k) and env.get(k) != after.get(k))
 
 
-def _child(fds: list[int], request: dict, base_env: dict, log: str | None) -> None:
+def _child(fds: list[int], request: dict, envs: tuple[dict, dict], log: str | None) -> None:
     """In the forked child: become the kernel the launcher would have started. Never returns."""
     code = 1
     try:
@@ -144,7 +159,7 @@ def _child(fds: list[int], request: dict, base_env: dict, log: str | None) -> No
             os.close(fd)
         os.chdir(request["cwd"])
         env = request["env"]
-        differ = _differing_keys(env, base_env)
+        differ = _differing_keys(env, *envs)
         _log(log, f"exec {os.getpid()} {','.join(differ)}" if differ else f"fork {os.getpid()}")
         if differ:  # something read at import may differ: a fresh kernel, as without this server
             os.execve(sys.executable, [sys.executable, "-m", "ipykernel_launcher", *request["args"]], env)
@@ -196,7 +211,7 @@ def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None)
     print("listening", flush=True)
     children: dict[int, socket.socket] = {}
     try:
-        base_env = _preload(preload, calls)
+        envs = _preload(preload, calls)
         stopping = []
         signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
         print("ready", flush=True)
@@ -207,7 +222,7 @@ def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None)
                 continue
             for s in readable:
                 if s is listener:
-                    _spawn(listener, children, base_env, log)
+                    _spawn(listener, children, envs, log)
                 elif not s.recv(1):  # the launcher is gone (killed): so goes its kernel
                     pid = next(p for p, c in children.items() if c is s)
                     _kill(pid)
@@ -222,8 +237,12 @@ def serve(sock_path: str, preload: list[str], calls: list[str], log: str | None)
             pass
 
 
-def _preload(preload: list[str], calls: list[str]) -> dict:
-    """Import the modules (``PACKAGE.*``: all of the package's), call the warm-ups; return the env."""
+def _preload(preload: list[str], calls: list[str]) -> tuple[dict, dict]:
+    """Import the modules (``PACKAGE.*``: all of the package's), call the warm-ups.
+
+    Returns the environment before the imports and after them with ipykernel's shell variables
+    (see :func:`_differing_keys`).
+    """
     import gc
     import importlib
     import pkgutil
@@ -244,12 +263,19 @@ def _preload(preload: list[str], calls: list[str]) -> dict:
     if early:
         raise SystemExit(f"kernel_zygote: the preload imported {', '.join(early)}, which must be imported "
                          "after the kernel's shell exists (see the module's docstring)")
+    from ipykernel.zmqshell import ZMQInteractiveShell
+
+    saved = dict(os.environ)
+    ZMQInteractiveShell.init_environment(None)  # sets os.environ's TERM, PAGER, ... (no shell needed)
+    after = dict(os.environ)
+    os.environ.clear()
+    os.environ.update(saved)
     gc.collect()
     gc.freeze()  # the children's collections then leave the shared pages alone
-    return base_env
+    return base_env, after
 
 
-def _spawn(listener: socket.socket, children: dict, base_env: dict, log: str | None) -> None:
+def _spawn(listener: socket.socket, children: dict, envs: tuple[dict, dict], log: str | None) -> None:
     conn, _ = listener.accept()
     try:
         _msg, fds, _flags, _addr = socket.recv_fds(conn, 1, 3)
@@ -268,7 +294,7 @@ def _spawn(listener: socket.socket, children: dict, base_env: dict, log: str | N
         listener.close()
         for other in children.values():
             other.close()
-        _child(fds, request, base_env, log)
+        _child(fds, request, envs, log)
     for fd in fds:
         os.close(fd)
     children[pid] = conn

@@ -133,6 +133,21 @@ def test_make_and_process_start_variables_do_not_prevent_the_fork(server):
     assert _log_lines(server)[before:][0].startswith("fork ")
 
 
+def test_a_kernel_launched_from_a_kernel_forks(server):
+    """A sweep point a notebook runs: its kernel inherits what the notebook's kernel set, its
+    shell's variables (ipykernel's) and what debugpy sets when the kernel starts."""
+    env = dict(server["env"], TERM="xterm-color", CLICOLOR="1", FORCE_COLOR="1", CLICOLOR_FORCE="1",
+               PAGER="cat", GIT_PAGER="cat", PYDEVD_USE_FRAME_EVAL="NO")
+    before = len(_log_lines(server))
+    assert _papermill(server["probe"], server["work"] / "nested.ipynb", env, cwd=REPO).returncode == 0
+    assert _log_lines(server)[before:][0].startswith("fork ")
+    # another value than the shell's is another environment
+    env["PAGER"] = "less"
+    assert _papermill(server["probe"], server["work"] / "pager.ipynb", env, cwd=REPO).returncode == 0
+    line = _log_lines(server)[before:][2]
+    assert line.startswith("exec ") and line.split()[2] == "PAGER"
+
+
 def test_a_launcher_without_a_server_starts_a_fresh_kernel(tmp_path):
     zygote.write_kernel_spec(tmp_path / "jupyter", tmp_path / "no-server.sock")
     env = dict(os.environ, ZYGOTE_PROBE="alone", JUPYTER_PATH=str(tmp_path / "jupyter"))
