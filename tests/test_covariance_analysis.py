@@ -596,3 +596,30 @@ def test_a_broken_fast_path_fails_the_reference_check(fast_vs_reference, monkeyp
         monkeypatch.setattr(ca._Analysis, "_add_noise_local", first_step_only)
     prep, src, ref = fast_vs_reference["22-DGPS-1"]
     assert _rel_dev(run_covariance_analysis(prep), ref) > 1e-6
+
+
+def test_the_budget_split_of_a_shared_block_is_cached_and_changes_no_number(tmp_path):
+    """The budget's per-source Qd of a time-varying block (the 41-state INS truth) is kept on
+    disk: a second configuration with the same block reads it, and every number is the one the
+    uncached split gives, bit for bit."""
+    from enrs.engine import discretize as D
+    from enrs.study import budget
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    saved = D.disk_cache()
+    cfgs = [load_config(n).with_overrides(duration=120.0) for n in ("48-ENRS-P", "22-DGPS-P")]
+    preps = [prepare(build_problem(c)) for c in cfgs]  # the study layer's disk cache (if on)
+    try:
+        D.set_disk_cache(None, None)
+        plain = [budget.error_budget(p) for p in preps]
+        D.set_disk_cache(tmp_path, "test")
+        cached = [budget.error_budget(p) for p in preps]
+        groups = sorted(tmp_path.glob("*/groups.done"))
+        assert len(groups) == 1, groups  # the second configuration read the first one's split
+        again = budget.error_budget(preps[1])  # from the files (memory-mapped)
+    finally:
+        D.set_disk_cache(*saved)
+    for p_, c_ in zip(plain + [plain[1]], cached + [again], strict=True):
+        for k, a in p_.arrays.items():
+            assert np.array_equal(a, c_.arrays[k], equal_nan=True), k

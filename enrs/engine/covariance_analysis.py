@@ -140,6 +140,17 @@ JACOBIAN_STEP = 1e-4
 
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
+_SOURCE: list[str] = []
+
+
+def _source_digest() -> str:
+    """Digest of this module's source (in the budget's disk keys: a change here recomputes)."""
+    if not _SOURCE:
+        import hashlib
+        from pathlib import Path
+
+        _SOURCE.append(hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16])
+    return _SOURCE[0]
 _CHUNK_ELEMENTS = 5e4  # composite noise of this many entries at a time (in cache)
 _COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
 #: Linearize the updates of a measurement in one ``predict_many`` / ``synthesize_many`` call where the
@@ -924,21 +935,48 @@ class _Analysis:
         stride = int(round(dt / float(getattr(traj, "dt", traj.t[1] - traj.t[0]))))
         return ks_all[first:first + prep.n_steps], stride
 
+    def _disk_key(self, block, *extra) -> str | None:
+        """The on-disk cache key of a time-varying block's budget arrays over this problem's steps.
+
+        As the discretization's (:mod:`enrs.engine.discretize`): the block's own cache key, the
+        trajectory's digest, the steps, and this module's source; None (no caching) for a block
+        without a cache key. The same INS block of many configurations (the thesis program's
+        41-state truth, the readings and hypotheses of the studies) is then split once.
+        """
+        from enrs.engine.discretize import _disk_key, _traj_digest
+
+        if not hasattr(block, "cache_key"):
+            return None
+        traj = self.prep.problem.traj
+        ks, stride = self._steps()
+        if not len(ks):
+            return None
+        key = (block.cache_key(), "budget", _source_digest(), getattr(traj, "name", ""), len(traj.t),
+               int(ks[0]), len(ks), stride, float(self.prep.problem.dt), _traj_digest(traj), *extra)
+        return _disk_key(key)
+
     def _structure(self, block, b) -> tuple[np.ndarray, np.ndarray]:
         """Where F and Qc of a block are non-zero over the problem's steps (as held by prepare)."""
+        from enrs.engine.discretize import cached_array
+
         traj = self.prep.problem.traj
         k0 = int(self.prep.k_grid[0])
         if not b.varying:
             return (np.asarray(block.F(traj, k0)) != 0), (np.asarray(block.Qc(traj, k0)) != 0)
         ks, stride = self._steps()
         nb = b.sl.stop - b.sl.start
-        Fs = np.zeros((nb, nb), bool)
-        Qs = np.zeros((nb, nb), bool)
-        for c in range(0, len(ks), _CHUNK):
-            Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
-            Fs |= np.any(Fm != 0, axis=0)
-            Qs |= np.any(np.asarray(Qm) != 0, axis=0)
-        return Fs, Qs
+
+        def compute():
+            Fs = np.zeros((nb, nb), bool)
+            Qs = np.zeros((nb, nb), bool)
+            for c in range(0, len(ks), _CHUNK):
+                Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
+                Fs |= np.any(Fm != 0, axis=0)
+                Qs |= np.any(np.asarray(Qm) != 0, axis=0)
+            return {"F": Fs, "Q": Qs}
+
+        out = cached_array("structure", self._disk_key(block), compute, parts=("F", "Q"))
+        return np.asarray(out["F"]), np.asarray(out["Q"])
 
     def _add_noise(self, s: int, sup: np.ndarray, get) -> None:
         ext, src, sign2 = self._ext(sup)
@@ -994,16 +1032,25 @@ class _Analysis:
                 _, qd = van_loan(F0[np.ix_(sup, sup)], Q0[np.ix_(sup, sup)] * mask2, dt)
                 out.append(_Getter(lambda j, q=qd: q, const=True))
             return out
+        from enrs.engine.discretize import cached_array
+
         ks, stride = self._steps()
-        chunks: list[list] = [[] for _ in groups]
-        for c in range(0, len(ks), _CHUNK):
-            Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
-            Qm = np.asarray(Qm)
-            for q, ((_s, _g, sup), mask2) in enumerate(zip(groups, masks, strict=True)):
-                F = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
-                Qg = np.ascontiguousarray(Qm[:, sup[:, None], sup[None, :]] * mask2)
-                chunks[q].append(van_loan_batch(F, Qg, dt)[1])
-        stacks = [np.concatenate(ch) for ch in chunks]
+
+        def compute():
+            chunks: list[list] = [[] for _ in groups]
+            for c in range(0, len(ks), _CHUNK):
+                Fm, Qm = _step_means(block, traj, ks[c:c + _CHUNK], stride)
+                Qm = np.asarray(Qm)
+                for q, ((_s, _g, sup), mask2) in enumerate(zip(groups, masks, strict=True)):
+                    F = np.ascontiguousarray(Fm[:, sup[:, None], sup[None, :]])
+                    Qg = np.ascontiguousarray(Qm[:, sup[:, None], sup[None, :]] * mask2)
+                    chunks[q].append(van_loan_batch(F, Qg, dt)[1])
+            return {f"g{q}": np.concatenate(ch) for q, ch in enumerate(chunks)}
+
+        layout = tuple((tuple(map(int, g)), tuple(map(int, sup))) for _s, g, sup in groups)
+        parts = tuple(f"g{q}" for q in range(len(groups)))
+        out = cached_array("groups", self._disk_key(block, layout), compute, parts=parts)
+        stacks = [out[name] for name in parts]
         return [_Getter(lambda j, st=st: st[j], lambda ts, st=st: st[ts]) for st in stacks]
 
     # --- resets ------------------------------------------------------------

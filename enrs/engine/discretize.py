@@ -17,6 +17,7 @@ import hashlib
 import os
 import weakref
 from collections import OrderedDict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -154,16 +155,17 @@ def _disk_key(key) -> str | None:
     return h.hexdigest()[:32]
 
 
-def cached_array(name: str, key: str | None, compute):
-    """``compute()`` (a dict of arrays), kept on disk as ``<dir>/<key>/<name>.npy`` when ``key``.
+def cached_array(name: str, key: str | None, compute, parts: Sequence[str] = ("phi", "qd", "sqrt")):
+    """``compute()`` (a dict of arrays), kept on disk as ``<dir>/<key>/<name>.<part>.npy`` when ``key``.
 
-    Returns the dict with read-only arrays (memory-mapped when read from disk).
+    ``parts``: the names the dict's arrays may have. Returns the dict with read-only arrays
+    (memory-mapped when read from disk).
     """
     directory = _DISK["dir"]
     if key is None or directory is None:
         return compute()
     base = directory / key
-    files = {n: base / f"{name}.{n}.npy" for n in ("phi", "qd", "sqrt")}
+    files = {n: base / f"{name}.{n}.npy" for n in parts}
     done = base / f"{name}.done"
     if done.exists():
         try:
