@@ -62,12 +62,17 @@ $(STAMP): pyproject.toml constraints.txt | $(BIN)/python
 $(PARAMS_DIR)/%.yaml: FORCE | $(STAMP)
 	@$(BIN)/python scripts/nb_params.py $(PARAMS) $* $@
 
+# The kernel's chatter is dropped from papermill's standard error, as enrs.study.sweep drops it
+# from a point's: ipykernel's warning at every start that it listens on TCP (papermill's
+# default), and the error it logs when jupyter_client's shutdown sends it SIGINT. The rest passes.
+KERNEL_CHATTER := -e 'Kernel is running over TCP without encryption' -e 'KeyboardInterrupt caught in kernel'
 $(EXEC_DIR)/%.ipynb: notebooks/%.ipynb $(PARAMS_DIR)/%.yaml $(MODEL_INPUTS) $(STAMP)
 	@mkdir -p $(EXEC_DIR) $(BOOK)/_build/tmp
-	@echo "papermill $< -> $@"
-	$(BIN)/papermill --log-level WARNING --no-progress-bar -k python3 --cwd notebooks \
-	  -f $(PARAMS_DIR)/$*.yaml $< $(BOOK)/_build/tmp/$*.ipynb
-	mv $(BOOK)/_build/tmp/$*.ipynb $@
+	@echo "papermill $< -> $@ (parameters: $(PARAMS_DIR)/$*.yaml)"
+	@$(BIN)/papermill --log-level WARNING --no-progress-bar -k python3 --cwd notebooks \
+	  -f $(PARAMS_DIR)/$*.yaml $< $(BOOK)/_build/tmp/$*.ipynb \
+	  2> >(grep -v $(KERNEL_CHATTER) >&2 || true)
+	@mv $(BOOK)/_build/tmp/$*.ipynb $@
 
 # The sweeps a page reads are run (resumed) before it is executed: r_tuning and runs_convergence
 # feed the sweep summary, range_r_tuning the "Beyond the thesis" chapter (07). One stamp per sweep
