@@ -115,6 +115,7 @@ always done in float64 (a float32 configuration's filter arithmetic is not repro
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time as _time
@@ -140,23 +141,21 @@ JACOBIAN_STEP = 1e-4
 
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
-_SOURCE: list[str] = []
-
-
-def _source_digest() -> str:
-    """Digest of this module's source (in the budget's disk keys: a change here recomputes)."""
-    if not _SOURCE:
-        import hashlib
-        from pathlib import Path
-
-        _SOURCE.append(hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16])
-    return _SOURCE[0]
 _CHUNK_ELEMENTS = 5e4  # composite noise of this many entries at a time (in cache)
 _COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
 #: Linearize the updates of a measurement in one ``predict_many`` / ``synthesize_many`` call where the
 #: measurement offers them; False: one ``predict`` and one ``synthesize`` per update, the reference
 #: form tests/test_covariance_fast.py compares the batched one with.
 _BATCHED_LINEARIZATION = True
+
+
+@functools.cache
+def _source_digest() -> str:
+    """Digest of this module's source (in the budget's disk keys: a change here recomputes)."""
+    import hashlib
+    from pathlib import Path
+
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)

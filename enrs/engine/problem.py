@@ -295,8 +295,8 @@ def psd_sqrt(M: np.ndarray) -> np.ndarray:
         return np.sqrt(np.clip(diag, 0.0, None))[..., None] * np.eye(n)
     d = np.sqrt(np.clip(diag, 0.0, None))
     inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-    # in place, in the order of (M * a) * b, 0.5 * (C + C^T) and d * (V * s): the same bits as
-    # the plain expressions, with two stack-sized temporaries instead of six
+    # in place, in the order of (M * a) * b and 0.5 * (C + C^T): the same bits as the plain
+    # expressions, with fewer stack-sized temporaries
     C = M * inv[..., :, None]
     C *= inv[..., None, :]
     sym = C + np.swapaxes(C, -1, -2)
