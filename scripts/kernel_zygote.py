@@ -58,7 +58,8 @@ INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
 #: for all the kernels on a fresh clone).
 PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "matplotlib",
            "matplotlib.figure", "IPython", "yaml", "netCDF4", "enrs", "enrs.*")
-CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled")
+CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled",
+         "enrs.engine.smoother:warm_compiled")
 #: Modules that hook into the IPython shell at import (see the module docstring).
 _NOT_PRELOADED = ("matplotlib.pyplot", "matplotlib_inline.backend_inline")
 _FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)

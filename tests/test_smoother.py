@@ -248,30 +248,77 @@ def test_smoother_on_a_thesis_configuration_is_never_worse_and_leaves_the_filter
     assert np.all(mc.smoothed_q_sigma[:, i, :3] < 0.8 * mc.q_sigma_filter[:, i, :3])
 
 
+def _full_h(store, u, perm):
+    """The update's H row in the state order (the store keeps the internal order)."""
+    H = np.zeros((store.B, len(perm)))
+    H[:, perm[store.nz[u]]] = store.h[u]
+    return H
+
+
 @pytest.mark.parametrize("name", ["48-ENRS-P", "22-DGPS-1"])  # sparse pseudoranges; delta-ranges
-def test_the_store_reads_the_internal_p_as_a_state_ordered_copy_would(name):
-    """The hook on the update's fast path, gathering from the internal P, stores the gains a
-    state-ordered copy of P gives (the trace path's ``P_prior``), to the bit."""
+def test_the_store_keeps_the_gain_the_forward_update_applied(name):
+    """The store of the update's fast path holds, to the bit, the rows, residuals, variances and
+    gains of the traced (generic) path; each gain is the one the update applied
+    (x+ = x- + k r, to the bit) and equals P(-) h / (h^T P(-) h + R) to round-off."""
     from enrs.study.config import load_config
     from enrs.study.problem import build_problem
 
     prep = prepare(build_problem(load_config(name).with_overrides(duration=240.0)))
+    perm, iperm = prep.plan.prop.perm, prep.plan.prop.iperm
     fast = ForwardStore(prep, 2)
     engine.simulate_block(prep, 1991, [0, 1], hook=fast)
     ref = ForwardStore(prep, 2)
-
-    def copy_of_p(info):  # the update's prior P as a new array in the state order
+    infos = []
+    engine.simulate_block(prep, 1991, [0, 1], trace=infos.append, hook=ref)
+    assert len(fast.k) == len(ref.k) == len(infos) > 100
+    assert fast.steps == ref.steps == [info["step"] for info in infos]
+    for u, info in enumerate(infos):
+        assert np.array_equal(_full_h(fast, u, perm), _full_h(ref, u, perm))
+        assert np.array_equal(_full_h(ref, u, perm), info["H"])
+        for field in ("r", "s", "k"):
+            assert np.array_equal(getattr(fast, field)[u], getattr(ref, field)[u]), field
+        k, r = np.take(ref.k[u], iperm, axis=1), ref.r[u]
+        assert np.array_equal(info["x_post"], info["x_prior"] + k * r[:, None])
         slot = prep.problem.measurements[info["slot"]]
-        H = info["H"]
-        r = (np.asarray(info["z"], H.dtype) - np.asarray(info["z_hat"], H.dtype)).astype(H.dtype)
-        ref.scalar_update(info["step"], H, r, slot.R_filter, info["P_prior"])
+        Ph = np.einsum("bji,bj->bi", info["P_prior"], info["H"])  # (h^T P)^T, as the update forms it
+        s = np.einsum("bi,bi->b", info["H"], Ph) + slot.R_filter
+        np.testing.assert_allclose(ref.s[u], s, rtol=1e-11)
+        # within a dot product's round-off, |P| |h| eps (the clock's 1e11 ft^2 cancels in P h)
+        bound = 1e-12 * np.einsum("bji,bj->bi", np.abs(info["P_prior"]), np.abs(info["H"])) / s[:, None]
+        assert np.all(np.abs(k - Ph / s[:, None]) <= bound + 1e-300)
 
-    engine.simulate_block(prep, 1991, [0, 1], trace=copy_of_p)
-    assert len(fast.k) == len(ref.k) > 100
-    assert fast.steps == ref.steps
-    for field in ("nz", "h", "r", "s", "k"):
-        for a, b in zip(getattr(fast, field), getattr(ref, field), strict=True):
-            assert np.array_equal(a, b), field
+
+def test_the_compiled_backward_update_equals_the_numpy_form():
+    """The backward pass' compiled update against :func:`_back_update` on a thesis problem's
+    store: the same formula, equal to round-off (the sums run in another order than BLAS's)."""
+    from enrs.engine import smoother
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    assert smoother.back_update_kernel() is not None
+    prep = prepare(build_problem(load_config("48-ENRS-P").with_overrides(duration=240.0)))
+    store = ForwardStore(prep, 2)
+    fwd = engine.simulate_block(prep, 1991, [0, 1], hook=store)
+    compiled = backward_pass(prep, store, fwd)
+    try:
+        smoother._KERNELS["back"] = None
+        reference = backward_pass(prep, store, fwd)
+    finally:
+        smoother._KERNELS.pop("back")
+    # The output quantities and the NEES everywhere. The states where the filter's own sigma is
+    # below 1e4 (ft, ft/s, rad): where it is larger (the receiver clock's first seconds, 3e7 ft),
+    # P_s = P - P Lambda P cancels catastrophically in either form.
+    for key in ("smoothed_q_error", "smoothed_q_sigma", "smoothed_nees"):
+        a, b = compiled[key], reference[key]
+        scale = np.abs(b).max(axis=(0, 1), keepdims=True) if b.ndim == 3 else np.abs(b).max()
+        assert np.all(np.abs(a - b) <= 1e-9 * scale), key
+    tame = fwd["sigma_filter"] < 1e4
+    assert tame.mean() > 0.99
+    for key in ("smoothed_error", "smoothed_sigma"):
+        a, b = compiled[key], reference[key]
+        scale = np.abs(b).max(axis=(0, 1), keepdims=True)
+        assert np.all((np.abs(a - b) <= 1e-9 * scale) | ~tame), key
+    assert not all(np.array_equal(compiled[k], reference[k]) for k in SMOOTHED_KEYS)  # two paths ran
 
 
 def test_blocks_and_workers_do_not_change_the_numbers():
@@ -298,3 +345,44 @@ def test_memory_is_bounded_by_the_block_not_the_runs():
     mc = run_smoothed_monte_carlo(prep, runs=8, seed=1, block_runs=1)
     assert 0.5 * per_run < mc.info["smoother"]["peak_store_bytes"] <= per_run
     assert peaks[1] < peaks[8]
+
+
+def test_the_backward_step_is_the_composite_transition_and_keeps_lambda_exactly_symmetric():
+    """``_back_propagate`` over a forward interval equals Phi_c^T Lambda Phi_c with Phi_c the product
+    of the interval's step transitions (dense, assembled here), and a symmetric Lambda stays
+    exactly symmetric through it and through the compiled backward update."""
+    from enrs.engine import smoother
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    prep = prepare(build_problem(load_config("48-ENRS-P").with_overrides(duration=240.0)))
+    prop = prep.plan.prop
+    perm, n = prop.perm, prep.n_f
+    assert 0 < prop.g < prop.c < n  # dense rows, diagonal rows feeding them, and the rest
+    rng = np.random.default_rng(5)
+    X = rng.standard_normal((2, n, n))
+    Lam0 = X @ np.swapaxes(X, 1, 2)
+    lam0 = rng.standard_normal((2, n))
+    lengths = np.diff(np.concatenate([[0], prop.needed]))
+    i = int(np.flatnonzero(lengths > 1)[0])  # an interval of several steps
+    start = int(prop.needed[i] - lengths[i])
+    Phi = np.eye(n)
+    for t in range(start, int(prop.needed[i])):
+        Phi = engine.assemble_step(prep.filt_disc, t, n)[0] @ Phi
+    Phi = Phi[np.ix_(perm, perm)]
+    lam, Lam = lam0.copy(), Lam0.copy()
+    smoother._back_propagate(lam, Lam, prop, i)
+    want = np.swapaxes(Phi, 0, 1)[None] @ Lam0 @ Phi[None]
+    assert np.abs(Lam - want).max() <= 1e-12 * np.abs(want).max()
+    assert np.abs(lam - lam0 @ Phi).max() <= 1e-12 * np.abs(lam0 @ Phi).max()
+    assert np.array_equal(Lam, np.swapaxes(Lam, 1, 2))
+    store = ForwardStore(prep, 2)
+    engine.simulate_block(prep, 1991, [0, 1], hook=store)
+    u = int(np.argmax([len(nz) for nz in store.nz]))  # the update with the most columns
+    assert len(store.nz[u]) > 1
+    smoother.back_update_kernel()(lam, Lam, store.nz[u], store.h[u], store.r[u], store.s[u], store.k[u],
+                                  np.empty(n), np.zeros(n, dtype=np.bool_))
+    assert np.array_equal(Lam, np.swapaxes(Lam, 1, 2))
+    ref_lam, ref_Lam = lam0.copy(), Lam0.copy()
+    smoother._back_update(ref_lam, ref_Lam, store.nz[u], store.h[u], store.r[u], store.s[u], store.k[u])
+    assert np.array_equal(ref_Lam, np.swapaxes(ref_Lam, 1, 2))

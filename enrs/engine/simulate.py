@@ -118,12 +118,14 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
         H and x/P before and after (copies); for tests and debugging.
     hook : object or None
         Forward-pass observer (the smoother's store, :class:`enrs.engine.smoother.ForwardStore`),
-        read-only. ``hook.step(j, x_hat, P)`` at j = 0 and at every stored step j, after its
-        propagation, resets and updates (P(t_j+) in the state order, (B, n, n));
-        ``hook.scalar_update(j, H, r, R, P, iperm)`` before each scalar update with its H row
-        (B, n_f, state order), residual r (B,), the filter's R and the update's prior P in the
-        propagation's internal order with ``iperm`` (state i is internal row ``iperm[i]``): the
-        hook gathers the few columns it needs instead of a full reordered copy of P per update.
+        read-only, given everything in the propagation's internal state order
+        (``prep.plan.prop``: internal position a holds state ``perm[a]``).
+        ``hook.step(j, x_hat, P)`` at j = 0 and at every stored step j, after its propagation,
+        resets and updates (P(t_j+), (B, n, n), internal order); ``hook.scalar_update(j, pos, h,
+        r, s, k)`` after each scalar update: the internal positions ``pos`` of the columns where
+        its H row may be nonzero and H on them ``h`` (B, m), the residual r (B,), its variance
+        s = h^T P h + R (B,) and the gain k = P h / s (B, n_f, internal order) that the update
+        applied (the update's own numbers, not a recomputation).
     """
     p = prep.problem
     plan = prep.plan
@@ -156,7 +158,7 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     resets = {j: [(rs, np.take(iperm, rs.filt_idx)) for rs in lst] for j, lst in prep.resets.items()}
     rec.record(0, x_true, x_hat, P)
     if hook is not None:
-        hook.step(0, x_hat, np.broadcast_to(prop.to_states(P), (B, n_f, n_f)))
+        hook.step(0, x_hat, np.broadcast_to(P, (B, n_f, n_f)))
     slots = p.measurements
     prev_filt: list[np.ndarray | None] = [None] * len(slots)
     sparse = [getattr(s.meas, "predict_sparse", None) for s in slots]
@@ -229,7 +231,7 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
                     asym = False
                 rec.record(i, snap[j], x_hat, P)
                 if hook is not None:
-                    hook.step(j, x_hat, np.broadcast_to(prop.to_states(P), (B, n_f, n_f)))
+                    hook.step(j, x_hat, np.broadcast_to(P, (B, n_f, n_f)))
             ni += 1
         keep = set(last_epoch.values())
         snap = {j: x for j, x in snap.items() if j in keep}
@@ -273,8 +275,8 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
     """One scalar update of measurement ``u.ep.slot``, channel ``ch`` (see :class:`ScalarUpdater`).
 
     ``P`` is in the order of ``prop`` (:class:`~enrs.engine.kalman.PropagationPlan`), ``x_hat``
-    in the state order. ``hook`` (see :func:`simulate_block`) sees the update's H, residual and
-    prior P first.
+    in the state order. ``hook`` (see :func:`simulate_block`) is given the update's H, residual,
+    variance and gain after it.
     """
     m = u.ep.slot
     slot = prep.problem.measurements[m]
@@ -288,9 +290,10 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
                 pos = prop.positions[id(cols)] = (cols, np.take(prop.iperm, np.asarray(cols, dtype=np.intp)))
             r = z - z_hat if fdt is np.float64 else (np.asarray(z, fdt) - np.asarray(z_hat, fdt)).astype(fdt)
             Hc = np.asarray(Hc, dtype=fdt)
-            if hook is not None:
-                H = _full_rows(x_hat.shape, [(slice(None), cols, Hc)], fdt)
-                hook.scalar_update(j, H, r, slot.R_filter, P, prop.iperm)
+            if hook is not None:  # update (not update_fast): the same numbers, and it returns s
+                s = upd.update(x_hat, P, pos[1], Hc, r, slot.R_filter, work, prop.iperm)
+                hook.scalar_update(j, pos[1], Hc, r, s, upd.rows[:, 1])
+                return
             upd.update_fast(x_hat, P, pos[1], Hc, r, slot.R_filter, work, prop.iperm)
             return
         groups = [(slice(None), np.asarray(cols, dtype=np.intp), np.asarray(Hc, dtype=fdt))]
@@ -308,17 +311,18 @@ def _update(prep, u, ch, z, x_hat, P, work, upd, prev_filt, sparse, j, trace, pr
     r = (np.asarray(z, dtype=fdt) - np.asarray(z_hat, dtype=fdt)).astype(fdt)
     if trace is not None or hook is not None:
         Hfull = _full_rows(x_hat.shape, groups, fdt)
-    if hook is not None:
-        hook.scalar_update(j, Hfull, r, slot.R_filter, P, prop.iperm)
     if trace is not None:
         info = {"step": j, "slot": m, "name": slot.meas.name, "channel": ch, "z": np.array(z, float),
                 "z_hat": np.asarray(z_hat, float).copy(), "H": Hfull, "x_prior": x_hat.copy(),
                 "P_prior": prop.to_states(P)}
     groups = [(sl, np.take(prop.iperm, c), h) for sl, c, h in groups]  # columns of the internal P
     if len(groups) == 1:
-        upd.update(x_hat, P, groups[0][1], groups[0][2], r, slot.R_filter, work, prop.iperm)
+        s = upd.update(x_hat, P, groups[0][1], groups[0][2], r, slot.R_filter, work, prop.iperm)
     else:
-        upd.update_runs(x_hat, P, groups, r, slot.R_filter, work, prop.iperm)
+        s = upd.update_runs(x_hat, P, groups, r, slot.R_filter, work, prop.iperm)
+    if hook is not None:  # the gain each run's update applied is in the updater's rows
+        nz = np.flatnonzero(np.any(Hfull != 0, axis=0))
+        hook.scalar_update(j, np.take(prop.iperm, nz), np.take(Hfull, nz, axis=1), r, s, upd.rows[:, 1])
     if trace is not None:
         info.update(x_post=x_hat.copy(), P_post=prop.to_states(P))
         trace(info)

@@ -53,13 +53,30 @@ reset states before it, and nothing about the new satellite flows back to the ol
 What is stored, and memory
 --------------------------
 The forward pass (:class:`ForwardStore`, the ``hook`` of ``simulate_block``) keeps, per run:
-the gain k (n_f), the nonzero entries of h, the residual and its variance of every scalar update,
-and the full P(t_j+) at the stored (output) times only. The transition matrices are
-``Prepared.filt_disc`` (shared by all runs). Nothing of size (steps x n x n) is kept: for
-48-ENRS over 2 hours (3600 steps of 2 s, 721 stored times) P at the stored times is one fifth of
-what P(t_j+) at every step would be, and the backward pass needs no P(t_j-) at all. Runs are
-processed in blocks of at most ``block_runs`` (default: as many as fit in ``max_block_bytes``),
-so the peak memory is set by the block, not by the number of runs (:func:`store_bytes_per_run`).
+the gain k (n_f) the filter applied, the nonzero entries of h, the residual and its variance of
+every scalar update, and the full P(t_j+) at the stored (output) times only. The transitions are
+the forward propagation's own composites between the steps where the filter is looked at
+(:class:`~enrs.engine.kalman.PropagationPlan`, shared by all runs). Nothing of size
+(steps x n x n) is kept: for 48-ENRS over 2 hours (3600 steps of 2 s, 721 stored times) P at the
+stored times is one fifth of what P(t_j+) at every step would be, and the backward pass needs no
+P(t_j-) at all. Runs are processed in blocks of at most ``block_runs`` (default: the fewest
+blocks of even size that fit in ``max_block_bytes``), so the peak memory is set by the block,
+not by the number of runs (:func:`store_bytes_per_run`).
+
+Speed
+-----
+Everything runs in the forward propagation's internal state order (dense rows first): the
+store takes the update's gain and P as the forward pass holds them (no reordered copies), and the
+backward step ``Phi_c^T Lambda Phi_c`` over an interval uses the composite's structure (a few
+dense rows, the rest diagonal: :func:`_back_propagate`), so its products cover g rows instead of
+the whole INS block. The scalar updates go backward through a compiled kernel
+(:func:`_back_update_kernel`, numba; the numpy form :func:`_back_update` with
+``ENRS_COMPILED=0``). Both keep Lambda exactly symmetric, so no symmetrization per step is
+needed. 25 runs of 48-ENRS over 2 h went from 20 s to 5.7 s, 10 runs of 128-NRS from 23 s to
+11 s (2-core machine, 2026-12-25); the smoothed numbers moved by round-off only
+(tests/test_smoother.py), except where P(t_j+) holds a variance ~1e11 or more (the receiver
+clock's first seconds, sigma 3e7 ft), where ``P - P Lambda P`` cancels catastrophically in any
+form.
 
 Determinism
 -----------
@@ -104,8 +121,11 @@ SMOOTHED_KEYS = {
     "smoothed_nees": "nees",
 }
 
-#: Default memory budget of one block of runs (forward store plus backward state), bytes.
-MAX_BLOCK_BYTES = 256 * 2**20
+#: Default memory budget of one block of runs (forward store plus backward state), bytes: the
+#: thesis' 25 runs of 48-ENRS in one block (0.7 GB), 128-NRS's 10 runs in two. A block's Python
+#: work is per step and per scalar update whatever its size, so fewer blocks are faster (25 runs of
+#: 48-ENRS over 2 h: 7.6 s in three blocks of 256 MiB, 5.7 s in one; 2-core machine, 2026-12-25).
+MAX_BLOCK_BYTES = 2**30
 
 
 class ForwardStore:
@@ -117,15 +137,20 @@ class ForwardStore:
     B : int
         Number of runs in the block.
 
+    Everything is kept in the forward propagation's internal state order
+    (:class:`~enrs.engine.kalman.PropagationPlan`, ``prep.plan.prop``: internal position a holds
+    state ``perm[a]``), the order the backward pass works in.
+
     Attributes
     ----------
     P_out : ndarray (B, n_out, n_f, n_f)
-        P(t_j+) at the stored times (float64).
+        P(t_j+) at the stored times (float64, internal order).
     steps : list of int
         Step j of each scalar update, in the forward order.
     nz, h, r, s, k : lists
-        Per scalar update: the columns where some run's h is nonzero, h on them (B, m), the
-        residual nu (B,), its variance s = h^T P h + R (B,), the gain k = P h / s (B, n_f).
+        Per scalar update: the internal positions of the columns where h may be nonzero, h on
+        them (B, m), the residual nu (B,), its variance s = h^T P h + R (B,) and the gain
+        k = P h / s (B, n_f, internal order) that the update applied.
     """
 
     def __init__(self, prep: Prepared, B: int):
@@ -142,59 +167,32 @@ class ForwardStore:
 
     # --- the hook protocol of simulate_block ---------------------------------
     def step(self, j: int, x_hat: np.ndarray, P: np.ndarray) -> None:
-        """After step ``j``'s propagation, resets and updates: keep P(t_j+) at a stored time."""
+        """After step ``j``'s propagation, resets and updates: keep P(t_j+) (internal order) at a
+        stored time."""
         i = self.prep.out_index.get(j)
         if i is not None:
             self.P_out[:, i] = P  # cast to float64
 
-    def scalar_update(self, j: int, H: np.ndarray, r: np.ndarray, R: float, P: np.ndarray,
-                      iperm: np.ndarray | None = None) -> None:
-        """Before a scalar update at step ``j``: its row, residual, variance and gain (float64).
+    def scalar_update(self, j: int, pos: np.ndarray, h: np.ndarray, r: np.ndarray, s: np.ndarray,
+                      k: np.ndarray) -> None:
+        """After a scalar update at step ``j``: its row, residual, variance and gain (kept as float64).
 
-        ``P`` is the prior, in the state order, or in an internal order with ``iperm`` (state i
-        at internal row ``iperm[i]``, :class:`~enrs.engine.kalman.PropagationPlan`).
+        ``pos`` are the internal positions of the columns of ``h`` (B, m); ``k`` (B, n_f, internal
+        order) is the gain the forward update applied: the filter's own, not a recomputation
+        from P, so the smoother undoes exactly the updates the filter made.
         """
-        H = np.asarray(H, dtype=np.float64)
-        nonzero = H != 0
-        nz = np.flatnonzero(np.any(nonzero, axis=0))
-        if H.shape[0] > 1 and not nonzero[:, nz].all():
-            # Runs disagree on H's zero pattern: each run's gain over its own columns, as alone
-            # (the forward update does the same, enrs.engine.kalman.joseph_scalar_update).
-            u = np.concatenate([_gain_numerator(P[b:b + 1], H[b:b + 1], iperm=iperm)
-                                for b in range(H.shape[0])])
-        else:
-            u = _gain_numerator(P, H, nz, iperm)
-        hn = np.take(H, nz, axis=1)
-        s = np.matmul(np.take(u, nz, axis=1)[:, None, :], hn[:, :, None])[:, 0, 0] + float(R)
         self.steps.append(int(j))
-        self.nz.append(nz)
-        self.h.append(hn)
-        self.r.append(np.asarray(r, dtype=np.float64).copy())
-        self.s.append(s)
-        self.k.append(u / s[:, None])
+        self.nz.append(np.asarray(pos, dtype=np.intp))
+        self.h.append(np.array(h, dtype=np.float64))
+        self.r.append(np.array(r, dtype=np.float64))
+        self.s.append(np.array(s, dtype=np.float64))
+        self.k.append(np.array(k, dtype=np.float64))  # a copy: k is the updater's buffer
 
     @property
     def nbytes(self) -> int:
         """Bytes held by the store's arrays."""
         return int(self.P_out.nbytes + sum(a.nbytes for lst in (self.nz, self.h, self.r, self.s, self.k)
                                            for a in lst))
-
-
-def _gain_numerator(P: np.ndarray, H: np.ndarray, nz: np.ndarray | None = None,
-                    iperm: np.ndarray | None = None) -> np.ndarray:
-    """u = P h per run over the nonzero columns ``nz`` of h (float64), as a stack of products.
-
-    With ``iperm``, ``P`` is in an internal order (state i at row ``iperm[i]``): its columns
-    ``iperm[nz]`` and then rows ``iperm`` are gathered, the same numbers as those columns of the
-    state-ordered P, so u is the same to the bit.
-    """
-    if nz is None:
-        nz = np.flatnonzero(np.any(H != 0, axis=0))
-    if iperm is None:
-        Pc = np.take(P, nz, axis=2)
-    else:
-        Pc = np.take(np.take(P, np.take(iperm, nz), axis=2), iperm, axis=1)
-    return np.matmul(Pc.astype(np.float64), np.take(H, nz, axis=1)[:, :, None])[..., 0]
 
 
 def store_bytes_per_run(prep: Prepared) -> int:
@@ -229,39 +227,144 @@ def _nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:
     return np.matmul(en[:, None, :], sol)[:, 0, 0]
 
 
-def _back_propagate(lam: np.ndarray, Lam: np.ndarray, work: np.ndarray, disc, j: int) -> None:
-    """lambda <- Phi_j^T lambda, Lambda <- Phi_j^T Lambda Phi_j in place, block by block."""
-    phis = []
-    for b in disc:
-        phi = np.asarray(b.at(j)[0], dtype=np.float64)
-        phis.append(phi)
-        if b.diag:
-            d = np.diagonal(phi)
-            lam[:, b.sl] *= d
-            np.multiply(d[:, None], Lam[:, b.sl, :], out=work[:, b.sl, :])
-        else:
-            lam[:, b.sl] = np.matmul(phi.T, lam[:, b.sl, None])[..., 0]
-            np.matmul(phi.T, Lam[:, b.sl, :], out=work[:, b.sl, :])
-    for b, phi in zip(disc, phis, strict=True):
-        if b.diag:
-            np.multiply(work[:, :, b.sl], np.diagonal(phi)[None, :], out=Lam[:, :, b.sl])
-        else:
-            np.matmul(work[:, :, b.sl], phi, out=Lam[:, :, b.sl])
-    np.add(Lam, np.swapaxes(Lam, 1, 2), out=work)
-    np.multiply(work, 0.5, out=Lam)
+def _back_propagate(lam: np.ndarray, Lam: np.ndarray, prop, i: int) -> None:
+    """lambda <- Phi_c^T lambda, Lambda <- Phi_c^T Lambda Phi_c in place over interval ``i``.
+
+    ``Phi_c`` is the composite transition of the forward propagation's interval ``i``
+    (:class:`~enrs.engine.kalman.PropagationPlan`), in its internal order: the ``g`` dense rows
+    S read the first ``c`` columns (``phi_S``, g x c), every other row is diagonal (``phi_D``).
+    So ``Phi_c^T`` has dense rows only on the first c states: with d the diagonal of Phi_c off
+    S (zero on S), the rows :c of the result are ``A^T (Lambda Phi_c)[S, :] + d (Lambda Phi_c)[:c, :]``
+    (``A = phi_S``; products of g rows), the block beyond c is ``Lambda (.) d d^T`` elementwise,
+    and the rest follows by symmetry. Lambda stays exactly symmetric (the assembly mirrors
+    one triangle; the updates keep it so, :func:`_back_update_kernel`).
+    """
+    g, c = prop.g, prop.c
+    A = np.asarray(prop.phi_S[i], dtype=np.float64)  # (g, c)
+    d = np.zeros(prop.n)
+    d[g:] = prop.phi_D[i]
+    lS = lam[:, :g].copy()
+    lam *= d
+    if g:
+        lam[:, :c] += np.matmul(lS, A)  # A^T lambda_S
+    # rows S and :c of Lambda Phi_c
+    M = Lam[:, :g, :] * d
+    T = Lam[:, :c, :] * d
+    if g:
+        M[:, :, :c] += np.matmul(Lam[:, :g, :g], A)
+        T[:, :, :c] += np.matmul(Lam[:, :c, :g], A)
+    T *= d[:c, None]
+    if g:
+        T += np.matmul(A.T, M)  # the rows :c of Phi_c^T Lambda Phi_c
+    Lam[:, c:, c:] *= np.asarray(prop.outer[prop.idx_D[i]][c:, c:], dtype=np.float64)  # d_i d_j, symmetric
+    Lam[:, :c, c:] = T[:, :, c:]
+    Lam[:, c:, :c] = np.swapaxes(T[:, :, c:], 1, 2)
+    np.add(T[:, :, :c], np.swapaxes(T[:, :, :c], 1, 2), out=Lam[:, :c, :c])
+    Lam[:, :c, :c] *= 0.5
 
 
 def _back_update(lam: np.ndarray, Lam: np.ndarray, nz, hn, r, s, k) -> None:
-    """Backward through one scalar update (adjoint form), in place: rank-1/rank-2 operations."""
+    """Backward through one scalar update (adjoint form), in place: rank-1/rank-2 operations.
+
+    The numpy form (the reference, and the path with ``ENRS_COMPILED=0``); the backward pass
+    uses :func:`_back_update_kernel`, the same formula run by run in loops.
+    """
     c = np.matmul(k[:, None, :], lam[:, :, None])[:, 0, 0] + r / s  # k^T lambda + nu / s
     lam[:, nz] -= hn * c[:, None]
     a = np.matmul(Lam, k[:, :, None])[..., 0]  # Lambda k
     beta = np.matmul(k[:, None, :], a[:, :, None])[:, 0, 0]  # k^T Lambda k
     w = a
     w[:, nz] -= (0.5 * (beta + 1.0 / s))[:, None] * hn
-    # (I - k h^T)^T Lambda (I - k h^T) + h h^T / s = Lambda - h w^T - w h^T
-    Lam[:, nz, :] -= hn[:, :, None] * w[:, None, :]
-    Lam[:, :, nz] -= w[:, :, None] * hn[:, None, :]
+    # (I - k h^T)^T Lambda (I - k h^T) + h h^T / s = Lambda - h w^T - w h^T, with the entries of
+    # both rows and columns nz as one sum h_p w_q + w_p h_q, so that Lambda stays exactly symmetric
+    X = hn[:, :, None] * w[:, None, :]  # h_p w_j
+    Y = np.take(X, nz, axis=2)
+    X[:, :, nz] = 0.0
+    Lam[:, nz, :] -= X
+    Lam[:, :, nz] -= np.swapaxes(X, 1, 2)
+    Lam[:, nz[:, None], nz[None, :]] -= Y + np.swapaxes(Y, 1, 2)
+
+
+def _back_update_kernel(lam, Lam, nz, hn, r, s, k, a, mark):  # pragma: no cover - compiled
+    """:func:`_back_update` run by run, in loops (compiled by :func:`back_update_kernel`).
+
+    Each run on its own numbers, in a fixed order (a run's result does not depend on the block);
+    ``a`` (n,) float and ``mark`` (n,) bool (all False) are scratch. The sums run over the state
+    index in order; as in the numpy form, an entry in both a row and a column ``nz`` takes
+    ``h_p w_q + w_p h_q`` at once, so a symmetric Lambda stays exactly symmetric.
+    """
+    B = lam.shape[0]
+    n = lam.shape[1]
+    m = nz.shape[0]
+    for b in range(B):
+        kb = k[b]
+        lb = lam[b]
+        Lb = Lam[b]
+        c = 0.0
+        for i in range(n):  # k^T lambda + nu / s
+            c += kb[i] * lb[i]
+        c += r[b] / s[b]
+        for q in range(m):
+            lb[nz[q]] -= hn[b, q] * c
+        for i in range(n):  # a = Lambda k
+            row = Lb[i]
+            acc = 0.0
+            for j in range(n):
+                acc += row[j] * kb[j]
+            a[i] = acc
+        beta = 0.0
+        for i in range(n):  # k^T Lambda k
+            beta += kb[i] * a[i]
+        g = 0.5 * (beta + 1.0 / s[b])
+        for q in range(m):  # w = a - g h (in a)
+            a[nz[q]] -= g * hn[b, q]
+        for q in range(m):
+            mark[nz[q]] = True
+        for q in range(m):  # Lambda - h w^T - w h^T: the rows nz off the columns nz ...
+            hq = hn[b, q]
+            row = Lb[nz[q]]
+            for j in range(n):
+                if not mark[j]:
+                    row[j] -= hq * a[j]
+        for i in range(n):  # ... the columns nz off the rows nz ...
+            if not mark[i]:
+                row = Lb[i]
+                ai = a[i]
+                for q in range(m):
+                    row[nz[q]] -= ai * hn[b, q]
+        for q in range(m):  # ... and their crossings as one symmetric sum
+            row = Lb[nz[q]]
+            hq = hn[b, q]
+            aq = a[nz[q]]
+            for q2 in range(m):
+                row[nz[q2]] -= hq * a[nz[q2]] + aq * hn[b, q2]
+        for q in range(m):
+            mark[nz[q]] = False
+
+
+_KERNELS: dict = {}
+
+
+def back_update_kernel():
+    """The compiled :func:`_back_update_kernel` (numba, cached, IEEE arithmetic), or None.
+
+    None without numba or with ``ENRS_COMPILED=0`` (:data:`enrs.engine.kalman.USE_COMPILED`):
+    the backward pass then runs :func:`_back_update`.
+    """
+    if "back" not in _KERNELS:
+        from enrs.engine.kalman import USE_COMPILED, _jit
+
+        _KERNELS["back"] = _jit(_back_update_kernel) if USE_COMPILED else None
+    return _KERNELS["back"]
+
+
+def warm_compiled() -> None:
+    """Compile (or load from numba's cache) the backward update now, before workers fork."""
+    kernel = back_update_kernel()
+    if kernel is not None:
+        one = np.ones((1, 2))
+        kernel(np.zeros((1, 2)), np.zeros((1, 2, 2)), np.array([0], dtype=np.intp), np.ones((1, 1)),
+               np.ones(1), np.ones(1), one, np.empty(2), np.zeros(2, dtype=np.bool_))
 
 
 def backward_pass(prep: Prepared, store: ForwardStore,
@@ -294,41 +397,56 @@ def backward_pass(prep: Prepared, store: ForwardStore,
         "smoothed_q_sigma": np.empty((B, n_out, nq)),
         "smoothed_nees": np.empty((B, n_out)),
     }
+    prop = prep.plan.prop
+    perm, iperm = prop.perm, prop.iperm
+    # outputs and resets in the internal order of the store (state i at position iperm[i])
+    M = None if prep.M_f is None else np.ascontiguousarray(np.take(prep.M_f, perm, axis=2), dtype=np.float64)
+    err = np.take(forward["error"], perm, axis=2)
+    cuts = {j: [np.take(iperm, rs.filt_idx) for rs in lst if rs.filt_idx.size]
+            for j, lst in prep.resets.items()}
     lam = np.zeros((B, n))
     Lam = np.zeros((B, n, n))
-    work = np.empty_like(Lam)
+    kernel = back_update_kernel()
+    scratch = np.empty(n)
+    mark = np.zeros(n, dtype=np.bool_)
     u = len(store.steps) - 1
-    for j in range(prep.n_steps, -1, -1):
+    for ii in range(len(prop.needed) - 1, -1, -1):  # the forward pass's intervals, backward
+        j = int(prop.needed[ii])
         i = prep.out_index.get(j)
         if i is not None:
-            _record_smoothed(prep, store, forward, out, i, lam, Lam)
-        if j == 0:
-            break
+            _record_smoothed(store, err, forward, M, out, i, lam, Lam, iperm)
         while u >= 0 and store.steps[u] == j:
-            _back_update(lam, Lam, store.nz[u], store.h[u], store.r[u], store.s[u], store.k[u])
+            if kernel is not None:
+                kernel(lam, Lam, store.nz[u], store.h[u], store.r[u], store.s[u], store.k[u], scratch, mark)
+            else:
+                _back_update(lam, Lam, store.nz[u], store.h[u], store.r[u], store.s[u], store.k[u])
             u -= 1
-        for rs in prep.resets.get(j, ()):
-            if rs.filt_idx.size:  # a break in the dynamics of the reset states
-                lam[:, rs.filt_idx] = 0.0
-                Lam[:, rs.filt_idx, :] = 0.0
-                Lam[:, :, rs.filt_idx] = 0.0
-        _back_propagate(lam, Lam, work, prep.filt_disc, j - 1)
+        for q in cuts.get(j, ()):  # a break in the dynamics of the reset states
+            lam[:, q] = 0.0
+            Lam[:, q, :] = 0.0
+            Lam[:, :, q] = 0.0
+        _back_propagate(lam, Lam, prop, ii)
+    i = prep.out_index.get(0)
+    if i is not None:
+        _record_smoothed(store, err, forward, M, out, i, lam, Lam, iperm)
     if u >= 0:
         raise RuntimeError(f"smoother: {u + 1} scalar updates were not reached by the backward pass")
     return out
 
 
-def _record_smoothed(prep, store, forward, out, i, lam, Lam) -> None:
+def _record_smoothed(store, err, forward, M, out, i, lam, Lam, iperm) -> None:
+    """The smoothed statistics at stored time ``i`` from lambda, Lambda (internal order)."""
     P = store.P_out[:, i]
     Pl = np.matmul(P, lam[:, :, None])[..., 0]
-    e = forward["error"][:, i] - Pl
+    e = err[:, i] - Pl
     Ps = P - np.matmul(np.matmul(P, Lam), P)
     Ps = 0.5 * (Ps + np.swapaxes(Ps, 1, 2))
-    out["smoothed_error"][:, i] = e
-    out["smoothed_sigma"][:, i] = np.sqrt(np.clip(np.diagonal(Ps, axis1=1, axis2=2), 0.0, None))
+    out["smoothed_error"][:, i] = np.take(e, iperm, axis=1)
+    out["smoothed_sigma"][:, i] = np.take(np.sqrt(np.clip(np.diagonal(Ps, axis1=1, axis2=2), 0.0, None)),
+                                          iperm, axis=1)
     out["smoothed_nees"][:, i] = _nees(Ps, e)
-    if prep.M_f is not None:
-        Mf = prep.M_f[i]
+    if M is not None:
+        Mf = M[i]
         out["smoothed_q_error"][:, i] = forward["q_error"][:, i] - np.matmul(Mf, Pl[:, :, None])[..., 0]
         MPM = np.matmul(np.matmul(Mf, Ps), Mf.T)
         out["smoothed_q_sigma"][:, i] = np.sqrt(np.clip(np.diagonal(MPM, axis1=1, axis2=2), 0.0, None))
@@ -379,8 +497,8 @@ def run_smoothed_monte_carlo(problem: Problem | Prepared, runs: int, seed: int =
     workers : int
         Worker processes (fork). Results do not depend on it.
     block_runs : int, optional
-        Runs filtered and smoothed together; default as many as fit in ``max_block_bytes``
-        (:func:`store_bytes_per_run`). Results do not depend on it.
+        Runs filtered and smoothed together; default the fewest blocks of even size that fit in
+        ``max_block_bytes`` (:func:`store_bytes_per_run`). Results do not depend on it.
     max_block_bytes : int
         Memory budget of one block (bytes) when ``block_runs`` is None.
     progress : bool
@@ -413,8 +531,9 @@ def _run(problem, runs, seed, workers, block_runs, max_block_bytes, progress, ru
     t_prep = _time.perf_counter() - t_start
     ids = list(range(runs)) if run_ids is None else [int(r) for r in run_ids]
     per_run = store_bytes_per_run(prep)
-    if block_runs is None:
-        block_runs = max(1, min(len(ids), max_block_bytes // max(per_run, 1)))
+    if block_runs is None:  # as few blocks as fit, of even sizes (each block pays the per-step work once)
+        fit = max(1, min(len(ids), max_block_bytes // max(per_run, 1)))
+        block_runs = -(-len(ids) // -(-len(ids) // fit))
     workers = max(1, min(workers, len(ids)))
     bar = None
     if progress:
