@@ -120,6 +120,7 @@ def test_round_trip_and_cache_key():
     assert c.with_overrides(runs=3).key() != c.key()
     assert c.with_overrides(seed=7).key() != c.key()
     assert c.key(model_version="other") != c.key()
+    assert c.key() == c.key() and c.key(model_version="other") == c.key("other")  # memoized per version
     assert c.with_overrides(description="changed words").key() == c.key()
     assert c.with_overrides(runs=None) == c
     with pytest.raises(ValueError, match="runs"):

@@ -534,14 +534,20 @@ class Config:
         reduction of a stored result, not the result), and a configuration without readings
         hashes without the key, as before readings existed.
         """
-        d = self.to_dict()
-        for k in ("description", "source", "notes"):
-            d.pop(k)
-        model = {n: v for n, v in d.pop("readings").items() if READINGS[n].scope == "model"}
-        if model:
-            d["readings"] = model
-        text = yaml.safe_dump(canonical_numbers(d), sort_keys=True) + "\nMODEL_VERSION=" + model_version
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        keys = self.__dict__.get("_keys")
+        if keys is None:  # memoized per instance (frozen: the fields never change); ~6 ms of YAML each
+            keys = {}
+            object.__setattr__(self, "_keys", keys)
+        if model_version not in keys:
+            d = self.to_dict()
+            for k in ("description", "source", "notes"):
+                d.pop(k)
+            model = {n: v for n, v in d.pop("readings").items() if READINGS[n].scope == "model"}
+            if model:
+                d["readings"] = model
+            text = yaml.safe_dump(canonical_numbers(d), sort_keys=True) + "\nMODEL_VERSION=" + model_version
+            keys[model_version] = hashlib.sha256(text.encode()).hexdigest()[:16]
+        return keys[model_version]
 
     def with_overrides(self, **kw) -> Config:
         """A copy with some keys replaced (validated again); None values are ignored."""
