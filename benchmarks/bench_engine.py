@@ -6,6 +6,7 @@ Usage::
     .venv/bin/python benchmarks/bench_engine.py --quick      # a smoke test: short spans, few runs
     .venv/bin/python benchmarks/bench_engine.py --only 3 4   # the filterpy ratio and the propagation rate
     .venv/bin/python benchmarks/bench_engine.py --json bench.json
+    .venv/bin/python benchmarks/bench_engine.py --only --smoother   # the smoother beside the forward filter
 
 Targets (each measured here, never in a timed test; the machine's load average is printed
 beside them, since absolute times on a shared machine are only as good as its idleness):
@@ -362,6 +363,37 @@ def measure_propagation(name: str, batch: int, duration: float | None, reps: int
 
 
 # ---------------------------------------------------------------------------
+def measure_smoother(name: str, duration: float | None, reps: int = 3) -> dict:
+    """Not a target: a smoothed Monte Carlo beside the forward one on the same problem (the
+    thesis' run count), and its backward updates compiled vs numpy, alternately, best of ``reps``."""
+    from enrs import engine
+    from enrs.engine import smoother
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    cfg = load_config(name).with_overrides(duration=duration)
+    prep = engine.prepare(build_problem(cfg))
+    kernel = smoother.back_update_kernel()
+    engine.run_smoothed_monte_carlo(prep, runs=1, seed=cfg.seed)  # loads the kernels
+    best = {"forward": math.inf, "smoothed": math.inf, "smoothed_numpy_update": math.inf}
+    block = None
+    try:
+        for _ in range(reps):
+            for key in best:
+                smoother._KERNELS["back"] = None if key == "smoothed_numpy_update" else kernel
+                t = time.perf_counter()
+                if key == "forward":
+                    engine.run_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed)
+                else:
+                    mc = engine.run_smoothed_monte_carlo(prep, runs=cfg.runs, seed=cfg.seed)
+                    block = mc.info["smoother"]
+                best[key] = min(best[key], time.perf_counter() - t)
+    finally:
+        smoother._KERNELS["back"] = kernel
+    return {"config": name, "runs": cfg.runs, "n_filter": prep.n_f, "block_runs": block["block_runs"],
+            **{f"{k}_s": v for k, v in best.items()}, "load": _load()}
+
+
 def _status(ok: bool) -> str:
     return "met" if ok else "NOT met"
 
@@ -372,6 +404,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="smoke test: 10-minute spans, few runs")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None, help="also write the results to this JSON file")
+    ap.add_argument("--smoother", action="store_true",
+                    help="also time the smoothed Monte Carlo beside the forward one (not a target)")
     ap.add_argument("--phase", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--runs", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
@@ -386,7 +420,7 @@ def main(argv=None) -> int:
         print(json.dumps(phase_rebuild()))
         return 0
 
-    only = set(a.only or TARGETS)
+    only = set(TARGETS if a.only is None else a.only)  # --only with no number: none
     dur = 600.0 if a.quick else None
     small = ["--runs", "2", "--duration", "600"] if a.quick else []
     out: dict = {"quick": a.quick, "workers": a.workers, "load_start": _load(), "targets": {}}
@@ -508,6 +542,16 @@ def main(argv=None) -> int:
                 _status(worst >= 0.5),
             )
         )
+    if a.smoother:
+        sm = [measure_smoother("48-ENRS", dur), measure_smoother("128-NRS", dur)]
+        out["smoother"] = sm
+        print("\n[smoother, not a target] smoothed Monte Carlo beside the forward one (one process, "
+              "best of 3)")
+        for r in sm:
+            print(f"  {r['config']:<8} {r['runs']} runs in blocks of {r['block_runs']}: forward "
+                  f"{r['forward_s']:.2f} s, smoothed {r['smoothed_s']:.2f} s "
+                  f"({r['smoothed_s'] / r['forward_s']:.1f}x the forward), with numpy backward updates "
+                  f"{r['smoothed_numpy_update_s']:.2f} s ({r['load']})")
     print(f"\nSummary ({_load()}):")
     for k, value, status in sorted(summary):
         print(f"  {k}. {TARGETS[k]}: {value} -> {status}")
