@@ -97,9 +97,17 @@ PROGRAM_READERS := $(filter $(EXEC_DIR)/appendix_%.ipynb,$(EXECUTED)) \
                    $(EXEC_DIR)/05c_error_budget.ipynb $(EXEC_DIR)/06_conclusions.ipynb
 $(filter-out $(EXEC_DIR)/appendix_a_states.ipynb $(EXEC_DIR)/appendix_b_dynamics.ipynb \
    $(EXEC_DIR)/appendix_c_ins_comparison.ipynb,$(PROGRAM_READERS)): | $(EXEC_DIR)/05_results.ipynb
-$(EXEC_DIR)/06_conclusions.ipynb $(EXEC_DIR)/05b_sensitivities.ipynb: | $(EXEC_DIR)/08_anomaly.ipynb
+$(EXEC_DIR)/06_conclusions.ipynb: | $(EXEC_DIR)/08_anomaly.ipynb
 
-notebooks: $(EXECUTED)
+# make -j starts the notebooks in the order they are listed, and one held back behind a running
+# notebook only after all the others: the longest go first, so that the short ones fill the end
+# instead of one long notebook running alone. 05b, which reads the baseline analyses 08 stores,
+# is listed after 08 and not held back behind it (it would then start last, after every appendix):
+# it starts as 08 ends; were both started together, each would compute those six analyses once
+# (the same files, written atomically).
+LONG_FIRST := 08_anomaly 05_results 07_beyond 05b_sensitivities appendix_c_ins_comparison
+ORDERED := $(foreach n,$(LONG_FIRST),$(filter $(EXEC_DIR)/$(n).ipynb,$(EXECUTED)))
+notebooks: $(ORDERED) $(filter-out $(ORDERED),$(EXECUTED))
 
 # ---- book ------------------------------------------------------------------------------------
 # The notebooks and the sweeps' points run in kernels forked from one pre-imported kernel server
