@@ -72,8 +72,9 @@ dense rows, the rest diagonal: :func:`_back_propagate`), so its products cover g
 the whole INS block. The scalar updates go backward through a compiled kernel
 (:func:`_back_update_kernel`, numba; the numpy form :func:`_back_update` with
 ``ENRS_COMPILED=0``). Both keep Lambda exactly symmetric, so no symmetrization per step is
-needed. 25 runs of 48-ENRS over 2 h went from 20 s to 5.7 s, 10 runs of 128-NRS from 23 s to
-11 s (2-core machine, 2026-12-25); the smoothed numbers moved by round-off only
+needed. 25 runs of 48-ENRS over 2 h went from 20 s to 5.3 s (the forward Monte Carlo: 2.05 s),
+10 runs of 128-NRS from 23 s to 10.5 s (2-core machine, 2026-12-25; ``benchmarks/bench_engine.py
+--only --smoother``); the smoothed numbers moved by round-off only
 (tests/test_smoother.py), except where P(t_j+) holds a variance ~1e11 or more (the receiver
 clock's first seconds, sigma 3e7 ft), where ``P - P Lambda P`` cancels catastrophically in any
 form.
