@@ -76,7 +76,7 @@ def test_load_or_run_loads_a_finished_configuration(tmp_path):
 _WARM_CHECK = r"""
 import sys
 from enrs import engine
-from enrs.engine import covariance_analysis as ca, kalman
+from enrs.engine import covariance_analysis as ca, kalman, smoother
 from enrs.models import measurements
 from enrs.study import config, problem, results
 
@@ -84,12 +84,16 @@ cfgs = [config.load_config(name).with_overrides(runs=2, duration=60.0) for name 
 preps = [engine.prepare(problem.build_problem(cfg)) for cfg in cfgs]
 results.warm_workers(cfgs)
 results.warm_workers(cfgs, covariance=True)
+results.warm_workers(cfgs, smoothed=True)
 kernels = {"update": kalman._KERNEL["kernel"], "nees": kalman._KERNEL["nees"],
-           "evaluate": measurements._EVAL["kernel"], "covariance": ca._KERNEL["kernel"]}
+           "evaluate": measurements._EVAL["kernel"], "covariance": ca._KERNEL["kernel"],
+           "smoother": smoother._KERNELS["back"]}
 before = {k: list(d.signatures) for k, d in kernels.items()}
 for cfg, prep in zip(cfgs, preps):
     engine.run_monte_carlo(prep, runs=2, seed=cfg.seed)
     ca.run_covariance_analysis(prep)
+    if not prep.copies:  # the smoother refuses delayed-state copies
+        engine.run_smoothed_monte_carlo(prep, runs=2, seed=cfg.seed)
 after = {k: list(d.signatures) for k, d in kernels.items()}
 print(all(before.values()), before == after, {k: len(v) for k, v in after.items()})
 """

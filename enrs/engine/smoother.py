@@ -88,6 +88,7 @@ any block and with any number of workers.
 
 from __future__ import annotations
 
+import math
 import os
 import time as _time
 import warnings
@@ -248,12 +249,10 @@ def _back_propagate(lam: np.ndarray, Lam: np.ndarray, prop, i: int) -> None:
     lam *= d
     if g:
         lam[:, :c] += np.matmul(lS, A)  # A^T lambda_S
-    # rows S and :c of Lambda Phi_c
-    M = Lam[:, :g, :] * d
-    T = Lam[:, :c, :] * d
+    T = Lam[:, :c, :] * d  # the rows :c of Lambda Phi_c ...
     if g:
-        M[:, :, :c] += np.matmul(Lam[:, :g, :g], A)
         T[:, :, :c] += np.matmul(Lam[:, :c, :g], A)
+    M = T[:, :g].copy()  # ... of which the rows S, (Lambda Phi_c)[S, :]
     T *= d[:c, None]
     if g:
         T += np.matmul(A.T, M)  # the rows :c of Phi_c^T Lambda Phi_c
@@ -363,9 +362,8 @@ def warm_compiled() -> None:
     """Compile (or load from numba's cache) the backward update now, before workers fork."""
     kernel = back_update_kernel()
     if kernel is not None:
-        one = np.ones((1, 2))
         kernel(np.zeros((1, 2)), np.zeros((1, 2, 2)), np.array([0], dtype=np.intp), np.ones((1, 1)),
-               np.ones(1), np.ones(1), one, np.empty(2), np.zeros(2, dtype=np.bool_))
+               np.ones(1), np.ones(1), np.ones((1, 2)), np.empty(2), np.zeros(2, dtype=np.bool_))
 
 
 def backward_pass(prep: Prepared, store: ForwardStore,
@@ -534,7 +532,8 @@ def _run(problem, runs, seed, workers, block_runs, max_block_bytes, progress, ru
     per_run = store_bytes_per_run(prep)
     if block_runs is None:  # as few blocks as fit, of even sizes (each block pays the per-step work once)
         fit = max(1, min(len(ids), max_block_bytes // max(per_run, 1)))
-        block_runs = -(-len(ids) // -(-len(ids) // fit))
+        n_blocks = math.ceil(len(ids) / fit)
+        block_runs = math.ceil(len(ids) / n_blocks)
     workers = max(1, min(workers, len(ids)))
     bar = None
     if progress:

@@ -306,14 +306,8 @@ def run_program(names: Sequence[str], runs: int | None = None, duration_s: float
         done = load_or_run_many(list(cfgs.values()), workers=workers, directory=directory)
         return {name: ds for name, (ds, _) in zip(cfgs, done, strict=True)}
     todo = [cfg for cfg in cfgs.values() if not smoothed_result_path(cfg, directory).is_file()]
-    def warm():
-        from enrs.engine import smoother
-
-        warm_workers(todo, workers=workers)
-        smoother.warm_compiled()
-
     side_by_side(lambda cfg, w: load_or_run_smoothed(cfg, workers=w, directory=directory)[1], todo, workers,
-                 cost=run_seconds, before_fork=warm)
+                 cost=run_seconds, before_fork=lambda: warm_workers(todo, workers=workers, smoothed=True))
     return {name: load_or_run_smoothed(cfg, directory=directory)[0] for name, cfg in cfgs.items()}
 
 

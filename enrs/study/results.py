@@ -481,12 +481,14 @@ def load_or_run_many(cfgs, workers: int = 1, progress: bool = False, directory=N
     return out
 
 
-def warm_workers(cfgs=(), covariance: bool = False, workers: int = 1, profiles=()) -> None:
+def warm_workers(cfgs=(), covariance: bool = False, workers: int = 1, profiles=(),
+                 smoothed: bool = False) -> None:
     """Load once, before a study forks its workers, what each of them would load for itself.
 
     The compiled kernels (numba, read from its cache or compiled): the scalar update for each
     precision of ``cfgs`` (default double), the NEES and the measurement models' evaluation
-    (with ``covariance``, the covariance analysis' filter updates instead of the first two);
+    (with ``covariance``, the covariance analysis' filter updates instead of the first two; with
+    ``smoothed``, the smoother's backward update as well);
     and xarray with the ``dask.array`` it imports on its first Dataset (a worker's result). A
     fresh process pays about 1.5 s for these (2-core machine, 2026-12-23), and each worker
     again when they are not loaded before the fork. The workers' numbers do not change.
@@ -499,7 +501,7 @@ def warm_workers(cfgs=(), covariance: bool = False, workers: int = 1, profiles=(
     """
     import xarray as xr
 
-    from enrs.engine import covariance_analysis
+    from enrs.engine import covariance_analysis, smoother
     from enrs.engine.kalman import warm_compiled
     from enrs.engine.parallel import check_workers, side_by_side
     from enrs.models.measurements import warm_kernel
@@ -510,6 +512,8 @@ def warm_workers(cfgs=(), covariance: bool = False, workers: int = 1, profiles=(
     missing = [p for p in missing if build.cache_dir() is not None and not build.on_disk(p)]
     if check_workers(workers) > 1 and len(missing) > 1:
         side_by_side(lambda p, _w: build.fill_disk_cache(p), missing, workers)  # each writes its file
+    if smoothed:
+        smoother.warm_compiled()
     if covariance:
         covariance_analysis.warm_compiled()
     else:
