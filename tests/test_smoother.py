@@ -386,3 +386,19 @@ def test_the_backward_step_is_the_composite_transition_and_keeps_lambda_exactly_
     ref_lam, ref_Lam = lam0.copy(), Lam0.copy()
     smoother._back_update(ref_lam, ref_Lam, store.nz[u], store.h[u], store.r[u], store.s[u], store.k[u])
     assert np.array_equal(ref_Lam, np.swapaxes(ref_Lam, 1, 2))
+
+
+def test_a_thesis_configurations_smoothed_runs_do_not_depend_on_the_block_or_the_workers():
+    """The promise of the module docstring on 48-ENRS-P (its structured backward step, the
+    compiled update, the internal order): run 2 alone, in a block of three, and on two workers."""
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    prep = prepare(build_problem(load_config("48-ENRS-P").with_overrides(duration=300.0)))
+    a = run_smoothed_monte_carlo(prep, runs=3, seed=1991)
+    b = run_smoothed_monte_carlo(prep, runs=3, seed=1991, block_runs=2, workers=2)
+    one = run_smoothed_monte_carlo(prep, runs=1, seed=1991, run_ids=[2])
+    assert a.info["smoother"]["block_runs"] == 3
+    for k in SMOOTHED_KEYS:
+        assert np.array_equal(a.arrays[k], b.arrays[k], equal_nan=True), k
+        assert np.array_equal(a.arrays[k][2:3], one.arrays[k], equal_nan=True), k

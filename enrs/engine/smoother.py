@@ -248,7 +248,9 @@ def _back_propagate(lam: np.ndarray, Lam: np.ndarray, prop, i: int) -> None:
     lS = lam[:, :g].copy()
     lam *= d
     if g:
-        lam[:, :c] += np.matmul(lS, A)  # A^T lambda_S
+        # A^T lambda_S as a stack of per-run products: a 2-D product over the runs would round
+        # each run's row by the number of rows (the block), and a run must not depend on it
+        lam[:, :c] += np.matmul(lS[:, None, :], A)[:, 0, :]
     T = Lam[:, :c, :] * d  # the rows :c of Lambda Phi_c ...
     if g:
         T[:, :, :c] += np.matmul(Lam[:, :c, :g], A)
