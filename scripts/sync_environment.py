@@ -11,8 +11,9 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-# Installer tooling: conda provides pip itself; setuptools/wheel come with it.
-CONDA_PROVIDED = {"pip", "setuptools", "wheel"}
+# Installer tooling: conda provides pip itself; setuptools/wheel come with it; uv is the Makefile's
+# installer, not a dependency.
+CONDA_PROVIDED = {"pip", "setuptools", "wheel", "uv"}
 PYTHON = "3.11"
 
 HEADER = """\
