@@ -677,6 +677,44 @@ def test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest(tmp_
     assert discretize._disk_key(key) != before
 
 
+def _cached_in_a_process(kind, directory, barrier, log):
+    import time
+
+    from enrs.engine import discretize
+
+    discretize.set_disk_cache(directory, "lock-test")
+
+    def compute(*_prefix):
+        with open(log, "a") as fh:
+            fh.write("computed\n")
+        time.sleep(0.5)  # long enough for the other process to arrive while this one computes
+        return {"phi": np.arange(6.0).reshape(3, 2), "qd": np.ones((3, 2))}
+
+    barrier.wait()
+    if kind == "array":
+        out = discretize.cached_array("stack", "k" * 32, compute, parts=("phi", "qd"))
+    else:
+        out = discretize.cached_prefix("disc", "p" * 32, 3, compute)
+    assert np.array_equal(out["phi"], np.arange(6.0).reshape(3, 2))
+
+
+@pytest.mark.parametrize("kind", ["array", "prefix"])
+def test_two_processes_needing_one_stack_compute_it_once(tmp_path, kind):
+    # the book's notebooks and sweep points run side by side and often need the same
+    # discretization at the same moment: the second waits for the first and reads its files
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    barrier, log = ctx.Barrier(2), tmp_path / "log.txt"
+    procs = [ctx.Process(target=_cached_in_a_process, args=(kind, tmp_path, barrier, log)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(30)
+    assert [p.exitcode for p in procs] == [0, 0]
+    assert log.read_text().splitlines() == ["computed"]
+
+
 def test_other_code_versions_discretizations_are_pruned_once_stale(tmp_path, monkeypatch):
     import os
     import time

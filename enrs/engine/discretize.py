@@ -13,6 +13,7 @@ keeps a Markov state's stationary variance q / (2 beta) independent of dt.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import weakref
@@ -155,11 +156,41 @@ def _disk_key(key) -> str | None:
     return h.hexdigest()[:32]
 
 
+@contextlib.contextmanager
+def _computing(base: Path, name: str):
+    """Hold an exclusive advisory lock (fcntl) on ``<base>/.<name>.lock`` while the block runs.
+
+    Processes side by side (the book's notebooks and sweep points, their workers) often need the
+    same stack at the same moment: the first computes it, the others wait and then read its
+    files instead of computing it again (a fresh book build computed 35 s of its 132 s of
+    discretizations twice or four times). Without fcntl, or where the lock file cannot be made
+    (a read-only cache), the block runs unlocked: the lock only saves work, the files are written
+    atomically either way. No computation under such a lock takes another (each computes its arrays
+    from the model and the trajectory), so waiting processes cannot deadlock.
+    """
+    try:
+        import fcntl
+
+        base.mkdir(parents=True, exist_ok=True)
+        fh = open(base / f".{name}.lock", "a")
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fh, fcntl.LOCK_UN)  # released even if a forked worker still holds the file
+        fh.close()
+
+
 def cached_array(name: str, key: str | None, compute, parts: Sequence[str] = ("phi", "qd", "sqrt")):
     """``compute()`` (a dict of arrays), kept on disk as ``<dir>/<key>/<name>.<part>.npy`` when ``key``.
 
     ``parts``: the names the dict's arrays may have. Returns the dict with read-only arrays
-    (memory-mapped when read from disk).
+    (memory-mapped when read from disk). A process that finds another computing the same
+    arrays waits for it and reads them (:func:`_computing`).
     """
     directory = _DISK["dir"]
     if key is None or directory is None:
@@ -167,13 +198,24 @@ def cached_array(name: str, key: str | None, compute, parts: Sequence[str] = ("p
     base = directory / key
     files = {n: base / f"{name}.{n}.npy" for n in parts}
     done = base / f"{name}.done"
-    if done.exists():
-        try:
-            return {n: np.load(f, mmap_mode="r") for n, f in files.items() if f.exists()}
-        except (OSError, ValueError):
-            pass  # unreadable: recompute
-    out = compute()
-    _store(base, name, files, out)
+
+    def stored():
+        if done.exists():
+            try:
+                return {n: np.load(f, mmap_mode="r") for n, f in files.items() if f.exists()}
+            except (OSError, ValueError):
+                pass  # unreadable: recompute
+        return None
+
+    out = stored()
+    if out is not None:
+        return out
+    with _computing(base, name):
+        out = stored()  # another process may have written it meanwhile
+        if out is not None:
+            return out
+        out = compute()
+        _store(base, name, files, out)
     return out
 
 
@@ -191,19 +233,31 @@ def cached_prefix(name: str, key: str | None, need: int, compute, have=None):
     base = directory / key
     files = {n: base / f"{name}.{n}.npy" for n in ("phi", "qd")}
     done = base / f"{name}.done"
-    if done.exists():
-        try:
-            stored = {n: np.load(f, mmap_mode="r") for n, f in files.items()}
-            if len(stored["phi"]) != len(stored["qd"]):  # read between another writer's two files
-                raise ValueError("phi and qd of different lengths")
-            if len(stored["phi"]) >= need:
-                return stored
-            if have is None or len(stored["phi"]) > len(have["phi"]):
-                have = stored
-        except (OSError, ValueError):
-            pass  # unreadable: recompute
-    out = compute(have)
-    _store(base, name, files, out)
+
+    def stored(have):
+        """(the stored stack if it covers ``need``, else None; the longest prefix known)."""
+        if done.exists():
+            try:
+                st = {n: np.load(f, mmap_mode="r") for n, f in files.items()}
+                if len(st["phi"]) != len(st["qd"]):  # read between another writer's two files
+                    raise ValueError("phi and qd of different lengths")
+                if len(st["phi"]) >= need:
+                    return st, have
+                if have is None or len(st["phi"]) > len(have["phi"]):
+                    have = st
+            except (OSError, ValueError):
+                pass  # unreadable: recompute
+        return None, have
+
+    out, have = stored(have)
+    if out is not None:
+        return out
+    with _computing(base, name):
+        out, have = stored(have)  # another process may have written it meanwhile
+        if out is not None:
+            return out
+        out = compute(have)
+        _store(base, name, files, out)
     return out
 
 
