@@ -139,3 +139,35 @@ def test_the_package_figures_lie_on_their_canvas(small_program):
         ok, where = _inside(fig)
         assert ok, (label, where)
         plt.close(fig)
+
+
+def test_panel_titles_at_the_top_edge_are_the_automatic_placement_to_the_byte(small_program, monkeypatch):
+    """display.panel_title skips matplotlib's search for labels above each titled axes (a fifth of
+    an appendix figure's rendering): where the package uses it, the images are the ones the
+    automatic placement gives, byte for byte (the sky plot, whose title must clear its polar
+    0-degree label, keeps the automatic placement)."""
+    from enrs.report import beyond, budget, figures
+    from enrs.scenario.build import build_scenario
+
+    plt.rcParams.update({"figure.dpi": 100, "font.size": 10})
+    cfg = report.thesis_configs(["22-DGPS-P"], runs=2, duration_s=300.0)["22-DGPS-P"]
+    ds = small_program["22-DGPS-P"]
+    scen = {"straight": build_scenario("straight", 5.0)}
+
+    def pngs() -> list[bytes]:
+        figs = [it["figure"] for it in report.appendix_items(ds, cfg, "I", first=2)]
+        for fig in figs[3:]:  # the profile and two panel figures are enough: the others are alike
+            plt.close(fig)
+        figs = figs[:3]
+        figs += [report.sky_figure(scen["straight"], "straight"), report.profiles_figure(scen)]
+        out = [display.figure_png(fig) for fig in figs]
+        for fig in figs:
+            plt.close(fig)
+        return out
+
+    top_edge = pngs()
+    for module in (figures, beyond, budget):
+        monkeypatch.setattr(module, "panel_title", lambda ax, text, **kw: ax.set_title(text, **kw))
+    automatic = pngs()
+    assert len(top_edge) == 5
+    assert [i for i, (a, b) in enumerate(zip(top_edge, automatic, strict=True)) if a != b] == []

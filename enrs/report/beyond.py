@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from enrs.report.display import panel_title
 from enrs.report.figures import _QUANTITY_PANELS, PANEL_STYLE, plot_panel
 from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS
 
@@ -220,7 +221,7 @@ def range_sweep_figure(sweep_table: pd.DataFrame, chosen: dict) -> dict:
             ax.set_xscale("log")
             ax.set_xticks(R, [f"{x:g}" for x in R], rotation=45)
             ax.xaxis.set_minor_locator(NullLocator())
-            ax.set_title(f"{c}: {QUANTITY_LABELS[q]}", fontsize=9, loc="left")
+            panel_title(ax, f"{c}: {QUANTITY_LABELS[q]}", fontsize=9, loc="left")
             ax.grid(True, alpha=0.3)
             if r == len(configs) - 1:
                 ax.set_xlabel(r"filter range R (ft$^2$)")
@@ -275,7 +276,7 @@ def smoothed_figures(ds, name: str) -> list[dict]:
             ax.plot(t / 60.0, -st_f, color="0.6", lw=0.9)
             title = _QUANTITY_PANELS[_NAME[key]][0]
             titles.append(title)
-            ax.set_title(title, fontsize=10, loc="left")
+            panel_title(ax, title, fontsize=10, loc="left")
             if ax is not axes[-1]:
                 ax.set_xlabel("")
         handles, labels = axes[0].get_legend_handles_labels()

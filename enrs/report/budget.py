@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from enrs.report.display import panel_title
 from enrs.report.quantities import QUANTITIES, QUANTITY_LABELS, QUANTITY_NAMES
 
 __all__ = [
@@ -205,7 +206,7 @@ def budget_figure(result, name: str = "", colours: dict | None = None, min_share
     ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{100 * v:.0f} %"))
     ax.set_xlabel(r"share of the exact $\sigma_{true}$ (time average)")
     if name:
-        ax.set_title(name, fontsize=10, loc="left")
+        panel_title(ax, name, fontsize=10, loc="left")
     ax.grid(True, axis="x", alpha=0.3)
     fig.legend(loc="outside lower center", ncol=3, frameon=False, fontsize=8)
     return fig

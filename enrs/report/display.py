@@ -40,6 +40,7 @@ __all__ = [
     "figure_directive",
     "show_table",
     "figure_png",
+    "panel_title",
     "show_figure",
     "glue_html",
     "show_markdown",
@@ -364,6 +365,22 @@ def figure_png(fig) -> bytes:
     fig.savefig(buf, format="png", dpi=fig.dpi, facecolor=fig.get_facecolor(),
                 edgecolor=fig.get_edgecolor(), bbox_inches="tight")
     return buf.getvalue()
+
+
+def panel_title(ax, text: str, **kwargs):
+    """``ax.set_title(text, **kwargs)`` at the top edge of the axes (``y = 1``), as matplotlib places it
+    when nothing sits above the axes.
+
+    matplotlib's automatic placement (``rcParams["axes.titley"] = None``) looks, at every layout
+    pass and at the draw, for tick labels or an x label above each titled axes, to lift the title
+    over them. The book's panels put none there, so the placement never moves a title: the image
+    is the same to the byte, and an appendix figure of three titled panels renders in a fifth less
+    time (0.37 -> 0.30 s). An axes with labels above it (a polar axes' 0-degree label, tick labels on
+    top) needs the automatic placement: call ``ax.set_title`` for it. Checked on the whole book: the
+    124 images of a build are the automatic placement's to the byte but the sky plot's, whose
+    title then sat on its 0-degree label (it keeps ``ax.set_title``).
+    """
+    return ax.set_title(text, y=1.0, **kwargs)
 
 
 def show_figure(fig, label: str, caption: str, alt: str, close: bool = True) -> None:

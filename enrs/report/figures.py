@@ -12,6 +12,8 @@ import functools
 import numpy as np
 import pandas as pd
 
+from enrs.report.display import panel_title
+
 #: One consistent style for every appendix panel (the thesis' three traces).
 PANEL_STYLE = {
     "mean": {"color": "black", "linestyle": "-", "linewidth": 1.0, "label": "mean error (D.1)"},
@@ -299,7 +301,7 @@ def appendix_figures(ds, cfg=None, letter: str = "", first: int = 2,
         for ax, s in zip(axes[:, 0], series, strict=True):
             plot_panel(ax, s["t"], s["mean"], s["sigma_true"], s["sigma_filter"], s["unit"],
                        exact_sigma=s["exact_sigma"], exact_mean=s["exact_mean"])
-            ax.set_title(s["title"], fontsize=10, loc="left")
+            panel_title(ax, s["title"], fontsize=10, loc="left")
             if ax is not axes[-1, 0]:
                 ax.set_xlabel("")
         number = f"{letter}.{first + j}. " if letter else ""
@@ -432,7 +434,7 @@ def model_blocks_figure(names, limit: int = 70):
                     ax.text(left + n / 2, row, str(n), ha="center", va="center", fontsize=8, color="white")
                 left += n
             ax.text(left + 1.5, row, str(left), va="center", fontsize=9)
-        ax.set_title(f"{side} model", fontsize=11)
+        panel_title(ax, f"{side} model", fontsize=11)
         ax.set_xlabel("error states")
         ax.set_xlim(0, 145)
         ax.grid(axis="x", alpha=0.3)
@@ -464,7 +466,7 @@ def reduction_figure(demo: dict):
         d = demo[label]
         ax.plot(t_min, d["sigma_true"], color="black", lw=1.2, label=r"$\sigma_{true}$")
         ax.plot(t_min, d["sigma_filter"], color="tab:red", lw=1.2, ls="--", label=r"$\sigma_{filter}$")
-        ax.set_title(label, fontsize=10)
+        panel_title(ax, label, fontsize=10)
         ax.set_xlabel("time (min)")
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("error of p (ft)")
@@ -493,7 +495,7 @@ def profiles_figure(scenarios: dict):
         tmin = tr.t / 60.0
         for i, y in enumerate((np.degrees(tr.lat), np.degrees(tr.lon), tr.h / 1000.0)):
             axes[i, j].plot(tmin, y, color=PROFILE_COLOURS.get(name, "black"), lw=1.2)
-        axes[0, j].set_title(name)
+        panel_title(axes[0, j], name)
         axes[2, j].set_xlabel("time (min)")
     for a in axes.ravel():
         a.ticklabel_format(axis="y", useOffset=False)
@@ -580,6 +582,7 @@ def sky_figure(scenario, name: str = ""):
     ax.set_rmax(90)
     ax.set_rticks([30, 60, 90 - sel.mask_deg])
     ax.set_yticklabels(["60", "30", f"{sel.mask_deg:g}"])
+    # matplotlib's automatic placement: it lifts the title over the polar axes' 0-degree label
     ax.set_title(f"{name}: tracked SVs" if name else "tracked SVs", fontsize=10)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=2, markerscale=8, fontsize=8,
               frameon=False)
@@ -618,7 +621,7 @@ def clock_bias_figure(study):
                         label="true |clock bias|, one line per run" if r == 0 else None)
         rms = np.sqrt(np.mean(tr**2, axis=0))
         ax.semilogy(minutes, float32_spacing(rms), "k--", lw=1, label="float32 spacing at that size")
-        ax.set_title(f"clock variance scale {scale:g}", fontsize=10)
+        panel_title(ax, f"clock variance scale {scale:g}", fontsize=10)
         ax.set_xlabel("time (min)")
         ax.grid(True, alpha=0.3)
     axes[0, 0].set_ylabel("ft")
@@ -642,7 +645,7 @@ def clock_sigma_figure(study):
             sf = study["clock_sigma_filter"].sel(precision=prec, scale=scale).values
             ax.semilogy(minutes[1:], st[1:], color="tab:blue", lw=1, label=r"$\sigma_{true}$ (D.2)")
             ax.semilogy(minutes[1:], sf[1:], color="tab:red", ls="--", lw=1, label=r"$\sigma_{filter}$")
-            ax.set_title(f"{prec}, clock variance scale {scale:g}", fontsize=10)
+            panel_title(ax, f"{prec}, clock variance scale {scale:g}", fontsize=10)
             ax.set_ylim(0.1, top)
             ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
@@ -735,7 +738,7 @@ def _sweep_grid(quantities):
     fig, axes = plt.subplots(3, 3, figsize=(9.5, 7.8), sharex=True, layout="constrained")
     axes = axes.ravel()
     for ax, q in zip(axes, quantities, strict=False):
-        ax.set_title(f"{q.replace('_', ' ')} ({SWEEP_UNITS.get(q, '')})", fontsize=10)
+        panel_title(ax, f"{q.replace('_', ' ')} ({SWEEP_UNITS.get(q, '')})", fontsize=10)
         ax.grid(True, alpha=0.3)
     return fig, axes
 

@@ -597,7 +597,7 @@ def plot_ratio(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], band: float 
             keep = t >= t_from
             ax.plot(t[keep] / 60.0, np.asarray(r)[keep, i], linestyle=styles[c % len(styles)],
                     color=f"C{c}", linewidth=1.2, label=label)
-        ax.set_title(_LABEL[q], fontsize=9)
+        ax.set_title(_LABEL[q], fontsize=9, y=1.0)  # y: no automatic placement (nothing above; faster)
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("time (min)")
