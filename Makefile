@@ -52,10 +52,11 @@ $(BIN)/python:
 	  { echo "error: enrs needs Python >= 3.11; '$(PYTHON)' is $$($(PYTHON) -V 2>&1)" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 
-# uv (pinned in constraints.txt, from PyPI) installs the same pinned set as pip in a third of the
-# time: on 2 cores 20 s against 57 s, pip's 50 CPU-s being mostly its serial unpacking and bytecode
-# compilation. The bytecode is compiled at install (--compile-bytecode), as pip does, so that a
-# process under PYTHONDONTWRITEBYTECODE=1 does not recompile its imports (5-8 CPU-s) at every start.
+# uv (pinned in constraints.txt, from PyPI) installs the same pinned set as pip in half the time:
+# on a fresh clone of 2 cores this whole step took 27 s against pip's 57 s (50 CPU-s, one core),
+# uv's own install 6 s and its bytecode compilation 15 s on both cores. The bytecode is compiled at
+# install (--compile-bytecode), as pip does, so that a process under PYTHONDONTWRITEBYTECODE=1 does
+# not recompile its imports (5-8 CPU-s) at every start.
 # Where uv cannot be installed, pip does the same install. INSTALLER=pip forces pip.
 INSTALLER ?= uv
 $(STAMP): pyproject.toml constraints.txt | $(BIN)/python
