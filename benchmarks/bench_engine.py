@@ -33,9 +33,9 @@ beside them, since absolute times on a shared machine are only as good as its id
    order, :class:`enrs.engine.kalman.PropagationPlan`) timed alone, its work counted as the
    dense block products of the per-step form (4 nb^2 n per non-diagonal block of size nb, per
    step) and set beside the rate np.matmul reaches on stacks of those very products.
-5. Rebuild costs the caches remove (``make book`` and ``make test`` themselves are not run
-   here): a scenario built vs loaded from its on-disk cache, a configuration's discretization
-   computed vs loaded, in fresh processes.
+5. Rebuild costs the caches remove (``make book`` and ``make test`` themselves are run and
+   judged by ``benchmarks/bench_build.py``, on fresh clones): a scenario built vs loaded from its
+   on-disk cache, a configuration's discretization computed vs loaded, in fresh processes.
 """
 
 from __future__ import annotations
@@ -60,8 +60,9 @@ TARGETS = {
     3: "per run >= 20x faster than the filterpy EKF loop (48-ENRS)",
     4: "covariance propagation within 2x of the dense matmul rate",
     # The issue's target 5 is `make book` <= 5 min and `make test` <= 3 min on a fresh clone: those
-    # are timed by running make (README), not here; this prints only the rebuild the caches remove.
-    5: "make book <= 5 min, make test <= 3 min (timed by make; here only the cached rebuild)",
+    # are timed by running make on fresh clones (benchmarks/bench_build.py), not here; this prints
+    # only the rebuild the caches remove.
+    5: "make book <= 5 min, make test <= 3 min (benchmarks/bench_build.py; here only the cached rebuild)",
 }
 
 
@@ -482,7 +483,7 @@ def main(argv=None) -> int:
                     5,
                     f"kernel rebuild (3 scenarios + 12 preparations) {r_cold['total_s']:.1f} s -> "
                     f"{r_warm['total_s']:.1f} s cached ({ratio:.0f}x)",
-                    "not judged here (make book / make test: README)",
+                    "not judged here (make book / make test: benchmarks/bench_build.py)",
                 )
             )
         if 2 in only:
