@@ -57,18 +57,16 @@ $(BIN)/python:
 # uv's own install 6 s and its bytecode compilation 15 s on both cores. The bytecode is compiled at
 # install (--compile-bytecode), as pip does, so that a process under PYTHONDONTWRITEBYTECODE=1 does
 # not recompile its imports (5-8 CPU-s) at every start.
-# Where uv cannot be installed, pip does the same install. INSTALLER=pip forces pip.
+# Where uv cannot be installed or fails, pip does the same install (the message says so).
+# INSTALLER=pip uses pip alone.
 INSTALLER ?= uv
+UV_INSTALL := $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode -c constraints.txt
+PIP_INSTALL := $(BIN)/python -m pip install --quiet -c constraints.txt
 $(STAMP): pyproject.toml constraints.txt | $(BIN)/python
-	@if [ "$(INSTALLER)" = uv ] && $(BIN)/python -m pip install --quiet -c constraints.txt uv; then \
-	  set -x; \
-	  $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode -c constraints.txt pip setuptools wheel; \
-	  $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode --no-build-isolation \
-	    -c constraints.txt -e '.[test,book]'; \
-	else \
-	  set -x; \
-	  $(BIN)/python -m pip install --quiet -c constraints.txt pip setuptools wheel; \
-	  $(BIN)/python -m pip install --quiet --no-build-isolation -c constraints.txt -e '.[test,book]'; \
+	@if [ "$(INSTALLER)" != uv ] || ! { set -x; $(PIP_INSTALL) uv && $(UV_INSTALL) pip setuptools wheel \
+	      && $(UV_INSTALL) --no-build-isolation -e '.[test,book]'; }; then \
+	  { [ "$(INSTALLER)" != uv ] || echo "uv could not install the environment: pip installs it" >&2; }; \
+	  set -x; $(PIP_INSTALL) pip setuptools wheel && $(PIP_INSTALL) --no-build-isolation -e '.[test,book]'; \
 	fi
 	touch $@
 

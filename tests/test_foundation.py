@@ -85,7 +85,11 @@ def test_environment_yml_matches_constraints():
 
 def test_makefile_installs_constrained_and_has_the_targets():
     text = (REPO / "Makefile").read_text()
-    assert re.search(r"pip install .*-c constraints\.txt -e '\.\[test,book\]'", text)
+    # both installers take the exact pins of constraints.txt (uv first, pip where uv fails)
+    assert re.search(r"^PIP_INSTALL := .*pip install .*-c constraints\.txt$", text, flags=re.M)
+    assert re.search(r"^UV_INSTALL := .*uv pip install .*-c constraints\.txt$", text, flags=re.M)
+    assert "$(PIP_INSTALL) --no-build-isolation -e '.[test,book]'" in text
+    assert "$(UV_INSTALL) --no-build-isolation -e '.[test,book]'" in text
     for target in ("book", "test", "sweep", "clean"):
         assert re.search(rf"^{target}:", text, flags=re.M), f"no `{target}` target"
     assert "enrs sweep" in text and "papermill" in text and "-f $(PARAMS_DIR)" in text
