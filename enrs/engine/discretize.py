@@ -207,16 +207,7 @@ def cached_array(name: str, key: str | None, compute, parts: Sequence[str] = ("p
                 pass  # unreadable: recompute
         return None
 
-    out = stored()
-    if out is not None:
-        return out
-    with _computing(base, name):
-        out = stored()  # another process may have written it meanwhile
-        if out is not None:
-            return out
-        out = compute()
-        _store(base, name, files, out)
-    return out
+    return _load_or_compute(base, name, files, stored, compute)
 
 
 def cached_prefix(name: str, key: str | None, need: int, compute, have=None):
@@ -234,29 +225,36 @@ def cached_prefix(name: str, key: str | None, need: int, compute, have=None):
     files = {n: base / f"{name}.{n}.npy" for n in ("phi", "qd")}
     done = base / f"{name}.done"
 
-    def stored(have):
-        """(the stored stack if it covers ``need``, else None; the longest prefix known)."""
+    def stored():
+        """The stored stack if it covers ``need`` (else None, ``have`` the longest prefix known)."""
+        nonlocal have
         if done.exists():
             try:
                 st = {n: np.load(f, mmap_mode="r") for n, f in files.items()}
                 if len(st["phi"]) != len(st["qd"]):  # read between another writer's two files
                     raise ValueError("phi and qd of different lengths")
                 if len(st["phi"]) >= need:
-                    return st, have
+                    return st
                 if have is None or len(st["phi"]) > len(have["phi"]):
                     have = st
             except (OSError, ValueError):
                 pass  # unreadable: recompute
-        return None, have
+        return None
 
-    out, have = stored(have)
+    return _load_or_compute(base, name, files, stored, lambda: compute(have))
+
+
+def _load_or_compute(base: Path, name: str, files: dict, stored, compute):
+    """``stored()``, or else ``compute()`` written to ``files``: under :func:`_computing`'s lock,
+    after a second look (another process may have written the files while this one waited)."""
+    out = stored()
     if out is not None:
         return out
     with _computing(base, name):
-        out, have = stored(have)  # another process may have written it meanwhile
+        out = stored()
         if out is not None:
             return out
-        out = compute(have)
+        out = compute()
         _store(base, name, files, out)
     return out
 
