@@ -162,8 +162,11 @@ def test_a_launcher_without_a_server_starts_a_fresh_kernel(tmp_path):
 
 def test_run_serves_the_commands_kernels_and_returns_its_status(server, tmp_path):
     log = tmp_path / "run.log"
-    # the command sees the server's spec first on JUPYTER_PATH: its papermill kernel is forked
-    cmd = [sys.executable, str(SCRIPT), "run", "--preload", "numpy", "--log", str(log), "--",
+    # the command sees the server's spec first on JUPYTER_PATH: its papermill kernel is forked.
+    # One cheap call instead of the default CALLS (the package's kernels and scenarios, several
+    # CPU-s on a fresh clone): what is served, not what is preloaded, is under test here.
+    cmd = [sys.executable, str(SCRIPT), "run", "--preload", "numpy", "--call", "os:getpid", "--log", str(log),
+           "--",
            str(Path(sys.executable).parent / "papermill"), "--log-level", "ERROR", "--no-progress-bar",
            "-k", "python3", str(server["probe"]), str(tmp_path / "out.ipynb")]
     env = dict(os.environ, ZYGOTE_PROBE="run")
