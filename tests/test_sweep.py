@@ -1,6 +1,7 @@
 """Sweeps: grid expansion, validation, parallel papermill execution, resume, collection."""
 
 import os
+from pathlib import Path
 
 import nbformat
 import numpy as np
@@ -84,6 +85,39 @@ def test_run_resume_and_collect(tmp_path):
     assert ds.sizes["point"] == 2
     assert sorted(ds["a"].values.tolist()) == [1, 2]
     assert float(ds["y"].sel(point=ds.point[ds["a"] == 2]).max()) == 4.0
+
+
+def test_a_kernel_that_dies_at_start_is_started_again_and_no_other_error_is(tmp_path, monkeypatch):
+    """jupyter_client's port race ("Address already in use": the kernel dies before its first
+    reply) costs a point nothing; an error of the point itself is raised at once."""
+    import papermill
+
+    calls = []
+
+    def fake(notebook, out, parameters, **kwargs):
+        calls.append(parameters)
+        if len(calls) <= n_deaths:
+            raise RuntimeError("Kernel died before replying to kernel_info")
+        if error is not None:
+            raise error
+        Path(parameters["result_path"]).write_text("r")
+        Path(out).write_text("{}")
+
+    monkeypatch.setattr(papermill, "execute_notebook", fake)
+    nb = str(tmp_path / "exp.ipynb")
+    for n_deaths, error, expect in ((1, None, None), (sweep.KERNEL_START_ATTEMPTS - 1, None, None),
+                                    (sweep.KERNEL_START_ATTEMPTS, None, "died before replying"),
+                                    (0, RuntimeError("asked to fail"), "asked to fail")):
+        calls.clear()
+        folder = tmp_path / f"p{n_deaths}{error is not None}"
+        if expect is None:
+            assert sweep._execute_point(nb, str(folder), {"a": 1}, "python3") == str(folder / "result.nc")
+            assert len(calls) == n_deaths + 1 and (folder / "executed.ipynb").exists()
+        else:
+            with pytest.raises(RuntimeError, match=expect):
+                sweep._execute_point(nb, str(folder), {"a": 1}, "python3")
+            assert len(calls) == max(n_deaths, 1) and not (folder / "result.nc").exists()
+    assert not sweep.kernel_died_at_start(ValueError("Kernel died before replying to kernel_info"))
 
 
 def test_shrink_status_and_sweep_files_write_collected(tmp_path, capsys):

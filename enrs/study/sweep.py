@@ -75,6 +75,8 @@ __all__ = [
     "sweep_files",
     "notebook_parameters",
     "SweepError",
+    "KERNEL_START_ATTEMPTS",
+    "kernel_died_at_start",
     "main",
 ]
 
@@ -297,8 +299,25 @@ class _DropStderrLines:
             os.close(self._saved)
 
 
+#: Attempts at starting a point's kernel. jupyter_client picks the kernel's TCP ports free in the
+#: launching process and the kernel binds them a moment later, so another kernel starting at the
+#: same moment can take one first: the kernel dies with "Address already in use" before its first
+#: reply (seen once in a test run with a book build beside it). None of the point's cells has run
+#: then, so the point is started again; any other error is the point's own and is not retried.
+KERNEL_START_ATTEMPTS = 3
+
+
+def kernel_died_at_start(exc: BaseException) -> bool:
+    """Whether ``exc`` is jupyter_client's "kernel died before replying to kernel_info"."""
+    return isinstance(exc, RuntimeError) and "Kernel died before replying to kernel_info" in str(exc)
+
+
 def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str:
-    """Execute one point (in a worker); returns the result path. Atomic per file."""
+    """Execute one point (in a worker); returns the result path. Atomic per file.
+
+    A kernel that dies before its first reply (:func:`kernel_died_at_start`) is started again,
+    up to :data:`KERNEL_START_ATTEMPTS` times in all.
+    """
     import papermill as pm
 
     from enrs.study.results import temporary_prefix
@@ -312,15 +331,21 @@ def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str
     fd, tmp = tempfile.mkstemp(prefix=temporary_prefix("scratch"), suffix=".ipynb", dir=folder_p)
     os.close(fd)
     try:
-        with _DropStderrLines(_KERNEL_CHATTER):
-            pm.execute_notebook(
-                notebook,
-                tmp,
-                parameters={**params, "result_path": str(result)},
-                kernel_name=kernel,
-                progress_bar=False,
-                cwd=str(Path(notebook).parent),
-            )
+        for attempt in range(1, KERNEL_START_ATTEMPTS + 1):
+            try:
+                with _DropStderrLines(_KERNEL_CHATTER):
+                    pm.execute_notebook(
+                        notebook,
+                        tmp,
+                        parameters={**params, "result_path": str(result)},
+                        kernel_name=kernel,
+                        progress_bar=False,
+                        cwd=str(Path(notebook).parent),
+                    )
+                break
+            except RuntimeError as exc:
+                if attempt == KERNEL_START_ATTEMPTS or not kernel_died_at_start(exc):
+                    raise
         os.replace(tmp, folder_p / "executed.ipynb")
     finally:
         if os.path.exists(tmp):
