@@ -218,10 +218,11 @@ def _broken_gain(monkeypatch):
 
     def stale(P, hz, h, offs, R, kk):
         P0 = P.copy()
+        k = np.empty((kk.shape[0], 1))  # C-ordered as the real call's: no second compiled specialization
         for i in range(len(offs) - 1):
             Q = P0.copy()
-            orig(Q, hz[offs[i]:offs[i + 1]], h[offs[i]:offs[i + 1]], offs[i:i + 2] - offs[i], R[i:i + 1],
-                 kk[:, i:i + 1])
+            orig(Q, hz[offs[i]:offs[i + 1]], h[offs[i]:offs[i + 1]], offs[i:i + 2] - offs[i], R[i:i + 1], k)
+            kk[:, i] = k[:, 0]
             P[:] = Q
     monkeypatch.setattr(ca, "_filter_kernel", lambda: stale)
 
