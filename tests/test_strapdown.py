@@ -18,11 +18,6 @@ from enrs.models import strapdown as sd
 from enrs.models.ln93_core import GENERAL_STATES as S
 from enrs.scenario import earth, frames
 
-# One worker for the module: its tests share the compiled RK4 kernel, which a fresh clone compiles
-# (about 4 CPU-s); split over the two workers, both compiled it at once (the second compiled test
-# 3.5-4 s on a fresh clone's CI instead of its 0.1 s).
-pytestmark = pytest.mark.xdist_group("strapdown")
-
 VC = lc.load_vertical_channel()
 PHI = S.indices(["phi_x", "phi_y", "phi_z"])
 DV = S.indices(["dV_x", "dV_y", "dV_z"])
