@@ -53,20 +53,25 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
 # uv (pinned in constraints.txt, from PyPI) installs the same pinned set as pip in half the time:
-# on a fresh clone of 2 cores this whole step took 27 s against pip's 57 s (50 CPU-s, one core),
-# uv's own install 6 s and its bytecode compilation 15 s on both cores. The bytecode is compiled at
-# install (--compile-bytecode), as pip does, so that a process under PYTHONDONTWRITEBYTECODE=1 does
-# not recompile its imports (5-8 CPU-s) at every start.
-# Where uv cannot be installed or fails, pip does the same install (the message says so).
+# on a fresh clone of 2 cores this whole step took 27 s against pip's 57 s (50 CPU-s, one core).
+# The bytecode is written at install, so that a process under PYTHONDONTWRITEBYTECODE=1 does not
+# recompile its imports (5-8 CPU-s) at every start; not of all 9,300 installed modules (uv's
+# --compile-bytecode: 24 CPU-s, 12 s on both cores), but of the 3,300 that the project's stacks
+# import (scripts/compile_bytecode.py: 15 CPU-s, 8.5 s; the tests and the book import about 3,200).
+# Should that script fail, the whole venv is compiled. Where uv cannot be installed or fails, pip
+# does the same install, and compiles it all, as it does by default (the message says so).
 # INSTALLER=pip uses pip alone.
 INSTALLER ?= uv
-UV_INSTALL := $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode -c constraints.txt
+UV_INSTALL := $(BIN)/uv pip install --quiet --python $(BIN)/python -c constraints.txt
 PIP_INSTALL := $(BIN)/python -m pip install --quiet -c constraints.txt
+COMPILE_BYTECODE := $(BIN)/python scripts/compile_bytecode.py || $(BIN)/python -m compileall -q -j 0 $(VENV)/lib
 $(STAMP): pyproject.toml constraints.txt | $(BIN)/python
 	@if [ "$(INSTALLER)" != uv ] || ! { set -x; $(PIP_INSTALL) uv && $(UV_INSTALL) pip setuptools wheel \
 	      && $(UV_INSTALL) --no-build-isolation -e '.[test,book]'; }; then \
 	  { [ "$(INSTALLER)" != uv ] || echo "uv could not install the environment: pip installs it" >&2; }; \
 	  set -x; $(PIP_INSTALL) pip setuptools wheel && $(PIP_INSTALL) --no-build-isolation -e '.[test,book]'; \
+	else \
+	  set -x; $(COMPILE_BYTECODE); \
 	fi
 	touch $@
 

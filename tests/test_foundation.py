@@ -95,6 +95,29 @@ def test_makefile_installs_constrained_and_has_the_targets():
     assert "enrs sweep" in text and "papermill" in text and "-f $(PARAMS_DIR)" in text
 
 
+def test_uv_installs_write_the_bytecode_of_the_imported_stacks_or_of_everything():
+    """uv's install is followed by scripts/compile_bytecode.py, and by compileall where that fails."""
+    text = (REPO / "Makefile").read_text()
+    assert "--compile-bytecode" not in text.split("UV_INSTALL :=", 1)[1].splitlines()[0]
+    assert re.search(r"^COMPILE_BYTECODE := \$\(BIN\)/python scripts/compile_bytecode\.py \|\| "
+                     r"\$\(BIN\)/python -m compileall .*\$\(VENV\)/lib$", text, flags=re.M)
+    assert "$(COMPILE_BYTECODE)" in text.split("$(STAMP):", 1)[1].split("touch $@", 1)[0]
+
+
+def test_every_module_of_the_bytecode_stacks_is_installed():
+    """A renamed or dropped dependency would silently leave its stack without bytecode."""
+    import importlib.util
+
+    path = REPO / "scripts" / "compile_bytecode.py"
+    spec = importlib.util.spec_from_file_location("compile_bytecode", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    missing = [f"{stack}: {name}" for stack, names in mod.STACKS.items() for name in names
+               if not mod.module_exists(name)]
+    assert not missing, missing
+    assert not mod.module_exists("sphinx.no_such_module") and not mod.module_exists("no_such_package.*")
+
+
 def test_constraints_parser_rejects_a_loose_line(tmp_path):
     bad = tmp_path / "c.txt"
     bad.write_text("numpy>=2\n")
