@@ -50,8 +50,7 @@ STACKS: dict[str, tuple[str, ...]] = {
         "sphinx-mathjax-offline", "jupyter_cache", "sqlalchemy", "pygments.lexers.python",
         "pygments.formatters.html", "snowballstemmer", "bs4",
     ),
-    "tests": ("pytest", "_pytest.python", "xdist", "xdist.looponfail", "execnet", "playwright.sync_api",
-              "requests", "urllib3"),
+    "tests": ("pytest", "_pytest.*", "xdist.*", "execnet", "playwright.sync_api", "requests", "urllib3"),
 }
 
 
