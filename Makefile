@@ -52,8 +52,8 @@ $(BIN)/python:
 	  { echo "error: enrs needs Python >= 3.11; '$(PYTHON)' is $$($(PYTHON) -V 2>&1)" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 
-# uv (pinned in constraints.txt, from PyPI) installs the same pinned set as pip in half the time:
-# on a fresh clone of 2 cores this whole step took 27 s against pip's 57 s (50 CPU-s, one core).
+# uv (pinned in constraints.txt, from PyPI) installs the same pinned set as pip, faster: on a fresh
+# clone of 2 cores this whole step takes about 17 s against pip's 57 s (50 CPU-s, one core).
 # The bytecode is written at install, so that a process under PYTHONDONTWRITEBYTECODE=1 does not
 # recompile its imports (5-8 CPU-s) at every start; not of all 9,300 installed modules (uv's
 # --compile-bytecode: 24 CPU-s, 12 s on both cores), but of the 3,300 that the project's stacks
