@@ -62,19 +62,27 @@ EXPECTED_S = {
 WRITERS = {"05_results": ("thesis_program", "thesis_covariance"),
            # 05b's case_tables reads the baseline analyses 08 stores for its six filters
            "08_anomaly": ("run_study", "case_tables")}
-#: The slowest model tests (``pytest --durations``, 2-core machine, 2026-12-22, load 3-5), queued
-#: first: under ``--dist loadgroup`` the book group starts first anyway (the largest work unit)
-#: and these start beside it instead of leaving one worker alone at the end (the 2-hour
-#: strapdown run, 184 s before its loop was compiled, came last and ran alone for about 3 minutes).
-#: Only tests whose time is their own call, not a module fixture that the rest of their module
-#: would have to build again.
+#: The slowest model tests (``pytest --durations``, fresh-clone CI on the 2-core machine,
+#: 2026-12-25), queued first: under ``--dist loadgroup`` the book group starts first anyway (the
+#: largest work unit) and these start beside it instead of ending the run on one core while the
+#: other waits (the list of 2026-12-22 had gone stale: three of its six took 0.2-1.3 s, while
+#: tests of 4-7 s, the strapdown kernel's first compilation and a sweep test among them, came near
+#: the end of the collection order). Only tests whose time is their own call, not a module fixture
+#: that the rest of their module would have to build again.
 SLOW_FIRST = (
-    "tests/test_engine.py::test_study_layer_keeps_discretizations_on_disk_keyed_by_the_code_digest",  # 28
-    "tests/test_sweep.py::test_run_resume_and_collect",  # 25
-    "tests/test_reliability.py::test_ctrl_c_with_two_workers_is_one_line",  # 18
-    "tests/test_ln93.py::test_93_vs_41_on_fighter_profile",  # 17
-    "tests/test_reliability.py::test_a_failing_sweep_point_is_one_line_and_the_kernel_is_quiet",  # 15
-    "tests/test_engine.py::test_matched_linear_filter_is_consistent",  # 14
+    # first those that use none of the engine's compiled kernels: they run while the book's kernel
+    # server compiles (or loads) those, which the later ones then load from numba's cache
+    "tests/test_sweep.py::test_run_resume_and_collect",  # 13
+    "tests/test_kernel_zygote.py::test_run_serves_the_commands_kernels_and_returns_its_status",  # 5-9
+    "tests/test_sweep.py::test_shrink_status_and_sweep_files_write_collected",  # 5-7
+    "tests/test_profiles.py::test_navigation_equations_reproduce_position_and_velocity",  # 3-7
+    "tests/test_strapdown.py::test_compiled_integration_matches_the_numpy_reference",  # 4 + 4, own kernel
+    "tests/test_reliability.py::test_a_failing_sweep_point_is_one_line_and_the_kernel_is_quiet",  # 5-8
+    "tests/test_reliability.py::test_ctrl_c_with_two_workers_is_one_line",  # 5.5
+    "tests/test_reference_rows.py::test_rows_do_not_depend_on_the_blas_kernels",  # 5-7
+    "tests/test_parallel.py::test_load_or_run_many_equals_load_or_run_alone_bitwise",  # 6-7
+    "tests/test_display_figures.py::test_the_package_figures_lie_on_their_canvas",  # 4-5
+    "tests/test_display_figures.py::test_panel_titles_at_the_top_edge_are_the_automatic_placement_to_the_byte",
 )
 
 

@@ -118,6 +118,15 @@ def test_every_module_of_the_bytecode_stacks_is_installed():
     assert not mod.module_exists("sphinx.no_such_module") and not mod.module_exists("no_such_package.*")
 
 
+def test_every_test_queued_first_exists():
+    """conftest.SLOW_FIRST names tests by node id: a renamed test would silently leave the queue."""
+    import conftest
+
+    for nodeid in conftest.SLOW_FIRST:
+        path, name = nodeid.split("::")
+        assert re.search(rf"^def {re.escape(name)}\(", (REPO / path).read_text(), flags=re.M), nodeid
+
+
 def test_constraints_parser_rejects_a_loose_line(tmp_path):
     bad = tmp_path / "c.txt"
     bad.write_text("numpy>=2\n")
