@@ -217,22 +217,19 @@ def _execute(notebook: Path, out_dir: Path) -> tuple[str, str | None]:
     than its command), each notebook in a kernel of its own, started in the working directory
     :func:`built_book` sets for the whole run (papermill's own ``cwd`` changes it per call). A
     kernel that dies before its first reply is started again, as a sweep point's
-    (:data:`enrs.study.sweep.KERNEL_START_ATTEMPTS`).
+    (:func:`enrs.study.sweep.restarting_dead_kernels`).
     """
     import papermill
 
-    from enrs.study.sweep import KERNEL_START_ATTEMPTS, kernel_died_at_start
+    from enrs.study.sweep import restarting_dead_kernels
 
-    for attempt in range(1, KERNEL_START_ATTEMPTS + 1):  # a kernel lost to the TCP port race: again
-        try:
-            papermill.execute_notebook(str(notebook), str(out_dir / notebook.name), kernel_name="python3",
-                                       progress_bar=False, log_output=False,
-                                       execution_timeout=NOTEBOOK_TIMEOUT_S)
-        except Exception as exc:  # noqa: BLE001 - the notebook's error is the test's message
-            if attempt < KERNEL_START_ATTEMPTS and kernel_died_at_start(exc):
-                continue
-            return notebook.stem, str(exc)[-3000:]
-        return notebook.stem, None
+    try:
+        restarting_dead_kernels(lambda: papermill.execute_notebook(
+            str(notebook), str(out_dir / notebook.name), kernel_name="python3", progress_bar=False,
+            log_output=False, execution_timeout=NOTEBOOK_TIMEOUT_S))
+    except Exception as exc:  # noqa: BLE001 - the notebook's error is the test's message
+        return notebook.stem, str(exc)[-3000:]
+    return notebook.stem, None
 
 
 def _execute_all(notebooks: list[Path], out_dir: Path, slots: int) -> list[tuple[str, str | None]]:

@@ -77,6 +77,7 @@ __all__ = [
     "SweepError",
     "KERNEL_START_ATTEMPTS",
     "kernel_died_at_start",
+    "restarting_dead_kernels",
     "main",
 ]
 
@@ -312,11 +313,22 @@ def kernel_died_at_start(exc: BaseException) -> bool:
     return isinstance(exc, RuntimeError) and "Kernel died before replying to kernel_info" in str(exc)
 
 
+def restarting_dead_kernels(run):
+    """``run()`` (a notebook's execution), run again when its kernel dies before its first reply
+    (:func:`kernel_died_at_start`), up to :data:`KERNEL_START_ATTEMPTS` times in all; any other
+    error is raised at once. Returns what ``run()`` returns."""
+    for attempt in range(1, KERNEL_START_ATTEMPTS + 1):
+        try:
+            return run()
+        except RuntimeError as exc:
+            if attempt == KERNEL_START_ATTEMPTS or not kernel_died_at_start(exc):
+                raise
+
+
 def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str:
     """Execute one point (in a worker); returns the result path. Atomic per file.
 
-    A kernel that dies before its first reply (:func:`kernel_died_at_start`) is started again,
-    up to :data:`KERNEL_START_ATTEMPTS` times in all.
+    A kernel that dies before its first reply is started again (:func:`restarting_dead_kernels`).
     """
     import papermill as pm
 
@@ -331,21 +343,15 @@ def _execute_point(notebook: str, folder: str, params: dict, kernel: str) -> str
     fd, tmp = tempfile.mkstemp(prefix=temporary_prefix("scratch"), suffix=".ipynb", dir=folder_p)
     os.close(fd)
     try:
-        for attempt in range(1, KERNEL_START_ATTEMPTS + 1):
-            try:
-                with _DropStderrLines(_KERNEL_CHATTER):
-                    pm.execute_notebook(
-                        notebook,
-                        tmp,
-                        parameters={**params, "result_path": str(result)},
-                        kernel_name=kernel,
-                        progress_bar=False,
-                        cwd=str(Path(notebook).parent),
-                    )
-                break
-            except RuntimeError as exc:
-                if attempt == KERNEL_START_ATTEMPTS or not kernel_died_at_start(exc):
-                    raise
+        with _DropStderrLines(_KERNEL_CHATTER):
+            restarting_dead_kernels(lambda: pm.execute_notebook(
+                notebook,
+                tmp,
+                parameters={**params, "result_path": str(result)},
+                kernel_name=kernel,
+                progress_bar=False,
+                cwd=str(Path(notebook).parent),
+            ))
         os.replace(tmp, folder_p / "executed.ipynb")
     finally:
         if os.path.exists(tmp):
