@@ -55,9 +55,10 @@ INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
 #: What this project's kernel server imports and calls before it forks (``run``'s defaults, and
 #: the test suite's): the notebooks' common imports (not matplotlib.pyplot: see above) and every
 #: module of the package, then the compiled kernels (read from numba's cache, or compiled once
-#: for all the kernels on a fresh clone).
-PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "matplotlib",
-           "matplotlib.figure", "IPython", "yaml", "netCDF4", "enrs", "enrs.*")
+#: for all the kernels on a fresh clone). ``distributed``: xarray imports it at every netCDF write
+#: (to ask whether a Dask client holds the file), 0.2-0.5 CPU-s in each kernel that writes a result.
+PRELOAD = ("numpy", "scipy.linalg", "scipy.stats", "pandas", "xarray", "dask.array", "distributed",
+           "matplotlib", "matplotlib.figure", "IPython", "yaml", "netCDF4", "enrs", "enrs.*")
 CALLS = ("enrs.study.results:warm_workers", "enrs.engine.covariance_analysis:warm_compiled",
          "enrs.engine.smoother:warm_compiled")
 #: Modules that hook into the IPython shell at import (see the module docstring).

@@ -6,9 +6,11 @@
 * The batched linearization (one ``predict_many`` and one ``synthesize_many`` per measurement)
   equals the per-update one (``_BATCHED_LINEARIZATION = False``: one ``predict`` and one
   ``synthesize`` per update), update by update, and so does the whole analysis.
-* The compiled filter updates of a step equal the numpy loop (``ENRS_COMPILED=0``) to round-off.
-* Deliberately broken variants (a truth column left out, the time tag ignored, a stale gain)
-  fail these checks.
+* The compiled filter updates of a step equal the numpy loop (``ENRS_COMPILED=0``) to round-off,
+  and the compiled split transition (:func:`~enrs.engine.covariance_analysis._split_apply`) its
+  numpy form bit for bit, in the plain analysis and in the budget's stack of sources.
+* Deliberately broken variants (a truth column left out, the time tag ignored, a stale gain, a
+  split transition that leaves the diagonal rows unscaled) fail these checks.
 """
 
 from __future__ import annotations
@@ -192,6 +194,27 @@ def test_compiled_filter_updates_equal_the_numpy_loop(thesis_runs, name, monkeyp
     assert _rel_dev(fast, ref) < 1e-12
 
 
+@pytest.mark.parametrize("name", ["48-ENRS", "22-DGPS-1"])
+def test_compiled_split_transition_equals_its_numpy_form_bitwise(thesis_runs, name, monkeypatch):
+    """The joint covariance, the filter's P and the composites' noise stacks through the compiled
+    split transition: the numpy form's numbers exactly (the same two BLAS products on the same
+    layouts, the elementwise products in its order), plain and with the budget's sources."""
+    from enrs.study.budget import error_budget
+
+    prep, fast = thesis_runs[name]
+    if ca._split_kernel() is None:
+        pytest.skip("no compiled split kernel (numba missing or ENRS_COMPILED=0)")
+    budget = error_budget(prep)
+    with monkeypatch.context() as mp:
+        mp.setattr(ca, "_split_kernel", lambda: None)
+        ref = run_covariance_analysis(prep)
+        ref_budget = error_budget(prep)
+    assert _rel_dev(fast, ref) == 0.0
+    assert len(budget.source_names) > 10
+    for k in ("var_budget", "q_var_budget", "sigma_true", "sigma_filter"):
+        assert np.array_equal(budget.arrays[k], ref_budget.arrays[k]), k
+
+
 def _broken_columns(monkeypatch):
     """The pseudorange's truth columns without their last one (the receiver clock bias)."""
     from enrs.models.measurements import DGPSPseudorange, _Measurement
@@ -227,12 +250,23 @@ def _broken_gain(monkeypatch):
     monkeypatch.setattr(ca, "_filter_kernel", lambda: stale)
 
 
-@pytest.mark.parametrize("broken", ["truth_column", "time_tag", "stale_gain"])
+def _broken_split(monkeypatch):
+    """The compiled split transition without the diagonal rows' scaling (phi = 1 there)."""
+    orig = ca._split_compiled
+    if ca._split_kernel() is None:
+        pytest.skip("no compiled split kernel")
+
+    def unscaled(X, TS, ph, sd, cd):
+        return orig(X, TS, np.ones_like(ph), sd, cd)
+    monkeypatch.setattr(ca, "_split_compiled", unscaled)
+
+
+@pytest.mark.parametrize("broken", ["truth_column", "time_tag", "stale_gain", "split_unscaled"])
 def test_a_broken_fast_path_fails_these_checks(preps, thesis_runs, monkeypatch, broken):
-    if broken == "stale_gain":
+    if broken in ("stale_gain", "split_unscaled"):
         prep, fast = thesis_runs["48-ENRS"]
         with monkeypatch.context() as mp:
-            _broken_gain(mp)
+            (_broken_gain if broken == "stale_gain" else _broken_split)(mp)
             bad = run_covariance_analysis(prep)
         assert _rel_dev(bad, fast) > 1e-3
         return

@@ -1411,6 +1411,8 @@ class _Analysis:
         """
         sd = self.sd if sd is None else sd
         cd = self.cd if cd is None else cd
+        if _split_compiled(X, TS, ph, sd, cd):
+            return
         W = np.matmul(TS, X[..., cd, :])  # (..., g, n), before X changes
         X *= ph[..., :, None]
         X *= ph[..., None, :]
@@ -1834,15 +1836,17 @@ def _filter_kernel():
 
 
 def warm_compiled() -> None:
-    """Compile (or load from numba's cache) the filter-update kernel now, if it is in use.
+    """Compile (or load from numba's cache) the analysis' kernels now, if they are in use.
 
     Called before forking workers, so that they inherit the machine code. The arguments have the
-    types of :func:`_epoch_update`'s call (its ``hz`` is a strided view: layout 'A').
+    types of the real calls (:func:`_epoch_update`'s ``hz`` is a strided view: layout 'A').
     """
     kernel = _filter_kernel()
     if kernel is not None:
         kernel(np.eye(1), np.zeros(4, dtype=np.intp)[::2], np.ones(1), np.array([0, 1], dtype=np.intp),
                np.ones(1), np.empty((1, 1)))
+    if _split_kernel() is not None:
+        _split_compiled(np.eye(2)[None].copy(), np.ones((1, 1)), np.ones(2), np.array([0]), np.array([0, 1]))
 
 
 def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
@@ -1880,6 +1884,88 @@ def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
             for c in range(n):
                 P[r, c] += t[r] * k[c]
         kk[:, i] = k
+
+
+def _split_kernel():
+    """The numba form of :meth:`_Analysis.split_apply`, compiled once; None as :func:`_filter_kernel`."""
+    if not USE_COMPILED:
+        return None
+    if "split" not in _KERNEL:
+        from enrs.engine.kalman import _jit
+
+        _KERNEL["split"] = _jit(_split_apply)
+    return _KERNEL["split"]
+
+
+def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarray, cd: np.ndarray) -> bool:
+    """Run :meth:`_Analysis.split_apply` by the compiled kernel where it applies; False: it did nothing.
+
+    It applies to a C-ordered float64 X of one or more leading axes, flattened to one (the sources,
+    or the intervals of a composite), with one split transition for all of them or one each. The
+    arguments are passed in one layout ('C', intp indices), so that numba compiles one specialization.
+    """
+    kernel = _split_kernel()
+    n = X.shape[-1]
+    if kernel is None or X.dtype != np.float64 or not X.flags.c_contiguous or X.ndim < 2:
+        return False
+    sd, cd = (np.arange(n)[ix] if isinstance(ix, slice) else ix for ix in (sd, cd))
+    if len(sd) == 0 or len(cd) == 0:
+        return False
+    X3 = X.reshape((-1, n, n))  # a view: X is C-ordered
+    TS3 = np.ascontiguousarray(TS, dtype=np.float64).reshape((-1,) + TS.shape[-2:])
+    ph2 = np.ascontiguousarray(ph, dtype=np.float64).reshape((-1, n))
+    if TS3.shape[0] not in (1, X3.shape[0]) or ph2.shape[0] != TS3.shape[0]:
+        return False
+    kernel(X3, TS3, ph2, np.ascontiguousarray(sd, dtype=np.intp), np.ascontiguousarray(cd, dtype=np.intp))
+    return True
+
+
+def _split_apply(X, TS, ph, sd, cd):  # pragma: no cover - compiled
+    """X[b] <- T X[b] T^T in place for each b, T split into ``TS[t]`` and ``ph[t]`` (t = b, or 0 for all).
+
+    The operations of :meth:`_Analysis.split_apply`'s numpy form, fused into one pass over each X[b]
+    with its two products by BLAS as there (``W = T_S X[cd, :]``, ``SS = W[:, cd] T_S^T``): its
+    numbers bit for bit (the elementwise products in the same order, no FMA contraction without
+    fastmath), without its six passes over the stack and its temporaries.
+    """
+    B, n = X.shape[0], X.shape[1]
+    g, c = TS.shape[1], TS.shape[2]
+    dense = np.zeros(n, np.bool_)
+    for i in range(g):
+        dense[sd[i]] = True
+    G = np.empty((c, n))
+    W = np.empty((g, n))
+    Wc = np.empty((g, c))
+    for b in range(B):
+        t = b if TS.shape[0] > 1 else 0
+        Xb = X[b]
+        T = TS[t]
+        p = ph[t]
+        for q in range(c):  # X[cd, :], before X changes
+            r = cd[q]
+            for col in range(n):
+                G[q, col] = Xb[r, col]
+        np.dot(T, G, W)
+        for i in range(g):
+            for q in range(c):
+                Wc[i, q] = W[i, cd[q]]
+        SS = np.dot(Wc, np.ascontiguousarray(T.T))
+        for r in range(n):  # the diagonal rows: X[D, D] * phi phi^T
+            if dense[r]:
+                continue
+            pr = p[r]
+            for col in range(n):
+                if not dense[col]:
+                    Xb[r, col] = Xb[r, col] * pr * p[col]
+        for i in range(g):  # the dense rows and columns: W phi_D, and the symmetrized T_S X T_S^T
+            r = sd[i]
+            for col in range(n):
+                if not dense[col]:
+                    v = W[i, col] * p[col]
+                    Xb[r, col] = v
+                    Xb[col, r] = v
+            for k in range(g):
+                Xb[r, sd[k]] = 0.5 * (SS[i, k] + SS[k, i])
 
 
 def _sequence_gain(L: np.ndarray) -> np.ndarray:
