@@ -7,10 +7,12 @@
   equals the per-update one (``_BATCHED_LINEARIZATION = False``: one ``predict`` and one
   ``synthesize`` per update), update by update, and so does the whole analysis.
 * The compiled filter updates of a step equal the numpy loop (``ENRS_COMPILED=0``) to round-off,
-  and the compiled split transition (:func:`~enrs.engine.covariance_analysis._split_apply`) its
-  numpy form bit for bit, in the plain analysis and in the budget's stack of sources.
+  and the compiled split transition and stack update (:func:`~enrs.engine.covariance_analysis._split_apply`,
+  :func:`~enrs.engine.covariance_analysis._joint_update`) their numpy forms bit for bit, in the
+  plain analysis and in the budget's stack of sources.
 * Deliberately broken variants (a truth column left out, the time tag ignored, a stale gain, a
-  split transition that leaves the diagonal rows unscaled) fail these checks.
+  split transition that leaves the diagonal rows unscaled, a stack update without the truth
+  measurement noise) fail these checks.
 """
 
 from __future__ import annotations
@@ -195,18 +197,21 @@ def test_compiled_filter_updates_equal_the_numpy_loop(thesis_runs, name, monkeyp
 
 
 @pytest.mark.parametrize("name", ["48-ENRS", "22-DGPS-1"])
-def test_compiled_split_transition_equals_its_numpy_form_bitwise(thesis_runs, name, monkeypatch):
+def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitwise(thesis_runs, name,
+                                                                                     monkeypatch):
     """The joint covariance, the filter's P and the composites' noise stacks through the compiled
-    split transition: the numpy form's numbers exactly (the same two BLAS products on the same
-    layouts, the elementwise products in its order), plain and with the budget's sources."""
+    split transition, and the joint stack through the compiled rank-2m update of each step: the
+    numpy forms' numbers exactly (the same BLAS products on the same layouts, the elementwise
+    operations in their order), plain and with the budget's sources."""
     from enrs.study.budget import error_budget
 
     prep, fast = thesis_runs[name]
-    if ca._split_kernel() is None:
-        pytest.skip("no compiled split kernel (numba missing or ENRS_COMPILED=0)")
+    if ca._split_kernel() is None or ca._stack_kernel() is None:
+        pytest.skip("no compiled kernels (numba missing or ENRS_COMPILED=0)")
     budget = error_budget(prep)
     with monkeypatch.context() as mp:
         mp.setattr(ca, "_split_kernel", lambda: None)
+        mp.setattr(ca, "_stack_kernel", lambda: None)
         ref = run_covariance_analysis(prep)
         ref_budget = error_budget(prep)
     assert _rel_dev(fast, ref) == 0.0
@@ -261,12 +266,27 @@ def _broken_split(monkeypatch):
     monkeypatch.setattr(ca, "_split_compiled", unscaled)
 
 
-@pytest.mark.parametrize("broken", ["truth_column", "time_tag", "stale_gain", "split_unscaled"])
+def _broken_stack(monkeypatch):
+    """The compiled stack update without the truth's measurement noise R_t."""
+    orig = ca._stack_kernel()
+    if orig is None:
+        pytest.skip("no compiled stack kernel")
+
+    def noiseless(C, nz, A, AT, F, source, R_t, e_lo, full):
+        orig(C, nz, A, AT, F, source, np.zeros_like(R_t), e_lo, full)
+    monkeypatch.setattr(ca, "_stack_kernel", lambda: noiseless)
+
+
+_BROKEN_KERNELS = {"stale_gain": _broken_gain, "split_unscaled": _broken_split,
+                   "stack_without_R": _broken_stack}
+
+
+@pytest.mark.parametrize("broken", ["truth_column", "time_tag", *_BROKEN_KERNELS])
 def test_a_broken_fast_path_fails_these_checks(preps, thesis_runs, monkeypatch, broken):
-    if broken in ("stale_gain", "split_unscaled"):
+    if broken in _BROKEN_KERNELS:
         prep, fast = thesis_runs["48-ENRS"]
         with monkeypatch.context() as mp:
-            (_broken_gain if broken == "stale_gain" else _broken_split)(mp)
+            _BROKEN_KERNELS[broken](mp)
             bad = run_covariance_analysis(prep)
         assert _rel_dev(bad, fast) > 1e-3
         return

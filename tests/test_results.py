@@ -87,7 +87,7 @@ results.warm_workers(cfgs, covariance=True)
 results.warm_workers(cfgs, smoothed=True)
 kernels = {"update": kalman._KERNEL["kernel"], "nees": kalman._KERNEL["nees"],
            "evaluate": measurements._EVAL["kernel"], "covariance": ca._KERNEL["kernel"],
-           "split": ca._KERNEL["split"], "smoother": smoother._KERNELS["back"]}
+           "split": ca._KERNEL["split"], "stack": ca._KERNEL["stack"], "smoother": smoother._KERNELS["back"]}
 before = {k: list(d.signatures) for k, d in kernels.items()}
 for cfg, prep in zip(cfgs, preps):
     engine.run_monte_carlo(prep, runs=2, seed=cfg.seed)

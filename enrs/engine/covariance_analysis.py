@@ -388,6 +388,7 @@ class _Batch:
 
     nz: np.ndarray  # union of the updates' joint supports
     A: np.ndarray  # (len(nz), m): a_i on nz
+    AT: np.ndarray  # (m, len(nz)): A^T, C-ordered (for the compiled update)
     a_e: np.ndarray  # rows of A on the filter errors e ...
     e_idx: np.ndarray  # ... and their filter-state indices
     b: np.ndarray  # (m,) residuals at the nominal
@@ -485,7 +486,8 @@ class _Analysis:
             ein = (nz >= e_lo) & (nz < e_hi)
             sl = self._slot_of[p0:p1]
             c0, c1 = cut[p0], cut[p1]
-            out[j] = _Batch(nz, np.ascontiguousarray(rows[:, nz].T), np.flatnonzero(ein), nz[ein] - self.n_x,
+            out[j] = _Batch(nz, np.ascontiguousarray(rows[:, nz].T), np.ascontiguousarray(rows[:, nz]),
+                            np.flatnonzero(ein), nz[ein] - self.n_x,
                             self._b[p0:p1].copy(), R_t[sl], r_of[sl], hz[c0:c1], h[c0:c1],
                             cut[p0:p1 + 1] - c0, R_f[sl])
         return out
@@ -1792,6 +1794,21 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, j: int) -> 
         F = kk @ _sequence_gain(bt.A[bt.a_e].T @ kk[bt.e_idx])  # L[i, l] = a_i^T K_l, l < i
     else:
         F = kk
+    stack = _stack_kernel()
+    if stack is not None and C.flags.c_contiguous:  # _stack_numpy's formulas, one compiled pass per source
+        stack(C, bt.nz, bt.A, bt.AT, np.ascontiguousarray(F), bt.source, bt.R_t, e_sl.start, an.n == an.n_f)
+    else:
+        _stack_numpy(an, C, bt, F, m)
+    if mean is None and np.any(bt.b != 0.0):
+        mean = np.zeros(an.n)
+    if mean is not None:
+        mean[e_sl] += F @ (bt.b + bt.A.T @ mean[bt.nz])
+    return P, mean
+
+
+def _stack_numpy(an: _Analysis, C: np.ndarray, bt: _Batch, F: np.ndarray, m: int) -> None:
+    """The rank-2m update of the joint stack of :func:`_epoch_update` (C in place), in numpy."""
+    e_sl = an.e_sl
     U = np.matmul(C[:, :, bt.nz], bt.A)  # (S, n, m)
     M = np.matmul(bt.A.T, U[:, bt.nz, :])  # (S, m, m): A^T C A
     ii = np.arange(m)
@@ -1810,11 +1827,6 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, j: int) -> 
     else:
         C[:, e_sl, :] += np.matmul(F, np.swapaxes(V, 1, 2))
         C[:, :, e_sl] += np.matmul(V, F.T)
-    if mean is None and np.any(bt.b != 0.0):
-        mean = np.zeros(an.n)
-    if mean is not None:
-        mean[e_sl] += F @ (bt.b + bt.A.T @ mean[bt.nz])
-    return P, mean
 
 
 #: Whether the filter's sequential updates of a step run as one compiled call (:func:`_filter_kernel`);
@@ -1847,6 +1859,11 @@ def warm_compiled() -> None:
                np.ones(1), np.empty((1, 1)))
     if _split_kernel() is not None:
         _split_compiled(np.eye(2)[None].copy(), np.ones((1, 1)), np.ones(2), np.array([0]), np.array([0, 1]))
+    stack = _stack_kernel()
+    if stack is not None:
+        one = np.ones((1, 1))
+        stack(np.eye(2)[None].copy(), np.array([0], dtype=np.intp), one, one, one,
+              np.zeros(1, dtype=np.int64), np.ones(1), 1, False)
 
 
 def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
@@ -1895,6 +1912,73 @@ def _split_kernel():
 
         _KERNEL["split"] = _jit(_split_apply)
     return _KERNEL["split"]
+
+
+def _stack_kernel():
+    """The numba form of :func:`_stack_numpy`, compiled once; None as :func:`_filter_kernel`."""
+    if not USE_COMPILED:
+        return None
+    if "stack" not in _KERNEL:
+        from enrs.engine.kalman import _jit
+
+        _KERNEL["stack"] = _jit(_joint_update)
+    return _KERNEL["stack"]
+
+
+def _joint_update(C, nz, A, AT, F, source, R_t, e_lo, full):  # pragma: no cover - compiled
+    """C[s] += F V^T + V F^T per source s (in place), V = U + F M / 2, U = C[s] A, M = A^T U + R_t.
+
+    :func:`_stack_numpy` operation by operation (its four products by BLAS on the same layouts, the
+    rest elementwise in its order): its numbers bit for bit. ``A`` (nnz, m) holds the updates' a_i
+    on the joint columns ``nz`` (``AT`` its C-ordered transpose), ``F`` (n_f, m) their gains on the
+    filter errors (rows ``e_lo:e_lo + n_f``), R_t[i] enters the stack of ``source[i]``; ``full``:
+    e is the whole joint vector (one product with [F V] and [V F], as there).
+    """
+    S, n = C.shape[0], C.shape[1]
+    nnz, m = A.shape[0], A.shape[1]
+    nf = F.shape[0]
+    Cg = np.empty((n, nnz))
+    Ug = np.empty((nnz, m))
+    FT = np.ascontiguousarray(F.T)
+    for s in range(S):
+        Cs = C[s]
+        for r in range(n):  # C[s][:, nz]
+            for q in range(nnz):
+                Cg[r, q] = Cs[r, nz[q]]
+        U = np.dot(Cg, A)
+        for q in range(nnz):
+            for j in range(m):
+                Ug[q, j] = U[nz[q], j]
+        M = np.dot(AT, Ug)
+        for i in range(m):
+            if source[i] == s:
+                M[i, i] += R_t[i]
+        FM = np.dot(F, M)
+        for r in range(nf):
+            for j in range(m):
+                U[e_lo + r, j] += 0.5 * FM[r, j]
+        if full:
+            FV = np.empty((n, 2 * m))
+            VF = np.empty((n, 2 * m))
+            for r in range(n):
+                for j in range(m):
+                    FV[r, j] = F[r, j]
+                    FV[r, m + j] = U[r, j]
+                    VF[r, j] = U[r, j]
+                    VF[r, m + j] = F[r, j]
+            D = np.dot(FV, np.ascontiguousarray(VF.T))
+            for r in range(n):
+                for col in range(n):
+                    Cs[r, col] += D[r, col]
+        else:
+            t1 = np.dot(F, np.ascontiguousarray(U.T))
+            for r in range(nf):
+                for col in range(n):
+                    Cs[e_lo + r, col] += t1[r, col]
+            t2 = np.dot(U, FT)
+            for r in range(n):
+                for k in range(nf):
+                    Cs[r, e_lo + k] += t2[r, k]
 
 
 def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarray, cd: np.ndarray) -> bool:
