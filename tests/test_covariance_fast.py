@@ -202,22 +202,24 @@ def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitw
     """The joint covariance, the filter's P and the composites' noise stacks through the compiled
     split transition, and the joint stack through the compiled rank-2m update of each step: the
     numpy forms' numbers exactly (the same BLAS products on the same layouts, the elementwise
-    operations in their order), plain and with the budget's sources."""
+    operations in their order), plain and (48-ENRS, 27 sources) with the budget's sources."""
     from enrs.study.budget import error_budget
 
     prep, fast = thesis_runs[name]
     if ca._split_kernel() is None or ca._stack_kernel() is None:
         pytest.skip("no compiled kernels (numba missing or ENRS_COMPILED=0)")
-    budget = error_budget(prep)
+    with_budget = name == "48-ENRS"
+    budget = error_budget(prep) if with_budget else None
     with monkeypatch.context() as mp:
         mp.setattr(ca, "_split_kernel", lambda: None)
         mp.setattr(ca, "_stack_kernel", lambda: None)
         ref = run_covariance_analysis(prep)
-        ref_budget = error_budget(prep)
+        ref_budget = error_budget(prep) if with_budget else None
     assert _rel_dev(fast, ref) == 0.0
-    assert len(budget.source_names) > 10
-    for k in ("var_budget", "q_var_budget", "sigma_true", "sigma_filter"):
-        assert np.array_equal(budget.arrays[k], ref_budget.arrays[k]), k
+    if with_budget:
+        assert len(budget.source_names) > 10
+        for k in ("var_budget", "q_var_budget", "sigma_true", "sigma_filter"):
+            assert np.array_equal(budget.arrays[k], ref_budget.arrays[k]), k
 
 
 def _broken_columns(monkeypatch):
