@@ -1409,7 +1409,8 @@ class _Analysis:
         (symmetrized), ``X'[S, D] = W[:, D] phi_D`` and ``X'[D, S]`` its transpose: exactly
         symmetric, as :class:`~enrs.engine.kalman.PropagationPlan` propagates the filter. The
         leading axes broadcast (intervals, sources). ``sd``, ``cd``: the dense rows and their
-        columns in X's coordinates (default the joint ones).
+        columns in X's coordinates (default the joint ones). By the compiled kernel
+        (:func:`_split_apply`, the same numbers) where it applies, else by the numpy form below.
         """
         sd = self.sd if sd is None else sd
         cd = self.cd if cd is None else cd
@@ -1835,16 +1836,21 @@ USE_COMPILED = os.environ.get("ENRS_COMPILED", "1") != "0"
 _KERNEL: dict = {}
 
 
-def _filter_kernel():
-    """The numba form of the filter's updates in :func:`_epoch_update`, compiled once; None without numba
-    or with ``ENRS_COMPILED=0`` (``cache=True``, IEEE arithmetic, as the engine's update kernel)."""
+def _compiled(key: str, fn):
+    """``fn`` compiled by numba once (kept as ``_KERNEL[key]``); None without numba or with
+    ``ENRS_COMPILED=0`` (``cache=True``, IEEE arithmetic, as the engine's update kernel)."""
     if not USE_COMPILED:
         return None
-    if "kernel" not in _KERNEL:
+    if key not in _KERNEL:
         from enrs.engine.kalman import _jit  # the engine's one numba build (cache, IEEE; None without numba)
 
-        _KERNEL["kernel"] = _jit(_filter_updates)
-    return _KERNEL["kernel"]
+        _KERNEL[key] = _jit(fn)
+    return _KERNEL[key]
+
+
+def _filter_kernel():
+    """The numba form of the filter's updates in :func:`_epoch_update` (:func:`_compiled`)."""
+    return _compiled("kernel", _filter_updates)
 
 
 def warm_compiled() -> None:
@@ -1904,25 +1910,13 @@ def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
 
 
 def _split_kernel():
-    """The numba form of :meth:`_Analysis.split_apply`, compiled once; None as :func:`_filter_kernel`."""
-    if not USE_COMPILED:
-        return None
-    if "split" not in _KERNEL:
-        from enrs.engine.kalman import _jit
-
-        _KERNEL["split"] = _jit(_split_apply)
-    return _KERNEL["split"]
+    """The numba form of :meth:`_Analysis.split_apply` (:func:`_compiled`)."""
+    return _compiled("split", _split_apply)
 
 
 def _stack_kernel():
-    """The numba form of :func:`_stack_numpy`, compiled once; None as :func:`_filter_kernel`."""
-    if not USE_COMPILED:
-        return None
-    if "stack" not in _KERNEL:
-        from enrs.engine.kalman import _jit
-
-        _KERNEL["stack"] = _jit(_joint_update)
-    return _KERNEL["stack"]
+    """The numba form of :func:`_stack_numpy` (:func:`_compiled`)."""
+    return _compiled("stack", _joint_update)
 
 
 def _joint_update(C, nz, A, AT, F, source, R_t, e_lo, full):  # pragma: no cover - compiled
