@@ -19,6 +19,11 @@ so that their *ratios* survive a shared machine, whose load average is printed b
 Each timing is the best of ``--repeat`` (default 1; the budget once), each mode on its own
 problem and ``Prepared`` (so that none reuses another's run plan or measurement caches);
 ``prepare`` (the discretization, from its on-disk cache) is outside the timings.
+
+``--kernels`` times instead the plain analysis and the budget with the analysis' compiled split
+transition and stack update (``_split_apply``, ``_joint_update``) against their numpy forms,
+alternately in this process, best of ``--repeat`` each, and prints the ratios (the numbers are
+the same to the bit: tests/test_covariance_fast.py).
 """
 
 from __future__ import annotations
@@ -69,14 +74,66 @@ def bench(name: str, duration: float, repeat: int) -> dict:
             "load_before": load0, "load_after": os.getloadavg()[0]}
 
 
+def bench_kernels(name: str, duration: float, repeat: int) -> dict:
+    """Plain analysis and budget, the compiled split transition and stack update on and off, alternately."""
+    from enrs.engine import covariance_analysis as ca
+    from enrs.engine.prepare import prepare
+    from enrs.study import budget
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    cfg = load_config(name).with_overrides(duration=duration)
+    kernels = ca._split_kernel, ca._stack_kernel
+
+    def timed(compiled: bool, with_budget: bool) -> float:
+        ca._split_kernel, ca._stack_kernel = kernels if compiled else (lambda: None, lambda: None)
+        try:
+            prep = prepare(build_problem(cfg))
+            t = time.perf_counter()
+            budget.error_budget(prep) if with_budget else ca.run_covariance_analysis(prep)
+            return time.perf_counter() - t
+        finally:
+            ca._split_kernel, ca._stack_kernel = kernels
+
+    load0 = os.getloadavg()[0]
+    out = {"config": name, "duration": duration}
+    for mode, with_budget in (("plain", False), ("budget", True)):
+        timed(True, with_budget)  # compile or load the kernels, fill the caches
+        t = {True: float("inf"), False: float("inf")}
+        for _ in range(repeat):
+            for compiled in (False, True):
+                t[compiled] = min(t[compiled], timed(compiled, with_budget))
+        out[f"{mode}_numpy_s"], out[f"{mode}_compiled_s"] = t[False], t[True]
+        out[f"{mode}_ratio"] = t[True] / t[False]
+    out["load_before"], out["load_after"] = load0, os.getloadavg()[0]
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1,200-s profiles instead of 2 hours")
     ap.add_argument("--only", nargs="+", default=list(CONFIGS), help="configurations")
     ap.add_argument("--repeat", type=int, default=1, help="best of this many (MC10 and plain analysis)")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--kernels", action="store_true",
+                    help="the compiled split transition and stack update against their numpy forms")
     args = ap.parse_args(argv)
     duration = 1200.0 if args.quick else 7200.0
+    if args.kernels:
+        print(f"compiled kernels of the covariance analysis, {duration:.0f}-s profiles ({_load()})")
+        rows = []
+        for name in args.only:
+            r = bench_kernels(name, duration, args.repeat)
+            rows.append(r)
+            print(f"{name:>10}: plain numpy {r['plain_numpy_s']:6.2f} s compiled "
+                  f"{r['plain_compiled_s']:6.2f} s (ratio {r['plain_ratio']:.2f}) | "
+                  f"budget numpy {r['budget_numpy_s']:6.2f} s compiled "
+                  f"{r['budget_compiled_s']:6.2f} s (ratio {r['budget_ratio']:.2f}) | "
+                  f"load {r['load_before']:.1f} -> {r['load_after']:.1f}", flush=True)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"duration": duration, "kernels": rows}, f, indent=2)
+        return 0
     print(f"covariance-analysis benchmark, {duration:.0f}-s profiles ({_load()})")
     for k, v in TARGETS.items():
         print(f"  target {k}: {v}")
