@@ -388,7 +388,6 @@ class _Batch:
 
     nz: np.ndarray  # union of the updates' joint supports
     A: np.ndarray  # (len(nz), m): a_i on nz
-    AT: np.ndarray  # (m, len(nz)): A^T, C-ordered (for the compiled update)
     a_e: np.ndarray  # rows of A on the filter errors e ...
     e_idx: np.ndarray  # ... and their filter-state indices
     b: np.ndarray  # (m,) residuals at the nominal
@@ -486,8 +485,7 @@ class _Analysis:
             ein = (nz >= e_lo) & (nz < e_hi)
             sl = self._slot_of[p0:p1]
             c0, c1 = cut[p0], cut[p1]
-            out[j] = _Batch(nz, np.ascontiguousarray(rows[:, nz].T), np.ascontiguousarray(rows[:, nz]),
-                            np.flatnonzero(ein), nz[ein] - self.n_x,
+            out[j] = _Batch(nz, np.ascontiguousarray(rows[:, nz].T), np.flatnonzero(ein), nz[ein] - self.n_x,
                             self._b[p0:p1].copy(), R_t[sl], r_of[sl], hz[c0:c1], h[c0:c1],
                             cut[p0:p1 + 1] - c0, R_f[sl])
         return out
@@ -1797,7 +1795,8 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, j: int) -> 
         F = kk
     stack = _stack_kernel()
     if stack is not None and C.flags.c_contiguous:  # _stack_numpy's formulas, one compiled pass per source
-        stack(C, bt.nz, bt.A, bt.AT, np.ascontiguousarray(F), bt.source, bt.R_t, e_sl.start, an.n == an.n_f)
+        stack(C, bt.nz, bt.A, np.ascontiguousarray(bt.A.T), np.ascontiguousarray(F), bt.source, bt.R_t,
+              e_sl.start, an.n == an.n_f)
     else:
         _stack_numpy(an, C, bt, F, m)
     if mean is None and np.any(bt.b != 0.0):
