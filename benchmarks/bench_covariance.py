@@ -120,37 +120,35 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     duration = 1200.0 if args.quick else 7200.0
     if args.kernels:
-        print(f"compiled kernels of the covariance analysis, {duration:.0f}-s profiles ({_load()})")
-        rows = []
-        for name in args.only:
-            r = bench_kernels(name, duration, args.repeat)
-            rows.append(r)
-            print(f"{name:>10}: plain numpy {r['plain_numpy_s']:6.2f} s compiled "
-                  f"{r['plain_compiled_s']:6.2f} s (ratio {r['plain_ratio']:.2f}) | "
-                  f"budget numpy {r['budget_numpy_s']:6.2f} s compiled "
-                  f"{r['budget_compiled_s']:6.2f} s (ratio {r['budget_ratio']:.2f}) | "
-                  f"load {r['load_before']:.1f} -> {r['load_after']:.1f}", flush=True)
-        if args.json:
-            with open(args.json, "w") as f:
-                json.dump({"duration": duration, "kernels": rows}, f, indent=2)
-        return 0
-    print(f"covariance-analysis benchmark, {duration:.0f}-s profiles ({_load()})")
-    for k, v in TARGETS.items():
-        print(f"  target {k}: {v}")
+        title, run, line, key = ("compiled kernels of the covariance analysis", bench_kernels, _kernels_line,
+                                 "kernels")
+    else:
+        title, run, line, key = "covariance-analysis benchmark", bench, _targets_line, "results"
+    print(f"{title}, {duration:.0f}-s profiles ({_load()})")
+    if not args.kernels:
+        for k, v in TARGETS.items():
+            print(f"  target {k}: {v}")
     rows = []
     for name in args.only:
-        r = bench(name, duration, args.repeat)
+        r = run(name, duration, args.repeat)
         rows.append(r)
-        ok1 = "met" if r["ca_over_mc10"] <= 1.0 else "NOT met"
-        ok2 = "met" if r["budget_over_ca"] <= 3.0 else "NOT met"
-        print(f"{name:>10}: MC10 {r['mc10_s']:6.2f} s  CA {r['ca_s']:6.2f} s  "
-              f"budget {r['budget_s']:6.2f} s | "
-              f"CA/MC10 {r['ca_over_mc10']:.2f} ({ok1})  budget/CA {r['budget_over_ca']:.2f} ({ok2}) | "
-              f"load {r['load_before']:.1f} -> {r['load_after']:.1f}", flush=True)
+        print(f"{name:>10}: {line(r)} | load {r['load_before']:.1f} -> {r['load_after']:.1f}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"duration": duration, "results": rows}, f, indent=2)
+            json.dump({"duration": duration, key: rows}, f, indent=2)
     return 0
+
+
+def _targets_line(r: dict) -> str:
+    ok1 = "met" if r["ca_over_mc10"] <= 1.0 else "NOT met"
+    ok2 = "met" if r["budget_over_ca"] <= 3.0 else "NOT met"
+    return (f"MC10 {r['mc10_s']:6.2f} s  CA {r['ca_s']:6.2f} s  budget {r['budget_s']:6.2f} s | "
+            f"CA/MC10 {r['ca_over_mc10']:.2f} ({ok1})  budget/CA {r['budget_over_ca']:.2f} ({ok2})")
+
+
+def _kernels_line(r: dict) -> str:
+    return " | ".join(f"{mode} numpy {r[f'{mode}_numpy_s']:6.2f} s compiled {r[f'{mode}_compiled_s']:6.2f} s "
+                      f"(ratio {r[f'{mode}_ratio']:.2f})" for mode in ("plain", "budget"))
 
 
 if __name__ == "__main__":
