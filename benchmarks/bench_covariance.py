@@ -23,7 +23,9 @@ problem and ``Prepared`` (so that none reuses another's run plan or measurement 
 ``--kernels`` times instead the plain analysis and the budget with the analysis' compiled split
 transition and stack update (``_split_apply``, ``_joint_update``) against their numpy forms,
 alternately in this process, best of ``--repeat`` each, and prints the ratios (the numbers are
-the same to the bit: tests/test_covariance_fast.py).
+the same to the bit: tests/test_covariance_fast.py). ``--supports`` times the error budget with
+those kernels on each source's support (the default) against the whole joint stack, alternately
+(the same numbers to round-off: tests/test_covariance_fast.py).
 """
 
 from __future__ import annotations
@@ -74,8 +76,9 @@ def bench(name: str, duration: float, repeat: int) -> dict:
             "load_before": load0, "load_after": os.getloadavg()[0]}
 
 
-def bench_kernels(name: str, duration: float, repeat: int) -> dict:
-    """Plain analysis and budget, the compiled split transition and stack update on and off, alternately."""
+def _alternate(name: str, duration: float, repeat: int, modes, switch, labels) -> dict:
+    """Each of ``modes`` (plain, budget) with ``switch(False)`` (off) and ``switch(True)`` (on) alternately,
+    best of ``repeat`` each; ``switch`` returns a function that restores the default."""
     from enrs.engine import covariance_analysis as ca
     from enrs.engine.prepare import prepare
     from enrs.study import budget
@@ -83,30 +86,56 @@ def bench_kernels(name: str, duration: float, repeat: int) -> dict:
     from enrs.study.problem import build_problem
 
     cfg = load_config(name).with_overrides(duration=duration)
-    kernels = ca._split_kernel, ca._stack_kernel
 
-    def timed(compiled: bool, with_budget: bool) -> float:
-        ca._split_kernel, ca._stack_kernel = kernels if compiled else (lambda: None, lambda: None)
+    def timed(on: bool, with_budget: bool) -> float:
+        restore = switch(on)
         try:
             prep = prepare(build_problem(cfg))
             t = time.perf_counter()
             budget.error_budget(prep) if with_budget else ca.run_covariance_analysis(prep)
             return time.perf_counter() - t
         finally:
-            ca._split_kernel, ca._stack_kernel = kernels
+            restore()
 
     load0 = os.getloadavg()[0]
-    out = {"config": name, "duration": duration}
-    for mode, with_budget in (("plain", False), ("budget", True)):
+    out = {"config": name, "duration": duration, "labels": list(labels), "modes": list(modes)}
+    for mode in modes:
+        with_budget = mode == "budget"
         timed(True, with_budget)  # compile or load the kernels, fill the caches
         t = {True: float("inf"), False: float("inf")}
         for _ in range(repeat):
-            for compiled in (False, True):
-                t[compiled] = min(t[compiled], timed(compiled, with_budget))
-        out[f"{mode}_numpy_s"], out[f"{mode}_compiled_s"] = t[False], t[True]
+            for on in (False, True):
+                t[on] = min(t[on], timed(on, with_budget))
+        out[f"{mode}_{labels[0]}_s"], out[f"{mode}_{labels[1]}_s"] = t[False], t[True]
         out[f"{mode}_ratio"] = t[True] / t[False]
     out["load_before"], out["load_after"] = load0, os.getloadavg()[0]
     return out
+
+
+def bench_kernels(name: str, duration: float, repeat: int) -> dict:
+    """Plain analysis and budget, the compiled split transition and stack update on and off, alternately."""
+    from enrs.engine import covariance_analysis as ca
+
+    kernels = ca._split_kernel, ca._stack_kernel
+
+    def switch(on: bool):
+        ca._split_kernel, ca._stack_kernel = kernels if on else (lambda: None, lambda: None)
+        return lambda: setattr(ca, "_split_kernel", kernels[0]) or setattr(ca, "_stack_kernel", kernels[1])
+
+    return _alternate(name, duration, repeat, ("plain", "budget"), switch, ("numpy", "compiled"))
+
+
+def bench_supports(name: str, duration: float, repeat: int) -> dict:
+    """The budget with the compiled kernels on each source's support and on the whole stack, alternately."""
+    from enrs.engine import covariance_analysis as ca
+
+    default = ca._COMPACT_STACK
+
+    def switch(on: bool):
+        ca._COMPACT_STACK = on
+        return lambda: setattr(ca, "_COMPACT_STACK", default)
+
+    return _alternate(name, duration, repeat, ("budget",), switch, ("whole", "supports"))
 
 
 def main(argv=None) -> int:
@@ -115,17 +144,23 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="+", default=list(CONFIGS), help="configurations")
     ap.add_argument("--repeat", type=int, default=1, help="best of this many (MC10 and plain analysis)")
     ap.add_argument("--json", help="write the results here")
-    ap.add_argument("--kernels", action="store_true",
-                    help="the compiled split transition and stack update against their numpy forms")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--kernels", action="store_true",
+                      help="the compiled split transition and stack update against their numpy forms")
+    mode.add_argument("--supports", action="store_true",
+                      help="the budget's kernels on each source's support against the whole stack")
     args = ap.parse_args(argv)
     duration = 1200.0 if args.quick else 7200.0
     if args.kernels:
-        title, run, line, key = ("compiled kernels of the covariance analysis", bench_kernels, _kernels_line,
+        title, run, line, key = ("compiled kernels of the covariance analysis", bench_kernels, _pairs_line,
                                  "kernels")
+    elif args.supports:
+        title, run, line, key = ("the budget's kernels on the sources' supports", bench_supports, _pairs_line,
+                                 "supports")
     else:
         title, run, line, key = "covariance-analysis benchmark", bench, _targets_line, "results"
     print(f"{title}, {duration:.0f}-s profiles ({_load()})")
-    if not args.kernels:
+    if not (args.kernels or args.supports):
         for k, v in TARGETS.items():
             print(f"  target {k}: {v}")
     rows = []
@@ -146,9 +181,10 @@ def _targets_line(r: dict) -> str:
             f"CA/MC10 {r['ca_over_mc10']:.2f} ({ok1})  budget/CA {r['budget_over_ca']:.2f} ({ok2})")
 
 
-def _kernels_line(r: dict) -> str:
-    return " | ".join(f"{mode} numpy {r[f'{mode}_numpy_s']:6.2f} s compiled {r[f'{mode}_compiled_s']:6.2f} s "
-                      f"(ratio {r[f'{mode}_ratio']:.2f})" for mode in ("plain", "budget"))
+def _pairs_line(r: dict) -> str:
+    off, on = r["labels"]
+    return " | ".join(f"{mode} {off} {r[f'{mode}_{off}_s']:6.2f} s {on} {r[f'{mode}_{on}_s']:6.2f} s "
+                      f"(ratio {r[f'{mode}_ratio']:.2f})" for mode in r["modes"])
 
 
 if __name__ == "__main__":

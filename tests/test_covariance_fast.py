@@ -202,13 +202,15 @@ def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitw
     """The joint covariance, the filter's P and the composites' noise stacks through the compiled
     split transition, and the joint stack through the compiled rank-2m update of each step: the
     numpy forms' numbers exactly (the same BLAS products on the same layouts, the elementwise
-    operations in their order), plain and (48-ENRS, 27 sources) with the budget's sources."""
+    operations in their order), plain and (48-ENRS, 27 sources) with the budget's sources on the
+    whole stack (the kernels' work on each source's support alone: the next test)."""
     from enrs.study.budget import error_budget
 
     prep, fast = thesis_runs[name]
     if ca._split_kernel() is None or ca._stack_kernel() is None:
         pytest.skip("no compiled kernels (numba missing or ENRS_COMPILED=0)")
     with_budget = name == "48-ENRS"
+    monkeypatch.setattr(ca, "_COMPACT_STACK", False)
     budget = error_budget(prep) if with_budget else None
     with monkeypatch.context() as mp:
         mp.setattr(ca, "_split_kernel", lambda: None)
@@ -220,6 +222,73 @@ def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitw
         assert len(budget.source_names) > 10
         for k in ("var_budget", "q_var_budget", "sigma_true", "sigma_filter"):
             assert np.array_equal(budget.arrays[k], ref_budget.arrays[k]), k
+
+
+def _clock_sources(budget) -> np.ndarray:
+    """The budget's sources that carry the receiver clock's 9e14 ft^2 P0 (eq. 4.3)."""
+    return np.array(["receiver clock" in name and kind == "P0"
+                     for name, kind in zip(budget.source_names, budget.source_kinds, strict=True)])
+
+
+@pytest.mark.parametrize("name", ["48-ENRS", "22-DGPS-1"])
+def test_the_budget_on_each_sources_support_is_the_budget_on_the_whole_stack(thesis_runs, name, monkeypatch):
+    """The compiled kernels on each source's support (:meth:`_Analysis._stack_supports`) against the
+    whole stack: every source's share of every variance to 1e-12 of the total, but for the receiver
+    clock's P0, whose collapse at the first epochs amplifies round-off (measured 2e-5 of the total
+    variance, 1e-5 of sigma_true; the plain analysis and the budget differ by 1.4e-3 there)."""
+    from enrs.study.budget import error_budget
+
+    prep, _ = thesis_runs[name]
+    if ca._split_kernel() is None or ca._stack_kernel() is None:
+        pytest.skip("no compiled kernels (numba missing or ENRS_COMPILED=0)")
+    compact = error_budget(prep)
+    monkeypatch.setattr(ca, "_COMPACT_STACK", False)
+    whole = error_budget(prep)
+    clock = _clock_sources(whole)
+    assert clock.sum() == 1 and len(clock) > 10
+    for key in ("var_budget", "q_var_budget"):
+        x, y = compact.arrays[key], whole.arrays[key]
+        tot = y.sum(axis=0)
+        rel = np.abs(x - y) / np.where(tot > 0, tot, 1.0)[None]
+        assert rel[~clock].max() < 1e-12, key
+        assert rel[clock].max() < 1e-4, key
+    assert np.array_equal(compact.arrays["sigma_filter"], whole.arrays["sigma_filter"])
+    st, sw = compact.arrays["sigma_true"], whole.arrays["sigma_true"]
+    assert np.max(np.abs(st - sw) / np.where(sw > 0, sw, 1.0)) < 1e-4
+
+
+@pytest.mark.parametrize("name", ["48-ENRS", "22-DGPS-1"])
+def test_each_sources_stack_stays_zero_outside_its_support(thesis_runs, name, monkeypatch):
+    """The supports the kernels work on are closed: on the whole stack (numpy forms), every source's
+    covariance is exactly zero outside its support at every needed step (22-DGPS-1: across its SV
+    change's reset) and not zero on most of it."""
+    from enrs.study.budget import error_budget
+
+    prep, _ = thesis_runs[name]
+    monkeypatch.setattr(ca, "_COMPACT_STACK", False)
+    monkeypatch.setattr(ca, "_split_kernel", lambda: None)
+    monkeypatch.setattr(ca, "_stack_kernel", lambda: None)
+    seen = {"steps": 0, "filled": []}
+    orig = ca._end_of_step
+
+    def checked(an, prep_, j, C, mean, P, record, stack=True):
+        if "sup" not in seen:
+            seen["sup"] = an._stack_supports(an.initial())
+        idx, off = seen["sup"]
+        for s in range(C.shape[0]):
+            inside = np.zeros(an.n, bool)
+            inside[idx[off[s]:off[s + 1]]] = True
+            assert not C[s][~inside].any() and not C[s][:, ~inside].any(), (j, s)
+            seen["filled"].append(np.count_nonzero(np.diagonal(C[s])[inside]) / inside.sum())
+        seen["steps"] += 1
+        return orig(an, prep_, j, C, mean, P, record, stack)
+
+    monkeypatch.setattr(ca, "_end_of_step", checked)
+    error_budget(prep)
+    idx, off = seen["sup"]
+    assert seen["steps"] > 100
+    assert len(off) > 10 and np.diff(off).max() < 0.6 * (idx.max() + 1)  # the supports are small ...
+    assert np.median(seen["filled"]) > 0.8  # ... and not larger than what the sources fill
 
 
 def _broken_columns(monkeypatch):
@@ -263,8 +332,8 @@ def _broken_split(monkeypatch):
     if ca._split_kernel() is None:
         pytest.skip("no compiled split kernel")
 
-    def unscaled(X, TS, ph, sd, cd):
-        return orig(X, TS, np.ones_like(ph), sd, cd)
+    def unscaled(X, TS, ph, sd, cd, sup=None):
+        return orig(X, TS, np.ones_like(ph), sd, cd, sup)
     monkeypatch.setattr(ca, "_split_compiled", unscaled)
 
 

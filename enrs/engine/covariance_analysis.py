@@ -142,6 +142,9 @@ JACOBIAN_STEP = 1e-4
 _KINDS = ("P0", "Q", "R")
 _CHUNK = 256  # steps per van Loan batch of the budget's time-varying blocks
 _CHUNK_ELEMENTS = 5e4  # composite noise of this many entries at a time (in cache)
+#: The compiled kernels work on each source's support in the joint stack (the error budget), not on
+#: all of it: the same numbers to round-off (tested); False: on the whole stack, as the numpy forms.
+_COMPACT_STACK = True
 _COLLAPSE = 1e-4  # a filter variance falling below this fraction in one step: sequential updates
 #: Linearize the updates of a measurement in one ``predict_many`` / ``synthesize_many`` call where the
 #: measurement offers them; False: one ``predict`` and one ``synthesize`` per update, the reference
@@ -457,6 +460,7 @@ class _Analysis:
             self.d_off[m] = off
             off += len(U[m])
         self.n = off
+        self.stack_sup = None  # the joint stack's supports (:meth:`_stack_supports`; None: all of it)
         self._reduce_blocks()
         self._place(raw)
         self._resolve_sources(sources)
@@ -1270,6 +1274,7 @@ class _Analysis:
         struct = [(o, i, None if M is None else (M != 0).astype(float), md) for o, i, M, md in const]
         struct += [(o, i, np.any(M != 0, axis=0).astype(float), md) for o, i, M, md in var]
         Z = self.rows(eye, struct)[0] != 0
+        self._Z = Z
         off = Z & ~np.eye(n, dtype=bool)
         sd = np.flatnonzero(off.any(axis=1))
         cd = np.union1d(np.flatnonzero(Z[sd].any(axis=0)), sd)  # with sd: E below has every dense row
@@ -1338,6 +1343,46 @@ class _Analysis:
         ph[:, self.sd] = 1.0
         return TS, ph
 
+    def _stack_supports(self, C0: np.ndarray) -> tuple | None:
+        """Per source, the joint states its part of the stack can ever be non-zero on: (indices, offsets).
+
+        The states of its initial covariance ``C0[s]``, of its noise inputs and of its redraws at
+        the resets, and the filter errors e (every update writes rows and columns e), closed under
+        every map the run applies: T (``Z``, the union of the steps' structures), the resets' A and
+        the delayed-state copies (dst <- src). Outside that set C[s] stays exactly zero, so the
+        compiled kernels work on it alone. None where every support is the whole vector (one
+        source: the plain analysis) or the filter errors are all of it (a full-order filter).
+        """
+        n, S = self.n, C0.shape[0]
+        if S < 2 or self.n_f == n:
+            return None
+        adj = self._Z.copy()
+        starts = [np.any(C0[s] != 0, axis=0) for s in range(S)]
+        for nz in self.noise:
+            starts[nz.source][nz.ext] = True
+        for lst in self.resets.values():
+            for rm in lst:
+                adj[rm.rows] |= rm.A != 0
+                for s in range(S):
+                    if rm.P0[s].any():
+                        starts[s][rm.rows] = True
+        for lst in self.prep.copies.values():
+            for cp in lst:
+                td = self.tpos[cp.truth_dst]
+                keep = td >= 0
+                src = np.concatenate([self.tpos[cp.truth_src][keep], self.n_x + np.asarray(cp.filt_src, int)])
+                dst = np.concatenate([td[keep], self.n_x + np.asarray(cp.filt_dst, int)])
+                adj[dst, src] = True
+        sups = []
+        for s in range(S):
+            starts[s][self.e_sl] = True
+            sups.append(_reach(adj, np.flatnonzero(starts[s])))
+        if all(len(R) == n for R in sups):
+            return None
+        off = np.zeros(S + 1, dtype=np.intp)
+        off[1:] = np.cumsum([len(R) for R in sups])
+        return np.concatenate(sups).astype(np.intp), off
+
     def _noise_supports(self, Z: np.ndarray) -> None:
         """Per noisy source, the joint states its noise reaches through T (``Z[r, c]``: r reads c).
 
@@ -1399,7 +1444,7 @@ class _Analysis:
                     scattered[ix] = nz.sign2 * nz.get(0)[nz.ix_src]
             self._nplan.append((scattered if scattered.any() else None, blocks, var))
 
-    def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None) -> None:
+    def split_apply(self, X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd=None, cd=None, sup=None) -> None:
         """X <- T X T^T in place, T split into ``TS`` (..., g, c) and ``ph`` (..., n); X (..., n, n).
 
         With the dense rows S, the diagonal rows D (diagonal phi): ``X'[D, D] = phi phi^T * X``
@@ -1409,10 +1454,12 @@ class _Analysis:
         leading axes broadcast (intervals, sources). ``sd``, ``cd``: the dense rows and their
         columns in X's coordinates (default the joint ones). By the compiled kernel
         (:func:`_split_apply`, the same numbers) where it applies, else by the numpy form below.
+        ``sup``: the supports of the matrices of X (:meth:`_stack_supports`), which the kernel
+        works on alone (the numpy form works on all of X: the same numbers to round-off).
         """
         sd = self.sd if sd is None else sd
         cd = self.cd if cd is None else cd
-        if _split_compiled(X, TS, ph, sd, cd):
+        if _split_compiled(X, TS, ph, sd, cd, sup):
             return
         W = np.matmul(TS, X[..., cd, :])  # (..., g, n), before X changes
         X *= ph[..., :, None]
@@ -1795,8 +1842,12 @@ def _epoch_update(an: _Analysis, C: np.ndarray, mean, P: np.ndarray, j: int) -> 
         F = kk
     stack = _stack_kernel()
     if stack is not None and C.flags.c_contiguous:  # _stack_numpy's formulas, one compiled pass per source
+        if an.stack_sup is not None:  # each source on its support
+            stack, sup = _stack_sup_kernel(), an.stack_sup
+        else:
+            sup = ()
         stack(C, bt.nz, bt.A, np.ascontiguousarray(bt.A.T), np.ascontiguousarray(F), bt.source, bt.R_t,
-              e_sl.start, an.n == an.n_f)
+              e_sl.start, an.n == an.n_f, *sup)
     else:
         _stack_numpy(an, C, bt, F, m)
     if mean is None and np.any(bt.b != 0.0):
@@ -1863,12 +1914,15 @@ def warm_compiled() -> None:
         kernel(np.eye(1), np.zeros(4, dtype=np.intp)[::2], np.ones(1), np.array([0, 1], dtype=np.intp),
                np.ones(1), np.empty((1, 1)))
     if _split_kernel() is not None:
-        _split_compiled(np.eye(2)[None].copy(), np.ones((1, 1)), np.ones(2), np.array([0]), np.array([0, 1]))
+        for sup in (None, (np.arange(2), np.array([0, 2]))):
+            _split_compiled(np.eye(2)[None].copy(), np.ones((1, 1)), np.ones(2), np.array([0]),
+                            np.array([0, 1]), sup)
     stack = _stack_kernel()
     if stack is not None:
         one = np.ones((1, 1))
-        stack(np.eye(2)[None].copy(), np.array([0], dtype=np.intp), one, one, one,
-              np.zeros(1, dtype=np.int64), np.ones(1), 1, False)
+        for kernel, sup in ((stack, ()), (_stack_sup_kernel(), (np.arange(2), np.array([0, 2])))):
+            kernel(np.eye(2)[None].copy(), np.array([0], dtype=np.intp), one, one, one,
+                   np.zeros(1, dtype=np.int64), np.ones(1), 1, False, *sup)
 
 
 def _filter_updates(P, hz, h, offs, R, kk):  # pragma: no cover - compiled
@@ -1916,6 +1970,16 @@ def _split_kernel():
 def _stack_kernel():
     """The numba form of :func:`_stack_numpy` (:func:`_compiled`)."""
     return _compiled("stack", _joint_update)
+
+
+def _split_sup_kernel():
+    """:func:`_split_apply_sup`, compiled (:func:`_compiled`)."""
+    return _compiled("split_sup", _split_apply_sup)
+
+
+def _stack_sup_kernel():
+    """:func:`_joint_update_sup`, compiled (:func:`_compiled`)."""
+    return _compiled("stack_sup", _joint_update_sup)
 
 
 def _joint_update(C, nz, A, AT, F, source, R_t, e_lo, full):  # pragma: no cover - compiled
@@ -1974,14 +2038,102 @@ def _joint_update(C, nz, A, AT, F, source, R_t, e_lo, full):  # pragma: no cover
                     Cs[r, e_lo + k] += t2[r, k]
 
 
-def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarray, cd: np.ndarray) -> bool:
+def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pragma: no cover - compiled
+    """:func:`_joint_update` on each source's support: C[s] is zero outside the rows and columns
+    ``sup[off[s]:off[s + 1]]`` (``off`` of length 2: one support for all), which hold e; the products
+    run there alone, the same numbers to round-off.
+    """
+    S, n = C.shape[0], C.shape[1]
+    nnz, m = A.shape[0], A.shape[1]
+    nf = F.shape[0]
+    FT = np.ascontiguousarray(F.T)
+    shared = off.shape[0] == 2
+    loc = np.full(n, -1, np.intp)
+    ks = np.empty(nnz, np.intp)
+    ns = nks = 0
+    R = sup[0:0]
+    Cg = np.empty((0, 0))
+    As = np.empty((0, 0))
+    AsT = np.empty((0, 0))
+    Ug = np.empty((0, 0))
+    le = 0
+    for s in range(S):
+        if s == 0 or not shared:  # the support's local positions and the columns of nz in it
+            for k in range(ns):
+                loc[R[k]] = -1
+            R = sup[off[s]:off[s + 1]] if not shared else sup[off[0]:off[1]]
+            ns = R.shape[0]
+            for k in range(ns):
+                loc[R[k]] = k
+            le = loc[e_lo]
+            nks = 0
+            for q in range(nnz):
+                if loc[nz[q]] >= 0:
+                    ks[nks] = q
+                    nks += 1
+            Cg = np.empty((ns, nks))
+            As = np.empty((nks, m))
+            AsT = np.empty((m, nks))
+            for k in range(nks):
+                for j in range(m):
+                    As[k, j] = A[ks[k], j]
+                    AsT[j, k] = AT[j, ks[k]]
+            Ug = np.empty((nks, m))
+        Cs = C[s]
+        if nks > 0:
+            for r in range(ns):  # C[s][:, nz]
+                for k in range(nks):
+                    Cg[r, k] = Cs[R[r], nz[ks[k]]]
+            U = np.dot(Cg, As)
+            for k in range(nks):
+                for j in range(m):
+                    Ug[k, j] = U[loc[nz[ks[k]]], j]
+            M = np.dot(AsT, Ug)
+        else:
+            U = np.zeros((ns, m))
+            M = np.zeros((m, m))
+        for i in range(m):
+            if source[i] == s:
+                M[i, i] += R_t[i]
+        FM = np.dot(F, M)
+        for r in range(nf):
+            for j in range(m):
+                U[le + r, j] += 0.5 * FM[r, j]
+        if full:
+            FV = np.empty((ns, 2 * m))
+            VF = np.empty((ns, 2 * m))
+            for r in range(ns):
+                for j in range(m):
+                    FV[r, j] = F[R[r] - e_lo, j]
+                    FV[r, m + j] = U[r, j]
+                    VF[r, j] = U[r, j]
+                    VF[r, m + j] = F[R[r] - e_lo, j]
+            D = np.dot(FV, np.ascontiguousarray(VF.T))
+            for r in range(ns):
+                for col in range(ns):
+                    Cs[R[r], R[col]] += D[r, col]
+        else:
+            t1 = np.dot(F, np.ascontiguousarray(U.T))
+            for r in range(nf):
+                for col in range(ns):
+                    Cs[e_lo + r, R[col]] += t1[r, col]
+            t2 = np.dot(U, FT)
+            for r in range(ns):
+                for k in range(nf):
+                    Cs[R[r], e_lo + k] += t2[r, k]
+
+
+def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarray, cd: np.ndarray,
+                    sup: tuple | None = None) -> bool:
     """Run :meth:`_Analysis.split_apply` by the compiled kernel where it applies; False: it did nothing.
 
     It applies to a C-ordered float64 X of one or more leading axes, flattened to one (the sources,
     or the intervals of a composite), with one split transition for all of them or one each. The
     arguments are passed in one layout ('C', intp indices), so that numba compiles one specialization.
+    ``sup``: (indices, offsets) of each matrix's support (:meth:`_Analysis._stack_supports`); None:
+    all of X.
     """
-    kernel = _split_kernel()
+    kernel = _split_kernel() if sup is None else _split_sup_kernel()
     n = X.shape[-1]
     if kernel is None or X.dtype != np.float64 or not X.flags.c_contiguous or X.ndim < 2:
         return False
@@ -1993,7 +2145,12 @@ def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarra
     ph2 = np.ascontiguousarray(ph, dtype=np.float64).reshape((-1, n))
     if TS3.shape[0] not in (1, X3.shape[0]) or ph2.shape[0] != TS3.shape[0]:
         return False
-    kernel(X3, TS3, ph2, np.ascontiguousarray(sd, dtype=np.intp), np.ascontiguousarray(cd, dtype=np.intp))
+    args = (X3, TS3, ph2, np.ascontiguousarray(sd, dtype=np.intp), np.ascontiguousarray(cd, dtype=np.intp))
+    if sup is not None:
+        if len(sup[1]) != X3.shape[0] + 1:
+            return False
+        args += tuple(sup)
+    kernel(*args)
     return True
 
 
@@ -2043,6 +2200,91 @@ def _split_apply(X, TS, ph, sd, cd):  # pragma: no cover - compiled
                     Xb[col, r] = v
             for k in range(g):
                 Xb[r, sd[k]] = 0.5 * (SS[i, k] + SS[k, i])
+
+
+def _split_apply_sup(X, TS, ph, sd, cd, sup, off):  # pragma: no cover - compiled
+    """:func:`_split_apply` on each matrix's support, the same numbers to round-off.
+
+    X[b] is zero outside the rows and columns ``sup[off[b]:off[b + 1]]`` (``off`` of length 2: one
+    support for every b), a set T maps into itself (:meth:`_Analysis._stack_supports`): the
+    products run on those rows and columns alone (the error budget's sources reach 48-67 of the
+    135 joint states of 48-ENRS). A kernel of its own, so that the whole-stack one keeps its
+    direct indexing (the plain analysis: 7-25 % slower through the support's indices).
+    """
+    B, n = X.shape[0], X.shape[1]
+    g, c = TS.shape[1], TS.shape[2]
+    shared = off.shape[0] == 2
+    loc = np.full(n, -1, np.intp)
+    gi = np.empty(g, np.intp)
+    qi = np.empty(c, np.intp)
+    dense = np.zeros(n, np.bool_)
+    for i in range(g):
+        dense[sd[i]] = True
+    ns = gs = cs = 0
+    R = sup[0:0]
+    T = np.empty((0, 0))
+    G = np.empty((0, 0))
+    W = np.zeros((0, 0))
+    Wc = np.empty((0, 0))
+    SS = np.zeros((0, 0))
+    for b in range(B):
+        if b == 0 or not shared:  # the support's local positions, its dense rows and columns
+            for k in range(ns):
+                loc[R[k]] = -1
+            R = sup[off[b]:off[b + 1]] if not shared else sup[off[0]:off[1]]
+            ns = R.shape[0]
+            for k in range(ns):
+                loc[R[k]] = k
+            gs = 0
+            for i in range(g):
+                if loc[sd[i]] >= 0:
+                    gi[gs] = i
+                    gs += 1
+            cs = 0
+            for q in range(c):
+                if loc[cd[q]] >= 0:
+                    qi[cs] = q
+                    cs += 1
+            T = np.empty((gs, cs))
+            G = np.empty((cs, ns))
+            W = np.zeros((gs, ns))
+            Wc = np.empty((gs, cs))
+            SS = np.zeros((gs, gs))
+        t = b if TS.shape[0] > 1 else 0
+        Xb = X[b]
+        p = ph[t]
+        if gs > 0 and cs > 0:
+            for i in range(gs):  # T_S on the support's dense rows and columns
+                for q in range(cs):
+                    T[i, q] = TS[t, gi[i], qi[q]]
+            for q in range(cs):  # X[cd, :] there, before X changes
+                r = cd[qi[q]]
+                for k in range(ns):
+                    G[q, k] = Xb[r, R[k]]
+            np.dot(T, G, W)
+            for i in range(gs):
+                for q in range(cs):
+                    Wc[i, q] = W[i, loc[cd[qi[q]]]]
+            SS = np.dot(Wc, np.ascontiguousarray(T.T))
+        for k in range(ns):  # the diagonal rows: X[D, D] * phi phi^T
+            r = R[k]
+            if dense[r]:
+                continue
+            pr = p[r]
+            for kk in range(ns):
+                col = R[kk]
+                if not dense[col]:
+                    Xb[r, col] = Xb[r, col] * pr * p[col]
+        for i in range(gs):  # the dense rows and columns: W phi_D, and the symmetrized T_S X T_S^T
+            r = sd[gi[i]]
+            for kk in range(ns):
+                col = R[kk]
+                if not dense[col]:
+                    v = W[i, kk] * p[col]
+                    Xb[r, col] = v
+                    Xb[col, r] = v
+            for k in range(gs):
+                Xb[r, sd[gi[k]]] = 0.5 * (SS[i, k] + SS[k, i])
 
 
 def _sequence_gain(L: np.ndarray) -> np.ndarray:
@@ -2132,6 +2374,7 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, record, progress) 
     lengths = ends - starts
     if not getattr(an, "_compiled", False):
         an._compile_transition()
+    an.stack_sup = an._stack_supports(C) if _COMPACT_STACK else None
     chunk = max(1, int(_CHUNK_ELEMENTS // max(sum(len(sup[0]) ** 2 for sup in an.nsup), an.n)))
     n_upd = 0
     tick = 0
@@ -2143,7 +2386,7 @@ def _run_intervals(an: _Analysis, prep: Prepared, C, mean, P, record, progress) 
         TSf, phf = TSc[:, rs[:, None], cs[None, :]], phc[:, an.e_sl]  # the filter's part: T[e, e]
         for i in range(i0, i1):
             j = int(ends[i])
-            an.split_apply(C, TSc[i - i0], phc[i - i0])
+            an.split_apply(C, TSc[i - i0], phc[i - i0], sup=an.stack_sup)
             for src, Qs in enumerate(Qc[:-1]):
                 C[src][ix[src]] += Qs[i - i0]
             an.split_apply(P, TSf[i - i0], phf[i - i0], sdl, cdl)
