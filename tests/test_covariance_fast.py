@@ -196,9 +196,22 @@ def test_compiled_filter_updates_equal_the_numpy_loop(thesis_runs, name, monkeyp
     assert _rel_dev(fast, ref) < 1e-12
 
 
+@pytest.fixture(scope="module")
+def whole_budgets(thesis_runs):
+    """The error budgets of :func:`thesis_runs` with the compiled kernels on the whole joint stack."""
+    from enrs.study.budget import error_budget
+
+    saved = ca._COMPACT_STACK
+    ca._COMPACT_STACK = False
+    try:
+        return {name: error_budget(prep) for name, (prep, _) in thesis_runs.items()}
+    finally:
+        ca._COMPACT_STACK = saved
+
+
 @pytest.mark.parametrize("name", ["48-ENRS", "22-DGPS-1"])
-def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitwise(thesis_runs, name,
-                                                                                     monkeypatch):
+def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitwise(
+        thesis_runs, whole_budgets, name, monkeypatch):
     """The joint covariance, the filter's P and the composites' noise stacks through the compiled
     split transition, and the joint stack through the compiled rank-2m update of each step: the
     numpy forms' numbers exactly (the same BLAS products on the same layouts, the elementwise
@@ -211,7 +224,7 @@ def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitw
         pytest.skip("no compiled kernels (numba missing or ENRS_COMPILED=0)")
     with_budget = name == "48-ENRS"
     monkeypatch.setattr(ca, "_COMPACT_STACK", False)
-    budget = error_budget(prep) if with_budget else None
+    budget = whole_budgets[name]
     with monkeypatch.context() as mp:
         mp.setattr(ca, "_split_kernel", lambda: None)
         mp.setattr(ca, "_stack_kernel", lambda: None)
@@ -231,7 +244,8 @@ def _clock_sources(budget) -> np.ndarray:
 
 
 @pytest.mark.parametrize("name", ["48-ENRS", "22-DGPS-1"])
-def test_the_budget_on_each_sources_support_is_the_budget_on_the_whole_stack(thesis_runs, name, monkeypatch):
+def test_the_budget_on_each_sources_support_is_the_budget_on_the_whole_stack(thesis_runs, whole_budgets,
+                                                                              name):
     """The compiled kernels on each source's support (:meth:`_Analysis._stack_supports`) against the
     whole stack: every source's share of every variance to 1e-12 of the total, but for the receiver
     clock's P0, whose collapse at the first epochs amplifies round-off (measured 2e-5 of the total
@@ -241,9 +255,9 @@ def test_the_budget_on_each_sources_support_is_the_budget_on_the_whole_stack(the
     prep, _ = thesis_runs[name]
     if ca._split_kernel() is None or ca._stack_kernel() is None:
         pytest.skip("no compiled kernels (numba missing or ENRS_COMPILED=0)")
+    assert ca._COMPACT_STACK
     compact = error_budget(prep)
-    monkeypatch.setattr(ca, "_COMPACT_STACK", False)
-    whole = error_budget(prep)
+    whole = whole_budgets[name]
     clock = _clock_sources(whole)
     assert clock.sum() == 1 and len(clock) > 10
     for key in ("var_budget", "q_var_budget"):
