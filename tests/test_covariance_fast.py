@@ -213,7 +213,8 @@ def whole_budgets(thesis_runs):
 def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitwise(
         thesis_runs, whole_budgets, name, monkeypatch):
     """The joint covariance, the filter's P and the composites' noise stacks through the compiled
-    split transition, and the joint stack through the compiled rank-2m update of each step: the
+    split transition (their time-varying noise inputs added by the compiled scatter), and the joint
+    stack through the compiled rank-2m update of each step: the
     numpy forms' numbers exactly (the same BLAS products on the same layouts, the elementwise
     operations in their order), plain and (48-ENRS, 27 sources) with the budget's sources on the
     whole stack (the kernels' work on each source's support alone: the next test)."""
@@ -228,6 +229,7 @@ def test_compiled_split_transition_and_stack_update_equal_their_numpy_forms_bitw
     with monkeypatch.context() as mp:
         mp.setattr(ca, "_split_kernel", lambda: None)
         mp.setattr(ca, "_stack_kernel", lambda: None)
+        mp.setattr(ca, "_noise_kernel", lambda: None)
         ref = run_covariance_analysis(prep)
         ref_budget = error_budget(prep) if with_budget else None
     assert _rel_dev(fast, ref) == 0.0

@@ -78,7 +78,7 @@ import sys
 from enrs import engine
 from enrs.engine import covariance_analysis as ca, kalman, smoother
 from enrs.models import measurements
-from enrs.study import config, problem, results
+from enrs.study import budget, config, problem, results
 
 cfgs = [config.load_config(name).with_overrides(runs=2, duration=60.0) for name in sys.argv[1:]]
 preps = [engine.prepare(problem.build_problem(cfg)) for cfg in cfgs]
@@ -87,11 +87,14 @@ results.warm_workers(cfgs, covariance=True)
 results.warm_workers(cfgs, smoothed=True)
 kernels = {"update": kalman._KERNEL["kernel"], "nees": kalman._KERNEL["nees"],
            "evaluate": measurements._EVAL["kernel"], "covariance": ca._KERNEL["kernel"],
-           "split": ca._KERNEL["split"], "stack": ca._KERNEL["stack"], "smoother": smoother._KERNELS["back"]}
+           "split": ca._KERNEL["split"], "stack": ca._KERNEL["stack"], "noise": ca._KERNEL["noise"],
+           "split_sup": ca._KERNEL["split_sup"], "stack_sup": ca._KERNEL["stack_sup"],
+           "smoother": smoother._KERNELS["back"]}
 before = {k: list(d.signatures) for k, d in kernels.items()}
 for cfg, prep in zip(cfgs, preps):
     engine.run_monte_carlo(prep, runs=2, seed=cfg.seed)
     ca.run_covariance_analysis(prep)
+    budget.error_budget(prep)  # the support kernels
     if not prep.copies:  # the smoother refuses delayed-state copies
         engine.run_smoothed_monte_carlo(prep, runs=2, seed=cfg.seed)
 after = {k: list(d.signatures) for k, d in kernels.items()}

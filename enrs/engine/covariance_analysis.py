@@ -1531,7 +1531,9 @@ class _Analysis:
             for (r, c), v in blocks:
                 T[:, r, c] += v
             for (r, c), nz in var:
-                T[:, r, c] += nz.sign2 * nz.get.stack(ts)[:, nz.src[:, None], nz.src[None, :]]
+                q = nz.get.stack(ts)
+                if not _noise_compiled(T, r, nz, q):
+                    T[:, r, c] += nz.sign2 * q[:, nz.src[:, None], nz.src[None, :]]
             if not every:
                 Q[m] = T
 
@@ -1917,6 +1919,9 @@ def warm_compiled() -> None:
         for sup in (None, (np.arange(2), np.array([0, 2]))):
             _split_compiled(np.eye(2)[None].copy(), np.ones((1, 1)), np.ones(2), np.array([0]),
                             np.array([0, 1]), sup)
+    noise = _noise_kernel()
+    if noise is not None:
+        noise(np.zeros((1, 2, 2)), np.arange(2), np.arange(2), np.ones((2, 2)), np.ones((1, 2, 2)))
     stack = _stack_kernel()
     if stack is not None:
         one = np.ones((1, 1))
@@ -1970,6 +1975,36 @@ def _split_kernel():
 def _stack_kernel():
     """The numba form of :func:`_stack_numpy` (:func:`_compiled`)."""
     return _compiled("stack", _joint_update)
+
+
+def _noise_kernel():
+    """:func:`_noise_add`, compiled (:func:`_compiled`)."""
+    return _compiled("noise", _noise_add)
+
+
+def _noise_compiled(T: np.ndarray, r, nz: _Noise, q: np.ndarray) -> bool:
+    """``T[:, r, r] += sign2 * q[:, src, src]`` by :func:`_noise_add` where it applies; False: did nothing."""
+    kernel = _noise_kernel()
+    if kernel is None or T.dtype != np.float64 or not T.flags.c_contiguous or T.ndim != 3 or q.ndim != 3:
+        return False
+    rows = np.arange(T.shape[1])[r] if isinstance(r, slice) else np.asarray(r).ravel()
+    kernel(T, np.ascontiguousarray(rows, dtype=np.intp), np.ascontiguousarray(nz.src, dtype=np.intp),
+           np.ascontiguousarray(nz.sign2, dtype=np.float64), np.ascontiguousarray(q, dtype=np.float64))
+    return True
+
+
+def _noise_add(T, rows, src, sign2, q):  # pragma: no cover - compiled
+    """T[k, rows[i], rows[j]] += sign2[i, j] q[k, src[i], src[j]] for every k (in place).
+
+    The numpy form's two roundings per entry (the product, then the sum) without its gathered
+    temporaries: its numbers bit for bit (the rows of one input are distinct).
+    """
+    L = rows.shape[0]
+    for k in range(T.shape[0]):
+        for i in range(L):
+            ri, si = rows[i], src[i]
+            for j in range(L):
+                T[k, ri, rows[j]] += sign2[i, j] * q[k, si, src[j]]
 
 
 def _split_sup_kernel():
