@@ -2076,15 +2076,18 @@ def _joint_update(C, nz, A, AT, F, source, R_t, e_lo, full):  # pragma: no cover
 def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pragma: no cover - compiled
     """:func:`_joint_update` on each source's support: C[s] is zero outside the rows and columns
     ``sup[off[s]:off[s + 1]]`` (``off`` of length 2: one support for all), which hold e; the products
-    run there alone, the same numbers to round-off.
+    run there alone, the same numbers to round-off. Only for a reduced-order filter (``full`` is
+    False: :meth:`_Analysis._stack_supports` finds nothing to leave out of a full-order one).
     """
+    if full:
+        raise ValueError("the support kernel is for a reduced-order filter's stack")
     S, n = C.shape[0], C.shape[1]
-    nnz, m = A.shape[0], A.shape[1]
+    m = A.shape[1]
     nf = F.shape[0]
     FT = np.ascontiguousarray(F.T)
     shared = off.shape[0] == 2
     loc = np.full(n, -1, np.intp)
-    ks = np.empty(nnz, np.intp)
+    ks = np.empty(0, np.intp)
     ns = nks = 0
     R = sup[0:0]
     Cg = np.empty((0, 0))
@@ -2101,11 +2104,8 @@ def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pr
             for k in range(ns):
                 loc[R[k]] = k
             le = loc[e_lo]
-            nks = 0
-            for q in range(nnz):
-                if loc[nz[q]] >= 0:
-                    ks[nks] = q
-                    nks += 1
+            ks = np.nonzero(loc[nz] >= 0)[0]  # the columns of nz in the support
+            nks = ks.shape[0]
             Cg = np.empty((ns, nks))
             As = np.empty((nks, m))
             AsT = np.empty((m, nks))
@@ -2134,28 +2134,14 @@ def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pr
         for r in range(nf):
             for j in range(m):
                 U[le + r, j] += 0.5 * FM[r, j]
-        if full:
-            FV = np.empty((ns, 2 * m))
-            VF = np.empty((ns, 2 * m))
-            for r in range(ns):
-                for j in range(m):
-                    FV[r, j] = F[R[r] - e_lo, j]
-                    FV[r, m + j] = U[r, j]
-                    VF[r, j] = U[r, j]
-                    VF[r, m + j] = F[R[r] - e_lo, j]
-            D = np.dot(FV, np.ascontiguousarray(VF.T))
-            for r in range(ns):
-                for col in range(ns):
-                    Cs[R[r], R[col]] += D[r, col]
-        else:
-            t1 = np.dot(F, np.ascontiguousarray(U.T))
-            for r in range(nf):
-                for col in range(ns):
-                    Cs[e_lo + r, R[col]] += t1[r, col]
-            t2 = np.dot(U, FT)
-            for r in range(ns):
-                for k in range(nf):
-                    Cs[R[r], e_lo + k] += t2[r, k]
+        t1 = np.dot(F, np.ascontiguousarray(U.T))
+        for r in range(nf):
+            for col in range(ns):
+                Cs[e_lo + r, R[col]] += t1[r, col]
+        t2 = np.dot(U, FT)
+        for r in range(ns):
+            for k in range(nf):
+                Cs[R[r], e_lo + k] += t2[r, k]
 
 
 def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarray, cd: np.ndarray,
@@ -2247,11 +2233,11 @@ def _split_apply_sup(X, TS, ph, sd, cd, sup, off):  # pragma: no cover - compile
     direct indexing (the plain analysis: 7-25 % slower through the support's indices).
     """
     B, n = X.shape[0], X.shape[1]
-    g, c = TS.shape[1], TS.shape[2]
+    g = TS.shape[1]
     shared = off.shape[0] == 2
     loc = np.full(n, -1, np.intp)
-    gi = np.empty(g, np.intp)
-    qi = np.empty(c, np.intp)
+    gi = np.empty(0, np.intp)
+    qi = np.empty(0, np.intp)
     dense = np.zeros(n, np.bool_)
     for i in range(g):
         dense[sd[i]] = True
@@ -2270,16 +2256,9 @@ def _split_apply_sup(X, TS, ph, sd, cd, sup, off):  # pragma: no cover - compile
             ns = R.shape[0]
             for k in range(ns):
                 loc[R[k]] = k
-            gs = 0
-            for i in range(g):
-                if loc[sd[i]] >= 0:
-                    gi[gs] = i
-                    gs += 1
-            cs = 0
-            for q in range(c):
-                if loc[cd[q]] >= 0:
-                    qi[cs] = q
-                    cs += 1
+            gi = np.nonzero(loc[sd] >= 0)[0]  # the dense rows and the columns in the support
+            qi = np.nonzero(loc[cd] >= 0)[0]
+            gs, cs = gi.shape[0], qi.shape[0]
             T = np.empty((gs, cs))
             G = np.empty((cs, ns))
             W = np.zeros((gs, ns))
