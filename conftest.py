@@ -20,7 +20,7 @@ import sys
 import tempfile
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from contextlib import chdir, contextmanager, nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
@@ -111,6 +111,9 @@ class BookBuild:
     kernels : list of str or None
         The kernel server's log, a line per kernel (``fork PID`` pre-imported, ``exec PID KEYS``
         started fresh); None with ``ENRS_TEST_FRESH_KERNELS=1``.
+    temp_leftovers : list of str
+        What the notebooks left in their temporary directory (``TMPDIR``, a folder of this build):
+        every path under it, relative.
     """
 
     root: Path
@@ -119,6 +122,7 @@ class BookBuild:
     log: str
     notebook_failures: dict[str, str]
     kernels: list[str] | None = None
+    temp_leftovers: list[str] = field(default_factory=list)
 
 
 def _bin(name: str) -> str:
@@ -274,8 +278,20 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
     out_dir = root / EXECUTED
     out_dir.mkdir()
     notebooks = sorted(NOTEBOOK_SRC.glob("*.ipynb"))
-    with nullcontext() if FRESH_KERNELS else _kernel_server(work) as kernel_log, chdir(NOTEBOOK_SRC):
-        results = _execute_all(notebooks, out_dir, slots=2)
+    # The kernels' temporary directory is a folder of this build, so that what they leave there is seen
+    # (set before the kernel server starts: it and the launchers then share one environment).
+    temp = work / "tmp"
+    temp.mkdir()
+    saved_temp = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(temp)
+    try:
+        with nullcontext() if FRESH_KERNELS else _kernel_server(work) as kernel_log, chdir(NOTEBOOK_SRC):
+            results = _execute_all(notebooks, out_dir, slots=2)
+    finally:
+        if saved_temp is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved_temp
     failures = {stem: err for stem, err in results if err is not None}
     cmd = [_bin("jupyter-book"), "build", "-W", "-n", "--keep-going", str(root)]
     proc = subprocess.run(
@@ -288,4 +304,5 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
         log=proc.stdout + proc.stderr,
         notebook_failures=failures,
         kernels=kernel_log.read_text().splitlines() if kernel_log and kernel_log.exists() else None,
+        temp_leftovers=sorted(str(p.relative_to(temp)) for p in temp.rglob("*")),
     )

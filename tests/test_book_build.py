@@ -81,6 +81,18 @@ def test_every_notebook_executes_with_its_defaults(built_book):
     assert not built_book.notebook_failures, f"notebooks failed under papermill:\n{msg}"
 
 
+#: Dask's scratch folder: its workers' folders are purged as they close, and the folder with its two
+#: lock files is reused by every later cluster (distributed's ``temporary-directory``), so it does not grow.
+DASK_SCRATCH = {"dask-scratch-space", "dask-scratch-space/global.lock", "dask-scratch-space/purge.lock"}
+
+
+def test_the_notebooks_leave_nothing_in_their_temporary_directory(built_book):
+    """What a notebook puts under TMPDIR at its small defaults (07's and the sweep summary's tiny
+    sweeps run in folders of their own) it removes: a user's /tmp does not fill run after run."""
+    left = [p for p in built_book.temp_leftovers if p not in DASK_SCRATCH]
+    assert left == [], f"left in the kernels' TMPDIR: {left[:10]}"
+
+
 def test_the_notebooks_kernels_were_forked_pre_imported(built_book):
     """The suite's speed rests on the kernel server (conftest.py): a kernel started fresh instead,
     because its environment differed from the server's, would pass every other test slowly."""
