@@ -118,9 +118,12 @@ def bench_kernels(name: str, duration: float, repeat: int) -> dict:
 
     kernels = ca._split_kernel, ca._stack_kernel
 
+    def restore() -> None:
+        ca._split_kernel, ca._stack_kernel = kernels
+
     def switch(on: bool):
         ca._split_kernel, ca._stack_kernel = kernels if on else (lambda: None, lambda: None)
-        return lambda: setattr(ca, "_split_kernel", kernels[0]) or setattr(ca, "_stack_kernel", kernels[1])
+        return restore
 
     return _alternate(name, duration, repeat, ("plain", "budget"), switch, ("numpy", "compiled"))
 
