@@ -282,16 +282,10 @@ def built_book(tmp_path_factory: pytest.TempPathFactory) -> BookBuild:
     # (set before the kernel server starts: it and the launchers then share one environment).
     temp = work / "tmp"
     temp.mkdir()
-    saved_temp = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = str(temp)
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TMPDIR", str(temp))
         with nullcontext() if FRESH_KERNELS else _kernel_server(work) as kernel_log, chdir(NOTEBOOK_SRC):
             results = _execute_all(notebooks, out_dir, slots=2)
-    finally:
-        if saved_temp is None:
-            os.environ.pop("TMPDIR", None)
-        else:
-            os.environ["TMPDIR"] = saved_temp
     failures = {stem: err for stem, err in results if err is not None}
     cmd = [_bin("jupyter-book"), "build", "-W", "-n", "--keep-going", str(root)]
     proc = subprocess.run(

@@ -2075,8 +2075,8 @@ def _joint_update(C, nz, A, AT, F, source, R_t, e_lo, full):  # pragma: no cover
 
 def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pragma: no cover - compiled
     """:func:`_joint_update` on each source's support: C[s] is zero outside the rows and columns
-    ``sup[off[s]:off[s + 1]]`` (``off`` of length 2: one support for all), which hold e; the products
-    run there alone, the same numbers to round-off. Only for a reduced-order filter (``full`` is
+    ``sup[off[s]:off[s + 1]]``, which hold e; the products run there alone, the same numbers to
+    round-off. Only for a reduced-order filter (``full`` is
     False: :meth:`_Analysis._stack_supports` finds nothing to leave out of a full-order one).
     """
     if full:
@@ -2085,35 +2085,23 @@ def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pr
     m = A.shape[1]
     nf = F.shape[0]
     FT = np.ascontiguousarray(F.T)
-    shared = off.shape[0] == 2
     loc = np.full(n, -1, np.intp)
-    ks = np.empty(0, np.intp)
-    ns = nks = 0
-    R = sup[0:0]
-    Cg = np.empty((0, 0))
-    As = np.empty((0, 0))
-    AsT = np.empty((0, 0))
-    Ug = np.empty((0, 0))
-    le = 0
     for s in range(S):
-        if s == 0 or not shared:  # the support's local positions and the columns of nz in it
-            for k in range(ns):
-                loc[R[k]] = -1
-            R = sup[off[s]:off[s + 1]] if not shared else sup[off[0]:off[1]]
-            ns = R.shape[0]
-            for k in range(ns):
-                loc[R[k]] = k
-            le = loc[e_lo]
-            ks = np.nonzero(loc[nz] >= 0)[0]  # the columns of nz in the support
-            nks = ks.shape[0]
-            Cg = np.empty((ns, nks))
-            As = np.empty((nks, m))
-            AsT = np.empty((m, nks))
-            for k in range(nks):
-                for j in range(m):
-                    As[k, j] = A[ks[k], j]
-                    AsT[j, k] = AT[j, ks[k]]
-            Ug = np.empty((nks, m))
+        R = sup[off[s]:off[s + 1]]  # the support's local positions and the columns of nz in it
+        ns = R.shape[0]
+        for k in range(ns):
+            loc[R[k]] = k
+        le = loc[e_lo]
+        ks = np.nonzero(loc[nz] >= 0)[0]
+        nks = ks.shape[0]
+        Cg = np.empty((ns, nks))
+        As = np.empty((nks, m))
+        AsT = np.empty((m, nks))
+        for k in range(nks):
+            for j in range(m):
+                As[k, j] = A[ks[k], j]
+                AsT[j, k] = AT[j, ks[k]]
+        Ug = np.empty((nks, m))
         Cs = C[s]
         if nks > 0:
             for r in range(ns):  # C[s][:, nz]
@@ -2142,6 +2130,8 @@ def _joint_update_sup(C, nz, A, AT, F, source, R_t, e_lo, full, sup, off):  # pr
         for r in range(ns):
             for k in range(nf):
                 Cs[R[r], e_lo + k] += t2[r, k]
+        for k in range(ns):
+            loc[R[k]] = -1
 
 
 def _split_compiled(X: np.ndarray, TS: np.ndarray, ph: np.ndarray, sd: np.ndarray, cd: np.ndarray,
@@ -2226,44 +2216,30 @@ def _split_apply(X, TS, ph, sd, cd):  # pragma: no cover - compiled
 def _split_apply_sup(X, TS, ph, sd, cd, sup, off):  # pragma: no cover - compiled
     """:func:`_split_apply` on each matrix's support, the same numbers to round-off.
 
-    X[b] is zero outside the rows and columns ``sup[off[b]:off[b + 1]]`` (``off`` of length 2: one
-    support for every b), a set T maps into itself (:meth:`_Analysis._stack_supports`): the
-    products run on those rows and columns alone (the error budget's sources reach 48-67 of the
-    135 joint states of 48-ENRS). A kernel of its own, so that the whole-stack one keeps its
-    direct indexing (the plain analysis: 7-25 % slower through the support's indices).
+    X[b] is zero outside the rows and columns ``sup[off[b]:off[b + 1]]``, a set T maps into itself
+    (:meth:`_Analysis._stack_supports`): the products run on those rows and columns alone (the
+    error budget's sources reach 48-67 of the 135 joint states of 48-ENRS). A kernel of its own,
+    so that the whole-stack one keeps its direct indexing (the plain analysis: 7-25 % slower
+    through the support's indices).
     """
     B, n = X.shape[0], X.shape[1]
     g = TS.shape[1]
-    shared = off.shape[0] == 2
     loc = np.full(n, -1, np.intp)
-    gi = np.empty(0, np.intp)
-    qi = np.empty(0, np.intp)
     dense = np.zeros(n, np.bool_)
     for i in range(g):
         dense[sd[i]] = True
-    ns = gs = cs = 0
-    R = sup[0:0]
-    T = np.empty((0, 0))
-    G = np.empty((0, 0))
-    W = np.zeros((0, 0))
-    Wc = np.empty((0, 0))
-    SS = np.zeros((0, 0))
     for b in range(B):
-        if b == 0 or not shared:  # the support's local positions, its dense rows and columns
-            for k in range(ns):
-                loc[R[k]] = -1
-            R = sup[off[b]:off[b + 1]] if not shared else sup[off[0]:off[1]]
-            ns = R.shape[0]
-            for k in range(ns):
-                loc[R[k]] = k
-            gi = np.nonzero(loc[sd] >= 0)[0]  # the dense rows and the columns in the support
-            qi = np.nonzero(loc[cd] >= 0)[0]
-            gs, cs = gi.shape[0], qi.shape[0]
-            T = np.empty((gs, cs))
-            G = np.empty((cs, ns))
-            W = np.zeros((gs, ns))
-            Wc = np.empty((gs, cs))
-            SS = np.zeros((gs, gs))
+        R = sup[off[b]:off[b + 1]]  # the support's local positions, its dense rows and columns
+        ns = R.shape[0]
+        for k in range(ns):
+            loc[R[k]] = k
+        gi = np.nonzero(loc[sd] >= 0)[0]
+        qi = np.nonzero(loc[cd] >= 0)[0]
+        gs, cs = gi.shape[0], qi.shape[0]
+        T = np.empty((gs, cs))
+        G = np.empty((cs, ns))
+        W = np.zeros((gs, ns))
+        SS = np.zeros((gs, gs))
         t = b if TS.shape[0] > 1 else 0
         Xb = X[b]
         p = ph[t]
@@ -2276,6 +2252,7 @@ def _split_apply_sup(X, TS, ph, sd, cd, sup, off):  # pragma: no cover - compile
                 for k in range(ns):
                     G[q, k] = Xb[r, R[k]]
             np.dot(T, G, W)
+            Wc = np.empty((gs, cs))
             for i in range(gs):
                 for q in range(cs):
                     Wc[i, q] = W[i, loc[cd[qi[q]]]]
@@ -2299,6 +2276,8 @@ def _split_apply_sup(X, TS, ph, sd, cd, sup, off):  # pragma: no cover - compile
                     Xb[col, r] = v
             for k in range(gs):
                 Xb[r, sd[gi[k]]] = 0.5 * (SS[i, k] + SS[k, i])
+        for k in range(ns):
+            loc[R[k]] = -1
 
 
 def _sequence_gain(L: np.ndarray) -> np.ndarray:
