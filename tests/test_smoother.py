@@ -335,6 +335,9 @@ def test_blocks_and_workers_do_not_change_the_numbers():
 def test_memory_is_bounded_by_the_block_not_the_runs():
     prep = prepare(linear_problem(span=600.0))
     per_run = store_bytes_per_run(prep)
+    # once untraced first: a process's first run loads the compiled kernels and lazy imports,
+    # whose allocations would count as the block's (this test first in a worker failed so)
+    run_smoothed_monte_carlo(prep, runs=1, seed=1)
     peaks = {}
     for block in (1, 8):
         tracemalloc.start()

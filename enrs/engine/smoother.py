@@ -96,6 +96,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from enrs.engine.kalman import nees
 from enrs.engine.montecarlo import FilterHealthWarning, MonteCarloResult, filter_health, fork_map
 from enrs.engine.parallel import check_workers
 from enrs.engine.prepare import Prepared, prepare
@@ -209,26 +210,6 @@ def store_bytes_per_run(prep: Prepared) -> int:
     return int(8 * len(prep.out_steps) * n * n + prep.n_updates * per_update + 3 * 8 * n * n)
 
 
-def _nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """e^T P^-1 e per run over the states of positive variance, on the correlation matrix."""
-    B = e.shape[0]
-    diag = np.diagonal(P, axis1=1, axis2=2)
-    positive = diag > 0
-    keep = np.flatnonzero(np.all(positive, axis=0))
-    if B > 1 and np.count_nonzero(positive) != B * keep.size:
-        return np.concatenate([_nees(P[b:b + 1], e[b:b + 1]) for b in range(B)])
-    d = np.sqrt(np.take(diag, keep, axis=1))
-    C = np.take(np.take(P, keep, axis=1), keep, axis=2) / d[:, :, None] / d[:, None, :]
-    en = np.take(e, keep, axis=1) / d
-    try:
-        sol = np.linalg.solve(C, en[:, :, None])
-    except np.linalg.LinAlgError:
-        if B == 1:
-            return np.full(1, np.nan)
-        return np.concatenate([_nees(P[b:b + 1], e[b:b + 1]) for b in range(B)])
-    return np.matmul(en[:, None, :], sol)[:, 0, 0]
-
-
 def _back_propagate(lam: np.ndarray, Lam: np.ndarray, prop, i: int) -> None:
     """lambda <- Phi_c^T lambda, Lambda <- Phi_c^T Lambda Phi_c in place over interval ``i``.
 
@@ -308,12 +289,16 @@ def _back_update_kernel(lam, Lam, nz, hn, r, s, k, a, mark):  # pragma: no cover
         c += r[b] / s[b]
         for q in range(m):
             lb[nz[q]] -= hn[b, q] * c
-        for i in range(n):  # a = Lambda k
-            row = Lb[i]
-            acc = 0.0
-            for j in range(n):
-                acc += row[j] * kb[j]
-            a[i] = acc
+        # a = Lambda k by the rows of Lambda: Lambda is exactly symmetric, so a[i] sums
+        # Lambda[i, j] k[j] over j in order as row i's dot product would (the same numbers), while
+        # the inner loop runs along memory over independent a[i] (vectorized, no reassociation)
+        for i in range(n):
+            a[i] = 0.0
+        for j in range(n):
+            row = Lb[j]
+            kj = kb[j]
+            for i in range(n):
+                a[i] += row[i] * kj
         beta = 0.0
         for i in range(n):  # k^T Lambda k
             beta += kb[i] * a[i]
@@ -445,7 +430,7 @@ def _record_smoothed(store, err, forward, M, out, i, lam, Lam, iperm) -> None:
     out["smoothed_error"][:, i] = np.take(e, iperm, axis=1)
     out["smoothed_sigma"][:, i] = np.take(np.sqrt(np.clip(np.diagonal(Ps, axis1=1, axis2=2), 0.0, None)),
                                           iperm, axis=1)
-    out["smoothed_nees"][:, i] = _nees(Ps, e)
+    out["smoothed_nees"][:, i] = nees(Ps, e)[0]  # the forward NEES's definition and kernel
     if M is not None:
         Mf = M[i]
         out["smoothed_q_error"][:, i] = forward["q_error"][:, i] - np.matmul(Mf, Pl[:, :, None])[..., 0]
