@@ -150,6 +150,24 @@ def test_bad_inputs_are_named(call, match):
         call()
 
 
+def test_free_problem_and_exact_sigma_keep_their_discretizations_on_disk(traj, tmp_path, monkeypatch):
+    """Appendix C and 05b propagate the same free-inertial models in different kernels: free_problem
+    and exact_sigma switch the study's disk cache on (unless the caller chose), so the second
+    notebook reads the first's stacks."""
+    from enrs.engine import discretize as D
+    from enrs.study.version import MODEL_VERSION
+
+    monkeypatch.setenv("ENRS_CACHE_DIR", str(tmp_path))
+    D.clear_cache()
+    here = tmp_path / "discretization" / MODEL_VERSION
+    for use in (lambda m: ic.free_problem(m, traj, duration=120.0),  # Appendix C's Monte Carlo
+                lambda m: ic.exact_sigma(m, traj, dt_step=10.0, duration=120.0)):
+        monkeypatch.setattr(D, "_DISK", {"chosen": False, "dir": None, "salt": None})
+        use(ic.free_model(41, "none"))
+        assert D.disk_cache()[0] == here
+    assert any(here.rglob("disc.done"))
+
+
 def test_exact_sigma_bad_steps(traj):
     m = ic.free_model(41)
     with pytest.raises(ValueError, match="output_interval"):

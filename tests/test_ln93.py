@@ -304,6 +304,38 @@ def test_parameter_file_validation(tmp_path, mutate, match):
         L.load_parameters(_write(tmp_path, mutate))
 
 
+def test_initial_sigmas_share_the_discretization_and_the_dynamics_change_it(traj, params, tmp_path):
+    """with_sigma0 (a sensitivity case's initial sigmas) changes P0 only: F and Qc are the
+    original's to the bit, and so is the key its discretization is cached under, so the case
+    reuses the original's Phi and Qd instead of computing them again (as does a TunedModel
+    scaling P0 only). A parameter F reads (a Markov time constant) or a Qc tuning changes the key."""
+    from enrs.engine import discretize as D
+
+    base = L.LN93Model(L.INS41, params)
+    names = [n for n in L.INS41.names if n in params.sigma0]
+    case = L.LN93Model(L.INS41, params.with_sigma0({n: 3.0 * params.sigma0[n] for n in names}), base.vc)
+    assert case.params.digest != params.digest and not np.array_equal(case.P0(), base.P0())
+    ks = np.arange(0, len(traj.t), 97)
+    assert np.array_equal(case.F_history(traj, ks), base.F_history(traj, ks))
+    assert np.array_equal(case.Qc(), base.Qc())
+    assert case.cache_key() == base.cache_key()
+    # a block tuned in P0 only (or not at all) is the base's F and Qc: the same key; a Qc tuning is not
+    from enrs.engine import TunedModel
+
+    in_p0 = TunedModel(case, P0_scale=(("dh", 4.0),))
+    assert in_p0.cache_key() == base.cache_key() and np.array_equal(in_p0.Qc(), base.Qc())
+    assert TunedModel(base, Q_add=(("dh_B", 1e-12),)).cache_key() != base.cache_key()
+    D.clear_cache()
+    first = discretize_along(base, traj, 2.0, steps=64)
+    for other in (case, in_p0):
+        assert discretize_along(other, traj, 2.0, steps=64)[0] is first[0]  # the cached stack, not a new one
+    slower = L.load_parameters(_write(tmp_path, lambda rows: [r.replace("dg_x,tau,200", "dg_x,tau,400")
+                                                               for r in rows]))
+    changed = L.LN93Model(L.INS41, slower, base.vc)
+    assert not np.array_equal(changed.F_history(traj, ks), base.F_history(traj, ks))
+    assert changed.cache_key() != base.cache_key()
+
+
 def test_unknown_state_in_model_rejected(params):
     from enrs.models.states import State, StateSet
 

@@ -147,9 +147,15 @@ class TunedModel:
         return q
 
     def cache_key(self) -> tuple:
-        """Identity for discretization caches: the base model's plus the tuning."""
+        """Identity of F and Qc for discretization caches: the base model's plus the Qc tuning.
+
+        Without a Qc tuning, the base model's own key (the same F and Qc: a block tuned in P0 only,
+        or not at all, shares the base's discretization); ``P0_scale`` never enters (P0 only).
+        """
         bk = self.base.cache_key() if hasattr(self.base, "cache_key") else ("id", id(self.base))
-        return ("TunedModel", bk, tuple(self.Q_override), tuple(self.Q_add), tuple(self.P0_scale))
+        if not self.Q_override and not self.Q_add and bk[0] != "id":
+            return bk
+        return ("TunedModel", bk, tuple(self.Q_override), tuple(self.Q_add))
 
     def F(self, traj=None, k: int = 0) -> np.ndarray:
         return self.base.F(traj, k)

@@ -627,7 +627,10 @@ class LN93Params:
     source : str
         File the parameters were read from.
     digest : str
-        SHA-1 of the file contents (cache key).
+        SHA-1 of the file contents (the parameters' identity).
+    dynamics_digest : str
+        SHA-1 of what F and Qc read: the file's, kept by :meth:`with_sigma0` (the initial sigmas
+        of non-Markov states enter P0 only), so the discretizations' cache key.
     """
 
     sigma0: Mapping[str, float]
@@ -637,6 +640,7 @@ class LN93Params:
     source: str = ""
     digest: str = ""
     rows: tuple = field(default=(), repr=False)
+    dynamics_digest: str = ""
 
     def initial_sigma(self, name: str) -> float:
         """Initial 1-sigma of state ``name`` (Markov: its stationary sigma)."""
@@ -647,8 +651,8 @@ class LN93Params:
     def with_sigma0(self, updates: Mapping[str, float]) -> LN93Params:
         """A copy with the initial sigmas of some non-Markov states replaced (thesis units).
 
-        For sensitivity studies; the copy gets a new ``digest`` so cached discretizations
-        of the original are not reused.
+        For sensitivity studies. The copy gets a new ``digest`` and keeps ``dynamics_digest``:
+        F and Qc do not read these sigmas (P0 does), so the original's discretizations are reused.
         """
         for n, v in updates.items():
             if n not in self.sigma0:
@@ -659,7 +663,7 @@ class LN93Params:
         new.update({n: float(v) for n, v in updates.items()})
         tag = hashlib.sha1((self.digest + repr(sorted(new.items()))).encode()).hexdigest()
         return LN93Params(MappingProxyType(new), self.sigma, self.beta, self.white,
-                          self.source + " (modified)", tag, self.rows)
+                          self.source + " (modified)", tag, self.rows, self.dynamics_digest or self.digest)
 
     def table(self):
         """The parameter file as a DataFrame (as written, with the thesis-unit value added)."""
@@ -745,8 +749,9 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETERS) -> LN93Params:
         if n not in tables["white"]:
             raise ValueError(f"{path.name}: white noise {n!r} missing")
     ro = MappingProxyType
+    digest = hashlib.sha1(text.encode()).hexdigest()
     return LN93Params(ro(tables["sigma0"]), ro(tables["sigma"]), ro(beta), ro(tables["white"]),
-                      str(path), hashlib.sha1(text.encode()).hexdigest(), tuple(rows))
+                      str(path), digest, tuple(rows), digest)
 
 
 # ---------------------------------------------------------------------------
@@ -811,8 +816,12 @@ class LN93Model:
         return f"LN93Model({self.states.label}, {len(self.states)} states)"
 
     def cache_key(self) -> tuple:
-        """Hashable identity (states, parameter file digest, vertical-channel gains)."""
-        return ("LN93Model", self.states.names, self.params.digest, repr(self.vc))
+        """Hashable identity of F and Qc, the discretizations' cache key: the states, the digest of the
+        parameters they read (not the initial sigmas, which enter P0 only: a sensitivity study's
+        :meth:`LN93Params.with_sigma0` copy shares the original's discretization) and the
+        vertical-channel gains."""
+        dynamics = self.params.dynamics_digest or self.params.digest  # (parameters made by hand: the file's)
+        return ("LN93Model", self.states.names, dynamics, repr(self.vc))
 
     # --- ErrorModel contract -------------------------------------------------
     def F(self, traj, k: int) -> np.ndarray:

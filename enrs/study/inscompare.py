@@ -318,7 +318,9 @@ def free_problem(model, traj=None, duration: float | None = None, dt: float = 2.
         Propagation step and spacing of the stored times (s), as in ``configs/*.yaml``.
     """
     from enrs.engine import Problem
+    from enrs.study.problem import disk_cache_on
 
+    disk_cache_on()  # its discretization on disk, as exact_sigma's and a configuration's
     # only the simulated span: the engine discretizes every step of the trajectory it is given
     traj = head(_trajectory(traj), duration)
     name = getattr(model, "label", "") or f"INS{len(model.states)} free"
@@ -380,7 +382,9 @@ def exact_sigma(model, traj=None, dt_step: float = 10.0, output_interval: float 
         Sigma of the model's states.
     """
     from enrs.engine.discretize import discretize_along, step_indices
+    from enrs.study.problem import disk_cache_on
 
+    disk_cache_on()  # on disk, as a configuration's: Appendix C and 05b share them with the program
     traj = _trajectory(traj)
     if not (dt_step > 0):
         raise ValueError(f"dt_step must be > 0, got {dt_step!r}")
