@@ -384,7 +384,7 @@ def exact_sigma(model, traj=None, dt_step: float = 10.0, output_interval: float 
     from enrs.engine.discretize import discretize_along, step_indices
     from enrs.study.problem import disk_cache_on
 
-    disk_cache_on()  # on disk, as a configuration's: Appendix C and 05b share them with the program
+    disk_cache_on()  # on disk, as a configuration's: Appendix C and 05b propagate the same models
     traj = _trajectory(traj)
     if not (dt_step > 0):
         raise ValueError(f"dt_step must be > 0, got {dt_step!r}")
