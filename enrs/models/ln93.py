@@ -629,8 +629,9 @@ class LN93Params:
     digest : str
         SHA-1 of the file contents (the parameters' identity).
     dynamics_digest : str
-        SHA-1 of what F and Qc read: the file's, kept by :meth:`with_sigma0` (the initial sigmas
-        of non-Markov states enter P0 only), so the discretizations' cache key.
+        SHA-1 of what F and Qc read: the file's (``digest`` when not given), kept by
+        :meth:`with_sigma0` (the initial sigmas of non-Markov states enter P0 only), so the
+        discretizations' cache key.
     """
 
     sigma0: Mapping[str, float]
@@ -641,6 +642,10 @@ class LN93Params:
     digest: str = ""
     rows: tuple = field(default=(), repr=False)
     dynamics_digest: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.dynamics_digest:
+            object.__setattr__(self, "dynamics_digest", self.digest)
 
     def initial_sigma(self, name: str) -> float:
         """Initial 1-sigma of state ``name`` (Markov: its stationary sigma)."""
@@ -663,7 +668,7 @@ class LN93Params:
         new.update({n: float(v) for n, v in updates.items()})
         tag = hashlib.sha1((self.digest + repr(sorted(new.items()))).encode()).hexdigest()
         return LN93Params(MappingProxyType(new), self.sigma, self.beta, self.white,
-                          self.source + " (modified)", tag, self.rows, self.dynamics_digest or self.digest)
+                          self.source + " (modified)", tag, self.rows, self.dynamics_digest)
 
     def table(self):
         """The parameter file as a DataFrame (as written, with the thesis-unit value added)."""
@@ -749,9 +754,8 @@ def load_parameters(path: str | Path = DEFAULT_PARAMETERS) -> LN93Params:
         if n not in tables["white"]:
             raise ValueError(f"{path.name}: white noise {n!r} missing")
     ro = MappingProxyType
-    digest = hashlib.sha1(text.encode()).hexdigest()
     return LN93Params(ro(tables["sigma0"]), ro(tables["sigma"]), ro(beta), ro(tables["white"]),
-                      str(path), digest, tuple(rows), digest)
+                      str(path), hashlib.sha1(text.encode()).hexdigest(), tuple(rows))
 
 
 # ---------------------------------------------------------------------------
@@ -820,8 +824,7 @@ class LN93Model:
         parameters they read (not the initial sigmas, which enter P0 only: a sensitivity study's
         :meth:`LN93Params.with_sigma0` copy shares the original's discretization) and the
         vertical-channel gains."""
-        dynamics = self.params.dynamics_digest or self.params.digest  # (parameters made by hand: the file's)
-        return ("LN93Model", self.states.names, dynamics, repr(self.vc))
+        return ("LN93Model", self.states.names, self.params.dynamics_digest, repr(self.vc))
 
     # --- ErrorModel contract -------------------------------------------------
     def F(self, traj, k: int) -> np.ndarray:
