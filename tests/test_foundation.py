@@ -22,6 +22,7 @@ NOTES = sorted((REPO / "docs" / "notes").glob("*.md"))
 
 sys.path.insert(0, str(REPO / "scripts"))
 sys.path.insert(0, str(REPO / "book" / "_ext"))
+import compile_bytecode  # noqa: E402
 import enrs_notes  # noqa: E402
 import nb_params  # noqa: E402
 import sync_environment  # noqa: E402
@@ -102,6 +103,61 @@ def test_uv_installs_write_the_bytecode_of_the_imported_stacks_or_of_everything(
     assert re.search(r"^COMPILE_BYTECODE := \$\(BIN\)/python scripts/compile_bytecode\.py \|\| "
                      r"\$\(BIN\)/python -m compileall .*\$\(VENV\)/lib$", text, flags=re.M)
     assert "$(COMPILE_BYTECODE)" in text.split("$(STAMP):", 1)[1].split("touch $@", 1)[0]
+
+
+def test_the_bytecode_list_is_the_pinned_environments():
+    """scripts/bytecode_modules.txt is recorded for the committed constraints.txt (``make lock``
+    records both), and its files are this venv's: a stale list would make every fresh venv fall
+    back to importing the stacks, a wrong one compile files no process imports."""
+    listed = compile_bytecode.read_list()
+    assert listed is not None, "bytecode_modules.txt is missing or for other constraints: run make lock"
+    assert len(listed) > 3000 and all(f.endswith(".py") and not f.startswith("/") for f in listed)
+    lock = REPO / "Makefile"
+    recipe = lock.read_text().split("\nlock:", 1)[1].split("\n\n", 1)[0]
+    assert recipe.index("> constraints.txt") < recipe.index("compile_bytecode.py --record")
+    if Path(sys.prefix).resolve() == (REPO / ".venv").resolve():  # the project's own venv
+        site = compile_bytecode.site_packages()
+        present = sum((site / f).exists() for f in listed)
+        assert present >= 0.99 * len(listed), f"{len(listed) - present} listed files are not installed"
+
+
+def test_a_missing_or_stale_bytecode_list_is_not_used(tmp_path):
+    constraints = tmp_path / "c.txt"
+    constraints.write_text("numpy==2.0.0\n")
+    listing = tmp_path / "list.txt"
+    assert compile_bytecode.read_list(listing, constraints) is None
+    listing.write_text(f"# constraints {compile_bytecode.constraints_digest(constraints)}\na/b.py\n")
+    assert compile_bytecode.read_list(listing, constraints) == ["a/b.py"]
+    constraints.write_text("numpy==2.0.1\n")  # the pins changed without a new list
+    assert compile_bytecode.read_list(listing, constraints) is None
+    assert compile_bytecode.main(["--bogus"]) == 2
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_compiled_bytecode_is_what_the_import_system_reads(tmp_path, monkeypatch, workers):
+    """The .pyc that compile_files writes is the one an import under PYTHONDONTWRITEBYTECODE uses:
+    the source is then changed to another text of the same size and stamp, and the import still
+    gives the compiled value (it read the bytecode, validated by the source's stamp)."""
+    import importlib.util
+
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "0")  # would select hash-checked bytecode in py_compile
+    mods = []
+    for i in range(3):
+        src = tmp_path / f"bc_mod{i}.py"
+        src.write_text(f"VALUE = {i + 1}\n")
+        mods.append(src)
+    assert compile_bytecode.compile_files([*map(str, mods), str(tmp_path / "absent.py")], workers) == 3
+    for i, src in enumerate(mods):
+        pyc = Path(importlib.util.cache_from_source(str(src)))
+        assert int.from_bytes(pyc.read_bytes()[4:8], "little") == 0  # flags 0: the source-stamp form
+        st = src.stat()
+        src.write_text(f"VALUE = {i + 7}\n")  # the same size
+        os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns))
+    code = (f"import sys; sys.path.insert(0, {str(tmp_path)!r}); "
+            "import bc_mod0, bc_mod1, bc_mod2; print(bc_mod0.VALUE, bc_mod1.VALUE, bc_mod2.VALUE)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}).stdout
+    assert out.split() == ["1", "2", "3"]
 
 
 def test_every_module_of_the_bytecode_stacks_is_installed():
