@@ -160,6 +160,18 @@ def test_compiled_bytecode_is_what_the_import_system_reads(tmp_path, monkeypatch
     assert out.split() == ["1", "2", "3"]
 
 
+def test_the_venv_gets_pip_before_any_use_of_its_pip():
+    """The venv is made without pip (uv comes from the interpreter's pip); each path that runs the
+    venv's pip (no usable outer pip, INSTALLER=pip, uv failing) gives it pip from ensurepip first."""
+    text = (REPO / "Makefile").read_text()
+    assert "$(PYTHON) -m venv --without-pip $(VENV)" in text.split("$(BIN)/python:", 1)[1].split("\n\n", 1)[0]
+    recipe = text.split("$(STAMP): pyproject.toml", 1)[1].split("touch $@", 1)[0]
+    uses = [m.start() for m in re.finditer(r"\$\(PIP_INSTALL\)", recipe)]
+    assert uses and all(recipe[:u].rstrip().endswith("$(VENV_PIP) &&") or "$(PIP_INSTALL) pip setuptools" in
+                        recipe[u - 60:u] for u in uses), recipe
+    assert "ensurepip" in text.split("VENV_PIP :=", 1)[1].splitlines()[0]
+
+
 def test_every_module_of_the_bytecode_stacks_is_installed():
     """A renamed or dropped dependency would silently leave its stack without bytecode."""
     import importlib.util
