@@ -41,7 +41,7 @@ MODEL_INPUTS := $(shell find enrs data configs \( -path data/results -o -path da
                   -type f \( -name '*.py' -o -name '*.yaml' -o -name '*.yml' -o -name '*.csv' \
                   -o -name '*.json' -o -name '*.txt' \) -print 2>/dev/null | sort)
 
-.PHONY: all book notebooks test sweep clean distclean lock FORCE
+.PHONY: all book notebooks params test sweep clean distclean lock FORCE
 # The per-notebook parameter files carry the "changed?" information between runs: keep them.
 .SECONDARY: $(NB_PARAMS)
 all: book
@@ -86,9 +86,12 @@ $(STAMP): pyproject.toml constraints.txt | $(BIN)/python
 	touch $@
 
 # ---- notebooks -----------------------------------------------------------------------------
-# One parameters file per notebook, rewritten only when its entry changes (see the script).
-$(PARAMS_DIR)/%.yaml: FORCE | $(STAMP)
-	@$(BIN)/python scripts/nb_params.py $(PARAMS) $* $@
+# One parameters file per notebook, rewritten only when its entry changes (see the script), all
+# of them by one process: 0.4 CPU-s, against 7.5 CPU-s for a process per file (0.4 s each of the
+# 18 with an entry, which import the package to check the parameters' names), 2026-12-25.
+params: FORCE | $(STAMP)
+	@$(BIN)/python scripts/nb_params.py --dir $(PARAMS_DIR) $(PARAMS) $(patsubst notebooks/%.ipynb,%,$(NOTEBOOKS))
+$(NB_PARAMS): params ;
 
 # The kernel's chatter is dropped from papermill's standard error, as enrs.study.sweep drops it
 # from a point's: ipykernel's warning at every start that it listens on TCP (papermill's

@@ -1,6 +1,9 @@
-"""Write one notebook's papermill parameters from book/params.yaml, touching the file only on change.
+"""Write notebooks' papermill parameters from book/params.yaml, touching each file only on change.
 
-Usage: ``python scripts/nb_params.py book/params.yaml NOTEBOOK_STEM OUT.yaml``
+Usage: ``python scripts/nb_params.py book/params.yaml NOTEBOOK_STEM OUT.yaml``, or for several
+notebooks in one process, ``python scripts/nb_params.py --dir OUT_DIR book/params.yaml STEM ...``,
+which writes ``OUT_DIR/STEM.yaml`` for each (the Makefile's, once per build: a process costs
+0.4 s for a notebook with an entry, mostly the import of the package that checks the names).
 
 ``book/params.yaml`` maps a notebook's file stem (``05_results``) to a mapping of papermill
 parameters. Writing the output only when its content changes lets make re-execute just the
@@ -60,19 +63,33 @@ def notebook_params(params_file: Path, stem: str) -> dict:
     return entry
 
 
+def write_params(params_file: Path, stem: str, out: Path) -> bool:
+    """Write notebook ``stem``'s parameters (:func:`notebook_params`) to ``out`` as YAML when they
+    differ from what it holds; return whether it was written (raises ValueError as that does)."""
+    text = yaml.safe_dump(notebook_params(params_file, stem), sort_keys=True)
+    if out.exists() and out.read_text() == text:
+        return False
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return True
+
+
 def main(argv: list[str]) -> int:
-    if len(argv) != 3:
-        print(__doc__.splitlines()[2], file=sys.stderr)
+    if len(argv) >= 3 and argv[0] == "--dir":
+        out_dir, params_file, stems = Path(argv[1]), Path(argv[2]), argv[3:]
+        jobs = [(stem, out_dir / f"{stem}.yaml") for stem in stems]
+    elif len(argv) == 3 and not argv[0].startswith("--"):
+        params_file, jobs = Path(argv[0]), [(argv[1], Path(argv[2]))]
+    else:
+        print("usage: nb_params.py PARAMS.yaml STEM OUT.yaml | nb_params.py --dir DIR PARAMS.yaml STEM ...",
+              file=sys.stderr)
         return 2
-    params_file, stem, out = Path(argv[0]), argv[1], Path(argv[2])
     try:
-        text = yaml.safe_dump(notebook_params(params_file, stem), sort_keys=True)
+        for stem, out in jobs:
+            write_params(params_file, stem, out)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    if not out.exists() or out.read_text() != text:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
     return 0
 
 

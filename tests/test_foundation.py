@@ -252,6 +252,35 @@ def test_book_params_reject_a_parameter_the_notebook_does_not_have(tmp_path):
     assert nb_params.notebook_params(BOOK / "params.yaml", "05_results")  # the book's own entries pass
 
 
+def test_all_parameter_files_in_one_process_touch_only_what_changed(tmp_path):
+    """``--dir`` writes every notebook's file at once, rewriting only those whose entry changed
+    (what lets make re-execute just those notebooks); a bad entry is one line, exit 1."""
+    params = tmp_path / "params.yaml"
+    params.write_text("05_results:\n  runs: 3\n")
+    out = tmp_path / "p"
+    stems = ["05_results", "01_introduction"]
+    assert nb_params.main(["--dir", str(out), str(params), *stems]) == 0
+    assert yaml.safe_load((out / "05_results.yaml").read_text()) == {"runs": 3}
+    assert yaml.safe_load((out / "01_introduction.yaml").read_text()) == {}
+    stamps = {s: (out / f"{s}.yaml").stat().st_mtime_ns for s in stems}
+    os.utime(out / "01_introduction.yaml", ns=(1, 1))  # an old file: any rewrite would show
+    params.write_text("05_results:\n  runs: 4\n")
+    assert nb_params.main(["--dir", str(out), str(params), *stems]) == 0
+    assert (out / "01_introduction.yaml").stat().st_mtime_ns == 1
+    assert yaml.safe_load((out / "05_results.yaml").read_text()) == {"runs": 4}
+    assert (out / "05_results.yaml").stat().st_mtime_ns >= stamps["05_results"]
+    params.write_text("05_results:\n  rnus: 4\n")
+    assert nb_params.main(["--dir", str(out), str(params), *stems]) == 1
+    assert nb_params.main(["--dir"]) == 2
+    # the Makefile writes them so, once, before any notebook
+    text = (REPO / "Makefile").read_text()
+    assert re.search(r"^params: FORCE.*\n\t@\$\(BIN\)/python scripts/nb_params\.py --dir \$\(PARAMS_DIR\) "
+                     r"\$\(PARAMS\) \$\(patsubst notebooks/%\.ipynb,%,\$\(NOTEBOOKS\)\)$", text, flags=re.M)
+    assert "$(NB_PARAMS): params ;" in text
+    assert re.search(r"^\$\(EXEC_DIR\)/%\.ipynb: notebooks/%\.ipynb \$\(PARAMS_DIR\)/%\.yaml ", text,
+                     flags=re.M)
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_papermill_sees_every_parameter(path, caplog):
     """papermill's line parser skips a line with two '=' (a comment "None = ..." was one): it then
