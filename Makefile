@@ -53,14 +53,15 @@ $(BIN)/python:
 	$(PYTHON) -m venv --without-pip $(VENV)
 
 # uv (pinned in constraints.txt, from PyPI) installs the same pinned set as pip, faster: on a fresh
-# clone of 2 cores this whole step takes about 17 s against pip's 57 s (50 CPU-s, one core).
+# clone of 2 cores this whole step takes about 14 s against pip's 57 s (50 CPU-s, one core).
 # The bytecode is written at install, so that a process under PYTHONDONTWRITEBYTECODE=1 does not
 # recompile its imports (5-8 CPU-s) at every start; not of all 9,300 installed modules (uv's
 # --compile-bytecode: 24 CPU-s, 12 s on both cores), but of the 3,300 that the project's stacks
 # import, listed in scripts/bytecode_modules.txt by `make lock` (scripts/compile_bytecode.py
 # compiles them without importing them: 9 CPU-s, 4.8 s, against 17 CPU-s and 10.7 s to import the
-# stacks, which it does when the list is missing or stale). Should that fail, the whole venv is compiled. Where uv cannot be installed or fails, pip
-# does the same install, and compiles it all, as it does by default (the message says so).
+# stacks, which it does when the list is missing or stale). Should that fail, the whole venv is
+# compiled. Where uv cannot be installed or fails, pip does the same install, and compiles it all,
+# as it does by default (the message says so).
 # INSTALLER=pip uses pip alone.
 INSTALLER ?= uv
 UV_INSTALL := $(BIN)/uv pip install --quiet --python $(BIN)/python -c constraints.txt

@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         site = site_packages()
         files = [str(site / f) for f in listed] + sorted(str(p) for p in PACKAGE.rglob("*.py"))
         done = compile_files(files)
-        print(f"compile_bytecode: the bytecode of {done} listed modules written in "
+        print(f"compile_bytecode: the bytecode of {done} modules (the list's and the package's) written in "
               f"{time.perf_counter() - start:.0f} s")
         return 0
     print(f"compile_bytecode: {MODULE_LIST.name} is missing or for other constraints ('make lock' records "
