@@ -110,7 +110,8 @@ def test_the_bytecode_list_is_the_pinned_environments():
     records both), and its files are this venv's: a stale list would make every fresh venv fall
     back to importing the stacks, a wrong one compile files no process imports."""
     listed = compile_bytecode.read_list()
-    assert listed is not None, "bytecode_modules.txt is missing or for other constraints: run make lock"
+    assert listed is not None, ("bytecode_modules.txt is missing or for other constraints: run make lock, "
+                                "or scripts/compile_bytecode.py --record in a venv of constraints.txt")
     assert len(listed) > 3000 and all(f.endswith(".py") and not f.startswith("/") for f in listed)
     lock = REPO / "Makefile"
     recipe = lock.read_text().split("\nlock:", 1)[1].split("\n\n", 1)[0]
