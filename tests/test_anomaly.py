@@ -396,6 +396,17 @@ def test_sampling_ratios_small():
     assert np.array_equal(two.to_numpy(), d.to_numpy()) and two.index.equals(d.index)
     common = A.sampling_ratios(1, duration_s=60.0, families=("DGPS",), common_seed=True)
     assert common.iloc[0, 0] != d.iloc[0, 0]
+    # each draw is the ratio of the two configurations' own Monte Carlos on its seeds, bit for bit
+    from enrs.engine import prepare, run_monte_carlo, stats
+    from enrs.study.problem import build_problem
+
+    sig = {}
+    for n, seed in (("22-DGPS-P", 1992), ("22-DGPS-1", 1992 + A.SEED_OFFSET)):
+        cfg = A._base_config(n).with_overrides(duration=60.0)
+        mc = run_monte_carlo(prepare(build_problem(cfg)), runs=cfg.runs, seed=seed)
+        sig[n] = dict(zip(mc.output_names, stats.sigma_true(mc.arrays["q_error"]).mean(axis=0), strict=True))
+    ratio = float(np.mean([sig["22-DGPS-1"][q] / sig["22-DGPS-P"][q] for q in A.HORIZONTAL]))
+    assert d.loc[1992, "DGPS"] == ratio
     t = A.sampling_table(d, {"DGPS": 1.0})
     assert list(t.columns) == ["thesis", "exact", "low", "high", "min", "max", "inside"]
     with pytest.raises(ValueError, match="n_seeds"):

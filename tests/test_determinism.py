@@ -76,6 +76,26 @@ def test_a_run_alone_or_in_any_order_gives_the_same_bits(case):
     _assert_same(ref.arrays, mixed.arrays, order, f"{prep.problem.name}, runs {order}")
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_runs_of_several_root_seeds_in_one_monte_carlo_are_each_seeds_runs(case, workers, monkeypatch):
+    """``run_seeds``: the runs of two Monte Carlos (root seeds SEED and SEED + 7) in one, interleaved
+    and split over blocks, are those Monte Carlos' runs, bit for bit."""
+    prep, ref = case
+    monkeypatch.setattr(montecarlo, "_BLOCK_RUNS", (1, 3))  # blocks of at most 3: seeds mix in a block
+    other = run_monte_carlo(prep, runs=2, seed=SEED + 7, workers=1)
+    ids, roots = [0, 0, 4, 1, 2], [SEED + 7, SEED, SEED, SEED + 7, SEED]
+    mixed = run_monte_carlo(prep, runs=len(ids), seed=SEED, workers=workers, run_ids=ids, run_seeds=roots)
+    assert mixed.info["run_seeds"] == roots
+    for k, (r, root) in enumerate(zip(ids, roots, strict=True)):
+        want = ref.arrays if root == SEED else other.arrays
+        for key in want:
+            assert np.array_equal(mixed.arrays[key][k], want[key][r], equal_nan=True), (key, k)
+    with pytest.raises(ValueError, match="run_seeds: 2 root seeds for 5 runs"):
+        run_monte_carlo(prep, runs=5, seed=SEED, run_seeds=[1, 2])
+    with pytest.raises(ValueError, match="run_seeds must be non-negative integers, got -3"):
+        run_monte_carlo(prep, runs=2, seed=SEED, run_seeds=[1, -3])
+
+
 def test_measurement_rows_do_not_depend_on_the_batch(case):
     """predict and synthesize of every measurement: row i of a batch == row i computed alone."""
     prep, _ = case

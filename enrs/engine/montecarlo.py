@@ -232,7 +232,7 @@ def fork_map(prep: Prepared, block_fn: Callable, jobs: Sequence[tuple], workers:
 
 def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, workers: int = 1,
                     progress: bool = False, mode: str = "monte_carlo",
-                    run_ids: Sequence[int] | None = None):
+                    run_ids: Sequence[int] | None = None, run_seeds: Sequence[int] | None = None):
     """N Monte Carlo runs of ``problem``, or its covariance analysis.
 
     Parameters
@@ -253,6 +253,11 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
         ``workers`` and ``run_ids`` do not apply to it.
     run_ids : sequence of int, optional
         Simulate these run indices only (reproduce one run alone).
+    run_seeds : sequence of int, optional
+        A root seed per run (one per run id, in place of ``seed``): run k is run ``run_ids[k]``
+        of the Monte Carlo of root seed ``run_seeds[k]``, bit for bit. The draws of several Monte
+        Carlos of one problem then run as one (a block's cost is mostly per step: six 10-run
+        draws of 22-DGPS-1 over 2 h took 0.5 of their time as one 60-run Monte Carlo).
 
     Warns
     -----
@@ -270,12 +275,19 @@ def run_monte_carlo(problem: Problem | Prepared, runs: int, seed: int = 0, worke
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if run_seeds is not None:
+        n_ids = int(runs) if run_ids is None else len(run_ids)
+        if len(run_seeds) != n_ids:
+            raise ValueError(f"run_seeds: {len(run_seeds)} root seeds for {n_ids} runs")
+        bad = [s for s in run_seeds if int(s) != s or s < 0]
+        if bad:
+            raise ValueError(f"run_seeds must be non-negative integers, got {bad[0]!r}")
     workers = check_workers(workers)
     with blas_threads(1):
-        return _run_monte_carlo(problem, runs, seed, workers, progress, run_ids)
+        return _run_monte_carlo(problem, runs, seed, workers, progress, run_ids, run_seeds)
 
 
-def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCarloResult:
+def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids, run_seeds=None) -> MonteCarloResult:
     t_start = _time.perf_counter()
     prep = problem if isinstance(problem, Prepared) else prepare(problem, workers=workers)
     _ = prep.plan  # built once here, inherited by the forked workers
@@ -289,6 +301,10 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
 
         bar = tqdm(total=total, desc=prep.problem.name, unit="run-step", leave=False)
     blocks = _blocks(ids, prep.n_f, workers)
+    starts = np.cumsum([0] + [len(b) for b in blocks])
+    # each block's root seed, or its runs' roots
+    roots = ([int(seed)] * len(blocks) if run_seeds is None else
+             [[int(s) for s in run_seeds[lo:lo + len(b)]] for lo, b in zip(starts, blocks, strict=False)])
     arrays: dict[str, np.ndarray] = {}
 
     def store(lo: int, out: dict) -> None:
@@ -297,14 +313,13 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
                 arrays[k] = np.empty((len(ids),) + a.shape[1:], dtype=a.dtype)
             arrays[k][lo:lo + len(a)] = a
 
-    starts = np.cumsum([0] + [len(b) for b in blocks])
     workers = min(workers, len(blocks))  # 10 runs of a small filter are one block: no fork
     if workers == 1:
         tick = bar.update if bar is not None else None
-        for lo, block in zip(starts, blocks, strict=False):
-            store(int(lo), simulate_block(prep, seed, block, progress=tick))
+        for lo, root, block in zip(starts, roots, blocks, strict=False):
+            store(int(lo), simulate_block(prep, root, block, progress=tick))
     else:
-        jobs = [(int(seed), block) for block in blocks]
+        jobs = list(zip(roots, blocks, strict=True))
         for i, out in fork_map(prep, simulate_block, jobs, workers, bar):
             store(int(starts[i]), out)  # gathered as they finish: one block in flight each
     if bar is not None:
@@ -317,7 +332,9 @@ def _run_monte_carlo(problem, runs, seed, workers, progress, run_ids) -> MonteCa
         problem_name=p.name, seed=int(seed), runs=len(ids), times=prep.out_times.copy(),
         state_names=tuple(p.filt.states.names), output_names=tuple(prep.output_names), arrays=arrays,
         seconds=_time.perf_counter() - t_start, n_updates=prep.n_updates,
-        info={"prepare_seconds": t_prep, "workers": workers, "run_ids": ids, "precision": p.precision,
+        info={"prepare_seconds": t_prep, "workers": workers, "run_ids": ids,
+              "run_seeds": None if run_seeds is None else [int(s) for s in run_seeds],
+              "precision": p.precision,
               "dt": p.dt, "n_truth": prep.n_t, "n_filter": prep.n_f,
               "pid": os.getpid(), "health": health},
     )

@@ -99,7 +99,7 @@ class Recorder:
         }
 
 
-def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
+def simulate_block(prep: Prepared, seed: int | Sequence[int], runs: Sequence[int],
                    progress: Callable[[int], None] | None = None,
                    trace: Callable[[dict], None] | None = None,
                    hook=None) -> dict[str, np.ndarray]:
@@ -108,8 +108,10 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     Parameters
     ----------
     prep : Prepared
-    seed : int
-        Root seed; run i's streams derive from ``SeedSequence(seed, spawn_key=(i, stream))``.
+    seed : int or sequence of int
+        Root seed; run i's streams derive from ``SeedSequence(seed, spawn_key=(i, stream))``. A
+        sequence gives each run of ``runs`` its own root (the runs of several Monte Carlos in one
+        block: each the run of its own Monte Carlo, bit for bit).
     runs : sequence of int
     progress : callable(n_steps_done) or None
         Called after every chunk of steps with the number of steps just done (times the batch size).
@@ -131,12 +133,14 @@ def simulate_block(prep: Prepared, seed: int, runs: Sequence[int],
     plan = prep.plan
     runs = [int(r) for r in runs]
     B = len(runs)
+    roots = [int(seed)] * B if np.ndim(seed) == 0 else [int(s) for s in seed]
+    if len(roots) != B:
+        raise ValueError(f"seed: {len(roots)} root seeds for {B} runs")
     fdt = prep.fdtype
     n_t, n_f = prep.n_t, prep.n_f
-    rng_x0 = [np.random.default_rng(run_seed_sequence(seed, r, _STREAM_X0)) for r in runs]
-    rng_w = [np.random.default_rng(run_seed_sequence(seed, r, _STREAM_PROCESS)) for r in runs]
-    rng_v = [np.random.default_rng(run_seed_sequence(seed, r, _STREAM_MEAS)) for r in runs]
-    rng_e = [np.random.default_rng(run_seed_sequence(seed, r, _STREAM_EVENTS)) for r in runs]
+    rng_x0, rng_w, rng_v, rng_e = ([np.random.default_rng(run_seed_sequence(s, r, stream))
+                                    for s, r in zip(roots, runs, strict=True)]
+                                   for stream in (_STREAM_X0, _STREAM_PROCESS, _STREAM_MEAS, _STREAM_EVENTS))
     # Measurement noise: one standard normal per (epoch, channel id) per measurement,
     # fixed whether or not the channel is visible, so visibility never shifts a stream.
     vnoise = [np.stack([g.standard_normal((ne, max(nc, 1))) for g in rng_v])

@@ -687,6 +687,12 @@ def sampling_ratios(n_seeds: int, duration_s: float | None = None, workers: int 
     spread of the ratio over the seeds is what the Monte Carlo alone makes of the two filters.
     Not stored (a summary of many Monte Carlos; each draw is reproducible from its seeds).
 
+    A configuration's draws run as one Monte Carlo, each run on its own draw's root seed
+    (:func:`enrs.engine.run_monte_carlo`'s ``run_seeds``): each draw's numbers are those of its
+    own Monte Carlo, bit for bit, and the runs share the cost of each step (six 10-run draws of
+    22-DGPS-1 over 2 h took half the time of six Monte Carlos). The configurations run side by
+    side, the costliest first.
+
     Returns
     -------
     DataFrame
@@ -699,32 +705,42 @@ def sampling_ratios(n_seeds: int, duration_s: float | None = None, workers: int 
 
     if int(n_seeds) != n_seeds or n_seeds < 1:
         raise ValueError(f"n_seeds must be a positive integer, got {n_seeds!r}")
-    out: dict[str, list] = {}
+    jobs, keys = [], []
     seeds = None
     for fam in families:
         p, v = PAIRS[fam]
-        preps = {}
         for n in (p, v):
             cfg = _base_config(n).with_overrides(duration=duration_s)
-            preps[n] = (cfg, prepare(build_problem(cfg), workers=workers))
-        seeds = [preps[p][0].seed + i for i in range(int(n_seeds))]
-        for _cfg, prep in preps.values():  # the workers inherit the compiled kernels
-            warm_compiled(prep.fdtype, update=bool(prep.n_updates))
-        jobs = [(preps[n], seed if (n == p or common_seed) else seed + SEED_OFFSET)
-                for seed in seeds for n in (p, v)]
-        got = dict(fork_imap(_draw, jobs, workers))  # the draws side by side; a draw's numbers are its own
-        out[fam] = [float(np.mean([got[2 * i + 1][q] / got[2 * i][q] for q in HORIZONTAL]))
-                    for i in range(len(seeds))]
+            prep = prepare(build_problem(cfg), workers=workers)
+            warm_compiled(prep.fdtype, update=bool(prep.n_updates))  # the workers inherit the kernels
+            if n == p:
+                seeds = [cfg.seed + i for i in range(int(n_seeds))]
+            jobs.append(((cfg, prep), [s if (n == p or common_seed) else s + SEED_OFFSET for s in seeds]))
+            keys.append((fam, n))
+    # the costliest first (run-steps times the filter's size squared): the others fill the other worker
+    order = sorted(range(len(jobs)), key=lambda i: -jobs[i][0][1].n_steps * jobs[i][0][0].runs
+                   * jobs[i][0][1].n_f ** 2)
+    got = {order[i]: draws for i, draws in fork_imap(_draws, [jobs[k] for k in order], workers)}
+    out: dict[str, list] = {}
+    for fam in families:
+        ip, iv = keys.index((fam, PAIRS[fam][0])), keys.index((fam, PAIRS[fam][1]))
+        out[fam] = [float(np.mean([got[iv][i][q] / got[ip][i][q] for q in HORIZONTAL]))
+                    for i in range(int(n_seeds))]
     return pd.DataFrame(out, index=pd.Index(seeds, name="seed"))
 
 
-def _draw(cfg_prep, seed: int) -> dict:
-    """One Monte Carlo of a prepared configuration on ``seed``, as the thesis' tables reduce it."""
+def _draws(cfg_prep, seeds: Sequence[int]) -> list[dict]:
+    """The Monte Carlos of a prepared configuration on each of ``seeds`` (its run count each), as the
+    thesis' tables reduce them, run as one Monte Carlo (a root seed per run)."""
     from enrs.engine import run_monte_carlo, stats
 
     cfg, prep = cfg_prep
-    mc = run_monte_carlo(prep, runs=cfg.runs, seed=seed, workers=1)
-    return dict(zip(mc.output_names, stats.sigma_true(mc.arrays["q_error"]).mean(axis=0), strict=True))
+    R = int(cfg.runs)
+    mc = run_monte_carlo(prep, runs=R * len(seeds), seed=int(seeds[0]), workers=1,
+                         run_ids=list(range(R)) * len(seeds), run_seeds=[s for s in seeds for _ in range(R)])
+    e = mc.arrays["q_error"]
+    return [dict(zip(mc.output_names, stats.sigma_true(e[i * R:(i + 1) * R]).mean(axis=0), strict=True))
+            for i in range(len(seeds))]
 
 
 def sampling_table(draws: pd.DataFrame, exact: Mapping[str, float] | None = None) -> pd.DataFrame:
