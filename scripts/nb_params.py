@@ -1,9 +1,9 @@
 """Write notebooks' papermill parameters from book/params.yaml, touching each file only on change.
 
-Usage: ``python scripts/nb_params.py book/params.yaml NOTEBOOK_STEM OUT.yaml``, or for several
-notebooks in one process, ``python scripts/nb_params.py --dir OUT_DIR book/params.yaml STEM ...``,
-which writes ``OUT_DIR/STEM.yaml`` for each (the Makefile's, once per build: a process costs
-0.4 s for a notebook with an entry, mostly the import of the package that checks the names).
+Usage: ``python scripts/nb_params.py --dir OUT_DIR book/params.yaml STEM ...`` writes
+``OUT_DIR/STEM.yaml`` for each notebook, all in one process (the Makefile's, once per build: a
+process per file cost 0.4 s for a notebook with an entry, mostly the import of the package that
+checks the names).
 
 ``book/params.yaml`` maps a notebook's file stem (``05_results``) to a mapping of papermill
 parameters. Writing the output only when its content changes lets make re-execute just the
@@ -63,30 +63,23 @@ def notebook_params(params_file: Path, stem: str) -> dict:
     return entry
 
 
-def write_params(params_file: Path, stem: str, out: Path) -> bool:
+def write_params(params_file: Path, stem: str, out: Path) -> None:
     """Write notebook ``stem``'s parameters (:func:`notebook_params`) to ``out`` as YAML when they
-    differ from what it holds; return whether it was written (raises ValueError as that does)."""
+    differ from what it holds (raises ValueError as that does)."""
     text = yaml.safe_dump(notebook_params(params_file, stem), sort_keys=True)
-    if out.exists() and out.read_text() == text:
-        return False
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    return True
+    if not out.exists() or out.read_text() != text:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) >= 3 and argv[0] == "--dir":
-        out_dir, params_file, stems = Path(argv[1]), Path(argv[2]), argv[3:]
-        jobs = [(stem, out_dir / f"{stem}.yaml") for stem in stems]
-    elif len(argv) == 3 and not argv[0].startswith("--"):
-        params_file, jobs = Path(argv[0]), [(argv[1], Path(argv[2]))]
-    else:
-        print("usage: nb_params.py PARAMS.yaml STEM OUT.yaml | nb_params.py --dir DIR PARAMS.yaml STEM ...",
-              file=sys.stderr)
+    if len(argv) < 3 or argv[0] != "--dir":
+        print("usage: nb_params.py --dir OUT_DIR PARAMS.yaml STEM ...", file=sys.stderr)
         return 2
+    out_dir, params_file, stems = Path(argv[1]), Path(argv[2]), argv[3:]
     try:
-        for stem, out in jobs:
-            write_params(params_file, stem, out)
+        for stem in stems:
+            write_params(params_file, stem, out_dir / f"{stem}.yaml")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
