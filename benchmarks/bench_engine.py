@@ -7,6 +7,7 @@ Usage::
     .venv/bin/python benchmarks/bench_engine.py --only 3 4   # the filterpy ratio and the propagation rate
     .venv/bin/python benchmarks/bench_engine.py --json bench.json
     .venv/bin/python benchmarks/bench_engine.py --only --smoother   # the smoother beside the forward filter
+    .venv/bin/python benchmarks/bench_engine.py --only --draws      # several seeds' draws as one Monte Carlo
 
 Targets (each measured here, never in a timed test; the machine's load average is printed
 beside them, since absolute times on a shared machine are only as good as its idleness):
@@ -395,6 +396,33 @@ def measure_smoother(name: str, duration: float | None, reps: int = 3) -> dict:
             **{f"{k}_s": v for k, v in best.items()}, "load": _load()}
 
 
+def measure_draws(name: str, n_draws: int, duration: float | None, reps: int = 2) -> dict:
+    """Not a target: ``n_draws`` Monte Carlos of ``name`` (its run count each, root seeds
+    ``seed + i``) one by one against the same runs as one Monte Carlo with a root seed per run
+    (``run_seeds``, as ``enrs.study.anomaly.sampling_ratios`` runs its draws), one process and one
+    worker, alternately, best of ``reps``; the two give the same arrays (checked here)."""
+    from enrs import engine
+    from enrs.study.config import load_config
+    from enrs.study.problem import build_problem
+
+    cfg = load_config(name).with_overrides(duration=duration)
+    prep = engine.prepare(build_problem(cfg))
+    R, seeds = cfg.runs, [cfg.seed + i for i in range(n_draws)]
+    engine.run_monte_carlo(prep, runs=1, seed=cfg.seed)  # loads the kernels
+    best = {"one_by_one": math.inf, "as_one": math.inf}
+    for _ in range(reps):
+        t = time.perf_counter()
+        apart = [engine.run_monte_carlo(prep, runs=R, seed=s).arrays["q_error"] for s in seeds]
+        best["one_by_one"] = min(best["one_by_one"], time.perf_counter() - t)
+        t = time.perf_counter()
+        one = engine.run_monte_carlo(prep, runs=R * n_draws, seed=seeds[0], run_ids=list(range(R)) * n_draws,
+                                     run_seeds=[s for s in seeds for _ in range(R)]).arrays["q_error"]
+        best["as_one"] = min(best["as_one"], time.perf_counter() - t)
+    same = bool(np.array_equal(np.concatenate(apart), one, equal_nan=True))
+    return {"config": name, "runs": R, "draws": n_draws, **{f"{k}_s": v for k, v in best.items()},
+            "ratio": best["as_one"] / best["one_by_one"], "same": same, "load": _load()}
+
+
 def _status(ok: bool) -> str:
     return "met" if ok else "NOT met"
 
@@ -407,6 +435,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="also write the results to this JSON file")
     ap.add_argument("--smoother", action="store_true",
                     help="also time the smoothed Monte Carlo beside the forward one (not a target)")
+    ap.add_argument("--draws", action="store_true",
+                    help="also time six seeds' Monte Carlos one by one and as one (run_seeds; not a target)")
     ap.add_argument("--phase", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--runs", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
@@ -553,6 +583,15 @@ def main(argv=None) -> int:
                   f"{r['forward_s']:.2f} s, smoothed {r['smoothed_s']:.2f} s "
                   f"({r['smoothed_s'] / r['forward_s']:.1f}x the forward), with numpy backward updates "
                   f"{r['smoothed_numpy_update_s']:.2f} s ({r['load']})")
+    if a.draws:
+        dr = [measure_draws(n, 6, dur) for n in ("22-DGPS-1", "48-ENRS-P", "48-ENRS")]
+        out["draws"] = dr
+        print("\n[draws, not a target] six Monte Carlos of the thesis' run count on seeds s + i, one by one "
+              "and as one (run_seeds; one process, one worker, best of 2)")
+        for r in dr:
+            print(f"  {r['config']:<9} 6 x {r['runs']} runs: one by one {r['one_by_one_s']:.2f} s, as one "
+                  f"{r['as_one_s']:.2f} s ({r['ratio']:.2f} of the time; the same arrays: {r['same']}; "
+                  f"{r['load']})")
     print(f"\nSummary ({_load()}):")
     for k, value, status in sorted(summary):
         print(f"  {k}. {TARGETS[k]}: {value} -> {status}")
